@@ -1,0 +1,160 @@
+"""The batched closed loop: the one source of truth for physics and low-level control.
+
+``FleetCore`` holds a batch of vessels (any batch shape, e.g. (envs, vehicles)), each
+with its own low-level controller state and its own disturbance phase, on one device.
+One call of ``step(u_d, r_d)`` advances every vessel by one control period dt:
+
+    commands (u_d, r_d) -> controller (eq. (3), (4)) -> tau -> saturation delta(tau)
+    -> RK4 (or Euler) integration of eq. (1) with omega(t) and Delta(eta, nu)
+
+The PettingZoo env, the TorchRL env, training and evaluation all drive this class;
+nothing else in the package integrates the equations of motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from usv_marl.controller import PIDController, RBFController
+from usv_marl.disturbance import ExternalForces
+from usv_marl.vessel import BodyForce, CyberShip2, VesselState, integrate, saturate
+
+
+class StepInfo(NamedTuple):
+    tau_u_cmd: Tensor  # commanded, before saturation
+    tau_r_cmd: Tensor
+    tau_u: Tensor  # applied, delta(tau)
+    tau_r: Tensor
+
+
+class NonFiniteStateError(FloatingPointError):
+    """Raised when a step produced a NaN or infinite state (see ``FleetCore.check_finite``)."""
+
+
+@dataclass
+class FleetCore:
+    """A batch of vessels in closed loop with their low-level controllers.
+
+    Parameters mirror the ``vessel``, ``controller``, ``sim`` and scenario disturbance
+    configs; see ``usv_marl.config`` and ``build_core``.
+    """
+
+    vessel: CyberShip2
+    controller: RBFController | PIDController
+    forces: ExternalForces
+    tau_u_max: float
+    tau_r_max: float
+    batch_shape: tuple[int, ...]
+    dt: float = 0.05
+    substeps: int = 1
+    method: str = "rk4"
+    device: torch.device | str = "cpu"
+    dtype: torch.dtype = torch.float32
+    compile: bool = False
+    check_finite: bool = False
+
+    def __post_init__(self) -> None:
+        self.batch_shape = tuple(self.batch_shape)
+        self.device = torch.device(self.device)
+        self.state = VesselState.zeros(self.batch_shape, self.device, self.dtype)
+        self.ctrl = self.controller.init_state(self.batch_shape, self.device, self.dtype)
+        self.t = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
+        self.time_offset = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
+        self._fn = torch.compile(self._closed_loop, dynamic=False) if self.compile else self._closed_loop
+
+    # -- pure step ---------------------------------------------------------------------
+    def _closed_loop(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
+        tau_u_cmd, tau_r_cmd, c = self.controller.step(c, s, u_d, r_d, self.dt)
+        tau_u = saturate(tau_u_cmd, self.tau_u_max)
+        tau_r = saturate(tau_r_cmd, self.tau_r_max)
+        ext = self.forces.with_offset(t0) if self.forces.active else None
+        s = integrate(self.vessel, s, t, self.dt, tau_u, tau_r, ext, self.substeps, self.method)
+        return s, c, t + self.dt, StepInfo(tau_u_cmd, tau_r_cmd, tau_u, tau_r)
+
+    def step(self, u_d: Tensor, r_d: Tensor) -> StepInfo:
+        """Advance every vessel by dt under commands u_d (m/s) and r_d (rad/s)."""
+        u_d = torch.as_tensor(u_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
+        r_d = torch.as_tensor(r_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
+        s, c, t, info = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
+        if self.check_finite:
+            self._assert_finite(s, t)
+        self.state, self.ctrl, self.t = s, c, t
+        return info
+
+    def _assert_finite(self, s: VesselState, t: Tensor) -> None:
+        bad = ~torch.stack([torch.isfinite(x) for x in s]).all(0)
+        if bool(bad.any()):
+            idx = tuple(i.item() for i in bad.nonzero()[0])
+            raise NonFiniteStateError(
+                f"non-finite vessel state at batch index {idx}, t = {float(self.t[idx]):.2f} s "
+                f"(previous state {[float(x[idx]) for x in self.state]})"
+            )
+
+    # -- resets ------------------------------------------------------------------------
+    def reset(
+        self,
+        x: Tensor | float,
+        y: Tensor | float,
+        psi: Tensor | float,
+        u: Tensor | float = 0.0,
+        v: Tensor | float = 0.0,
+        r: Tensor | float = 0.0,
+        mask: Tensor | None = None,
+        time_offset: Tensor | float = 0.0,
+    ) -> None:
+        """Put vessels at pose (x, y, psi) with velocities (u, v, r), t = 0 and a fresh
+        controller. With ``mask`` (bool, batch shape) only those vessels are reset."""
+        full = lambda a: torch.as_tensor(a, device=self.device, dtype=self.dtype).expand(self.batch_shape)  # noqa: E731
+        new = VesselState(*(full(a).clone() for a in (x, y, psi, u, v, r)))
+        fresh = self.controller.init_state(self.batch_shape, self.device, self.dtype)
+        t0 = full(time_offset)
+        if mask is None:
+            self.state, self.ctrl = new, fresh
+            self.t = torch.zeros_like(self.t)
+            self.time_offset = t0.clone()
+        else:
+            mask = mask.to(self.device).expand(self.batch_shape)
+            self.state = self.state.where(mask, new)
+            self.ctrl = self.controller.reset_state(self.ctrl, mask, fresh)
+            self.t = torch.where(mask, torch.zeros_like(self.t), self.t)
+            self.time_offset = torch.where(mask, t0, self.time_offset)
+
+    def external_force(self) -> BodyForce:
+        """The current disturbance + model-bias force on every vessel (for logging)."""
+        return self.forces.with_offset(self.time_offset)(self.t, self.state)
+
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def make_core(vessel_cfg, controller_cfg, sim_cfg, batch_shape, disturbance=None, uncertainty=None) -> FleetCore:
+    """Build a ``FleetCore`` from the ``vessel``, ``controller`` and ``sim`` configs and a
+    scenario's ``disturbance`` / ``uncertainty`` blocks (None: both off)."""
+    from usv_marl.controller import make_controller
+
+    vessel = vessel_cfg.model if isinstance(vessel_cfg.model, CyberShip2) else CyberShip2(**vessel_cfg.model)
+    forces = ExternalForces(
+        disturbance=bool(disturbance is not None and disturbance.enabled),
+        disturbance_scale=float(disturbance.scale) if disturbance is not None else 1.0,
+        uncertainty=bool(uncertainty is not None and uncertainty.enabled),
+        uncertainty_scale=float(uncertainty.scale) if uncertainty is not None else 1.0,
+    )
+    return FleetCore(
+        vessel=vessel,
+        controller=make_controller(controller_cfg, vessel, vessel_cfg.tau_u_max, vessel_cfg.tau_r_max),
+        forces=forces,
+        tau_u_max=vessel_cfg.tau_u_max,
+        tau_r_max=vessel_cfg.tau_r_max,
+        batch_shape=tuple(batch_shape),
+        dt=sim_cfg.dt,
+        substeps=sim_cfg.substeps,
+        method=sim_cfg.method,
+        device=sim_cfg.device,
+        dtype=DTYPES[sim_cfg.dtype],
+        compile=sim_cfg.compile,
+        check_finite=sim_cfg.check_finite,
+    )

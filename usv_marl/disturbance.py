@@ -1,0 +1,78 @@
+"""Environmental disturbance omega(t) and model uncertainty Delta(eta, nu).
+
+Both are taken from the letter's "Results and discussions" section:
+
+    omega(t) = [0.6 sin(0.7 t) + 1.8 cos(0.05 t) - 2,
+                1.5 sin(0.06 t) + 0.4 cos(0.6 t) - 3,
+                0]                                          (earth frame, N, N, N m)
+    Delta(eta, nu) = [0.8, 0.2 r^2, 0.2 u^2 + sin(v) + 0.1 v r]   (body frame)
+
+omega is rotated into the body frame with J(psi)^T, Delta enters the body-frame force
+balance of eq. (1) directly (it is part of d_sum in the letter's rewriting of the model).
+The controller never sees either: it only uses the nominal model and measured nu.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from usv_marl.vessel import BodyForce, VesselState
+
+
+def omega_earth(t: Tensor) -> tuple[Tensor, Tensor]:
+    """North and east components of the letter's omega(t) (its yaw component is zero)."""
+    w_n = 0.6 * torch.sin(0.7 * t) + 1.8 * torch.cos(0.05 * t) - 2.0
+    w_e = 1.5 * torch.sin(0.06 * t) + 0.4 * torch.cos(0.6 * t) - 3.0
+    return w_n, w_e
+
+
+@dataclass
+class ExternalForces:
+    """d = J(psi)^T omega(t + t0) * scale_w + Delta(eta, nu) * scale_d (an ``ExternalForce``).
+
+    ``time_offset`` t0 is a tensor broadcastable to the batch: a per-vehicle random phase
+    during training, a scalar time offset in evaluation.
+    """
+
+    disturbance: bool = True
+    disturbance_scale: float = 1.0
+    uncertainty: bool = True
+    uncertainty_scale: float = 1.0
+    time_offset: Tensor | float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.disturbance or self.uncertainty
+
+    def with_offset(self, time_offset: Tensor | float) -> "ExternalForces":
+        return ExternalForces(
+            self.disturbance, self.disturbance_scale, self.uncertainty, self.uncertainty_scale, time_offset
+        )
+
+    def earth(self, t: Tensor):
+        """omega(t + t0) (north, east), scaled; None when the disturbance is off."""
+        if not self.disturbance:
+            return None
+        w_n, w_e = omega_earth(t + self.time_offset)
+        return self.disturbance_scale * w_n, self.disturbance_scale * w_e
+
+    def body(self, s: VesselState, c: Tensor, sn: Tensor, w) -> BodyForce:
+        """Body-frame force: J(psi)^T omega plus Delta(eta, nu)."""
+        zero = torch.zeros_like(s.u)
+        X, Y, N = zero, zero, zero
+        if w is not None:
+            w_n, w_e = w
+            X = c * w_n + sn * w_e
+            Y = c * w_e - sn * w_n
+        if self.uncertainty:
+            k = self.uncertainty_scale
+            X = X + k * 0.8
+            Y = Y + k * 0.2 * s.r * s.r
+            N = N + k * (0.2 * s.u * s.u + torch.sin(s.v) + 0.1 * s.v * s.r)
+        return BodyForce(X, Y, N)
+
+    def __call__(self, t: Tensor, s: VesselState) -> BodyForce:
+        return self.body(s, torch.cos(s.psi), torch.sin(s.psi), self.earth(t))

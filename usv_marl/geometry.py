@@ -1,0 +1,85 @@
+"""Path and formation geometry of the letter's Fig. 2, in NED (x north, y east).
+
+Straight path p_k -> p_k+1 with angle gamma_p = atan2(y_k+1 - y_k, x_k+1 - x_k).
+The along- and cross-track errors are measured from the *end point* p_k+1:
+
+    x_e =  (x - x_k+1) cos gamma_p + (y - y_k+1) sin gamma_p     (< 0 before the end)
+    y_e = -(x - x_k+1) sin gamma_p + (y - y_k+1) cos gamma_p     (> 0 to starboard)
+    psi_e = wrap(gamma_p - psi)
+
+Formation (MODEL-NOTES section 4): alpha_p = atan2(y_F - y_L, x_F - x_L),
+alpha_pd = alpha_d + gamma_p, alpha_e = alpha_pd - alpha_p for starboard followers
+(alpha_d > 0) and alpha_p - alpha_pd for port followers (alpha_d < 0), so that
+alpha_e > 0 always means "the follower is ahead of its slot".
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from usv_marl.vessel import VesselState, wrap_angle
+
+
+class PathErrors(NamedTuple):
+    x_e: Tensor
+    y_e: Tensor
+    psi_e: Tensor
+    x_e_dot: Tensor
+    y_e_dot: Tensor
+    psi_e_dot: Tensor
+
+
+def path_angle(start: Tensor, end: Tensor) -> Tensor:
+    """gamma_p for paths given as (..., 2) start and end points."""
+    d = end - start
+    return torch.atan2(d[..., 1], d[..., 0])
+
+
+def path_errors(s: VesselState, end: Tensor, gamma_p: Tensor) -> PathErrors:
+    """Errors of the letter's Fig. 2 and their time derivatives (from eta_dot = J(psi) nu)."""
+    cg, sg = torch.cos(gamma_p), torch.sin(gamma_p)
+    dx = s.x - end[..., 0]
+    dy = s.y - end[..., 1]
+    c, sn = torch.cos(s.psi), torch.sin(s.psi)
+    x_dot = s.u * c - s.v * sn
+    y_dot = s.u * sn + s.v * c
+    return PathErrors(
+        x_e=dx * cg + dy * sg,
+        y_e=-dx * sg + dy * cg,
+        psi_e=wrap_angle(gamma_p - s.psi),
+        x_e_dot=x_dot * cg + y_dot * sg,
+        y_e_dot=-x_dot * sg + y_dot * cg,
+        psi_e_dot=-s.r,
+    )
+
+
+def offset_path(start: Tensor, end: Tensor, offset: Tensor | float) -> tuple[Tensor, Tensor]:
+    """The path parallel to start -> end, shifted ``offset`` metres to starboard."""
+    g = path_angle(start, end)
+    n = torch.stack((-torch.sin(g), torch.cos(g)), dim=-1)  # starboard unit normal in NED
+    off = torch.as_tensor(offset, dtype=start.dtype, device=start.device).unsqueeze(-1)
+    return start + off * n, end + off * n
+
+
+class BearingErrors(NamedTuple):
+    alpha_p: Tensor
+    alpha_e: Tensor
+    alpha_e_dot: Tensor
+
+
+def bearing_errors(leader: VesselState, follower: VesselState, alpha_d: Tensor, gamma_p: Tensor) -> BearingErrors:
+    """alpha_p, alpha_e (sign rule above) and alpha_e_dot, all in radians."""
+    dx = follower.x - leader.x
+    dy = follower.y - leader.y
+    vxl = leader.u * torch.cos(leader.psi) - leader.v * torch.sin(leader.psi)
+    vyl = leader.u * torch.sin(leader.psi) + leader.v * torch.cos(leader.psi)
+    vxf = follower.u * torch.cos(follower.psi) - follower.v * torch.sin(follower.psi)
+    vyf = follower.u * torch.sin(follower.psi) + follower.v * torch.cos(follower.psi)
+    alpha_p = torch.atan2(dy, dx)
+    alpha_p_dot = (dx * (vyf - vyl) - dy * (vxf - vxl)) / (dx * dx + dy * dy).clamp_min(1e-9)
+    sign = torch.where(alpha_d > 0, 1.0, -1.0).to(dx.dtype)
+    alpha_e = sign * wrap_angle(alpha_d + gamma_p - alpha_p)
+    return BearingErrors(alpha_p, alpha_e, -sign * alpha_p_dot)

@@ -1,0 +1,147 @@
+"""Guidance laws that produce the yaw-rate command r_d: LOS, PLOS, ILOS, ALOS.
+
+Every law here is heading based: it produces a desired heading psi_d, and one shared
+conversion (``HeadingToYawRate``) turns psi_d into r_d:
+
+    r_d = sat( psi_d_dot + k_psi * wrap(psi_d - psi), +-r_max )
+
+with psi_d_dot the wrapped backward difference of psi_d over the guidance period
+(zero at the first step after a reset). See ``docs/model.md`` for why.
+
+Laws (NED, y_e > 0 to starboard, MODEL-NOTES section 3):
+
+- LOS   (Fossen 2011):              psi_d = gamma_p - atan(y_e / Delta)
+- ILOS  (Borhaug et al. 2008):      psi_d = gamma_p - atan((y_e + kappa y_int) / Delta),
+                                    y_int_dot = Delta y_e / (Delta^2 + (y_e + kappa y_int)^2)
+- ALOS  (Fossen 2023):              psi_d = gamma_p - beta_hat - atan(y_e / Delta),
+                                    beta_hat_dot = gamma Delta y_e / sqrt(Delta^2 + y_e^2)
+- PLOS  (Niu et al. 2016):          heading update psi <- psi + k1 wrap(theta_d - psi) - k2 y_e,
+                                    theta_d the line-of-sight angle from the vessel to the end
+                                    point (pure pursuit). Its fixed point is the desired heading
+                                    psi_d = theta_d - (k2 / k1) y_e, which goes through the same
+                                    conversion as the other laws.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from usv_marl.geometry import PathErrors
+from usv_marl.vessel import VesselState, wrap_angle
+
+
+class GuidanceState(NamedTuple):
+    psi_d_prev: Tensor  # previous desired heading (for psi_d_dot)
+    started: Tensor  # bool: psi_d_prev is valid
+    integ: Tensor  # y_int (ILOS) or beta_hat (ALOS); unused by LOS and PLOS
+
+
+def init_guidance_state(batch_shape, device=None, dtype=torch.float32) -> GuidanceState:
+    z = torch.zeros(batch_shape, device=device, dtype=dtype)
+    return GuidanceState(z, torch.zeros(batch_shape, device=device, dtype=torch.bool), z.clone())
+
+
+def reset_guidance_state(st: GuidanceState, mask: Tensor) -> GuidanceState:
+    return GuidanceState(
+        torch.where(mask, torch.zeros_like(st.psi_d_prev), st.psi_d_prev),
+        st.started & ~mask,
+        torch.where(mask, torch.zeros_like(st.integ), st.integ),
+    )
+
+
+@dataclass
+class HeadingToYawRate:
+    """The shared psi_d -> r_d conversion of every heading-based law."""
+
+    k_psi: float = 1.0
+    r_max: float = 0.5
+
+    def __call__(self, psi_d: Tensor, psi: Tensor, st: GuidanceState, dt: float):
+        k = self.k_psi
+        psi_d_dot = torch.where(st.started, wrap_angle(psi_d - st.psi_d_prev) / dt, torch.zeros_like(psi_d))
+        r_d = (psi_d_dot + k * wrap_angle(psi_d - psi)).clamp(-self.r_max, self.r_max)
+        return r_d, st._replace(psi_d_prev=psi_d, started=torch.ones_like(st.started))
+
+
+@dataclass
+class GuidanceLaw:
+    """Base: ``step(state, errors, vessel, gamma_p, end, dt) -> (r_d, new_state)``."""
+
+    heading: HeadingToYawRate
+
+    name = "base"
+
+    def desired_heading(self, st: GuidanceState, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float):
+        raise NotImplementedError
+
+    def step(self, st: GuidanceState, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float):
+        psi_d, integ = self.desired_heading(st, e, s, gamma_p, end, dt)
+        r_d, st = self.heading(psi_d, s.psi, st, dt)
+        return r_d, st._replace(integ=integ)
+
+
+@dataclass
+class LOS(GuidanceLaw):
+    delta: float = 5.0
+    name = "los"
+
+    def desired_heading(self, st, e, s, gamma_p, end, dt):
+        return gamma_p - torch.atan(e.y_e / self.delta), st.integ
+
+
+@dataclass
+class ILOS(GuidanceLaw):
+    delta: float = 5.0
+    kappa: float = 0.4
+    name = "ilos"
+
+    def desired_heading(self, st, e, s, gamma_p, end, dt):
+        y_i = st.integ
+        arg = e.y_e + self.kappa * y_i
+        y_i_dot = self.delta * e.y_e / (self.delta**2 + arg * arg)
+        return gamma_p - torch.atan(arg / self.delta), y_i + dt * y_i_dot
+
+
+@dataclass
+class ALOS(GuidanceLaw):
+    delta: float = 5.0
+    gamma: float = 0.001
+    name = "alos"
+
+    def desired_heading(self, st, e, s, gamma_p, end, dt):
+        b = st.integ
+        b_dot = self.gamma * self.delta * e.y_e / torch.sqrt(self.delta**2 + e.y_e * e.y_e)
+        return gamma_p - b - torch.atan(e.y_e / self.delta), b + dt * b_dot
+
+
+@dataclass
+class PLOS(GuidanceLaw):
+    k1: float = 0.9
+    k2: float = 0.18
+    name = "plos"
+
+    def desired_heading(self, st, e, s, gamma_p, end, dt):
+        theta_d = torch.atan2(end[..., 1] - s.y, end[..., 0] - s.x)
+        return theta_d - (self.k2 / self.k1) * e.y_e, st.integ
+
+
+GUIDANCE_LAWS = {"los": LOS, "ilos": ILOS, "alos": ALOS, "plos": PLOS}
+
+
+def make_guidance(cfg) -> GuidanceLaw:
+    """Build a baseline law from a ``GuidanceConfig`` (``ddpg`` lives in usv_marl.agents)."""
+    h = HeadingToYawRate(k_psi=cfg.k_psi, r_max=cfg.r_max)
+    if cfg.name == "los":
+        return LOS(h, delta=cfg.delta)
+    if cfg.name == "ilos":
+        return ILOS(h, delta=cfg.delta, kappa=cfg.kappa)
+    if cfg.name == "alos":
+        return ALOS(h, delta=cfg.delta, gamma=cfg.gamma)
+    if cfg.name == "plos":
+        return PLOS(h, k1=cfg.k1, k2=cfg.k2)
+    raise ValueError(f"unknown guidance law {cfg.name!r} (known: {', '.join(GUIDANCE_LAWS)})")

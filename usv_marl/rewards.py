@@ -1,0 +1,78 @@
+"""Rewards of the letter (PFACN and FACN) and the potential function of eq. (5).
+
+Units follow the letter's rewards (MODEL-NOTES section 1): psi_e and alpha_e in
+*degrees*, x_e and y_e in metres, r_d_dot in rad/s^2 (backward difference of the
+commanded yaw rate over one control period). Inputs to these functions are in SI
+(radians); conversion happens here and only here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+DEG = 180.0 / math.pi
+
+
+@dataclass(frozen=True)
+class PFRewardParams:
+    """r_PF = lambda_x r_xe + lambda_y r_ye - c r_d_dot^2 (|psi_e| < 90 deg), else r_psi_e.
+
+    Source task: lambda_x = 1, lambda_y = 1, c = 0. Target task: 0.5, 1.5, 0.02.
+    """
+
+    lambda_x: float = 1.0
+    lambda_y: float = 1.0
+    c: float = 0.0
+
+
+SOURCE_REWARD = PFRewardParams(1.0, 1.0, 0.0)
+TARGET_REWARD = PFRewardParams(0.5, 1.5, 0.02)
+
+
+class PFRewardTerms(NamedTuple):
+    reward: Tensor
+    r_xe: Tensor  # exp(-0.001 x_e^2)
+    r_ye: Tensor  # exp(-0.5 y_e^2)
+    r_psi_e: Tensor  # -exp(0.1 (|psi_e|_deg - 180)), only where |psi_e| >= 90 deg, else 0
+    rate_penalty: Tensor  # c r_d_dot^2, only where |psi_e| < 90 deg, else 0
+
+
+def pf_reward(x_e: Tensor, y_e: Tensor, psi_e: Tensor, r_d_dot: Tensor, p: PFRewardParams) -> PFRewardTerms:
+    """The PFACN reward of the letter, both branches, with its parts for logging."""
+    psi_deg = psi_e.abs() * DEG
+    r_xe = torch.exp(-0.001 * x_e * x_e)
+    r_ye = torch.exp(-0.5 * y_e * y_e)
+    pen = p.c * r_d_dot * r_d_dot
+    r_psi = -torch.exp(0.1 * (psi_deg - 180.0))
+    near = psi_deg < 90.0
+    reward = torch.where(near, p.lambda_x * r_xe + p.lambda_y * r_ye - pen, r_psi)
+    zero = torch.zeros_like(reward)
+    return PFRewardTerms(reward, r_xe, r_ye, torch.where(near, zero, r_psi), torch.where(near, pen, zero))
+
+
+def formation_reward(alpha_e: Tensor, alpha_e_dot: Tensor) -> Tensor:
+    """r_F = exp(-0.5 alpha_e^2) if |alpha_e| >= 1 deg, else exp(-0.5 alpha_e^2) - 0.2 |alpha_e_dot|
+    (alpha_e in degrees, alpha_e_dot in degrees per second)."""
+    a = alpha_e * DEG
+    base = torch.exp(-0.5 * a * a)
+    return torch.where(a.abs() >= 1.0, base, base - 0.2 * (alpha_e_dot * DEG).abs())
+
+
+def potential_speed(alpha_e: Tensor) -> Tensor:
+    """zeta_u(alpha_e) of eq. (5), in m/s, for alpha_e in radians (evaluated in degrees):
+
+        zeta_u = rho_h(-a) phi(-a)  for -1 < a < 0,   -rho_h(a) phi(a)  for 0 < a < 1,   0 otherwise
+        rho_h(a) = (1 + cos(pi (a - 1) / 4)) / 5,     phi(a) = a / sqrt(1 + a^2)
+
+    Negative when the follower is ahead of its slot (alpha_e > 0): slow down.
+    """
+    a = alpha_e * DEG
+    m = a.abs()
+    rho = 0.2 * (1.0 + torch.cos(math.pi * (m - 1.0) / 4.0))
+    phi = m / torch.sqrt(1.0 + m * m)
+    return torch.where(m < 1.0, -torch.sign(a) * rho * phi, torch.zeros_like(a))
