@@ -83,6 +83,9 @@ class ControllerConfig:
     v_range: list = field(default_factory=lambda: [-0.5, 0.5])
     r_range: list = field(default_factory=lambda: [-0.5, 0.5])
     adapt: bool = True
+    # error driving eq. (4): "compensated" (z = e + beta, no weight wind-up under saturation)
+    # or "tracking" (u_e, r_e as printed in the letter); see docs/model.md
+    adaptation_error: str = "compensated"
     # PID
     kp_u: float = 40.0
     ki_u: float = 10.0
@@ -103,8 +106,8 @@ class GuidanceConfig:
     k_psi: float = 1.0  # heading gain of the shared psi_d -> r_d conversion, 1/s
     r_max: float = 0.5  # |r_d| bound, rad/s
     delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos)
-    kappa: float = 0.4  # ILOS integral gain
-    gamma: float = 0.001  # ALOS adaptation gain
+    kappa: float = 0.2  # ILOS integral gain
+    gamma: float = 0.005  # ALOS adaptation gain
     k1: float = 0.9  # PLOS
     k2: float = 0.18  # PLOS
     checkpoint: Optional[str] = None  # ddpg
@@ -193,6 +196,8 @@ def validate_sim(c) -> None:
 
 def validate_controller(c) -> None:
     check(c.name in KNOWN_CONTROLLERS, "controller.name", f"must be one of {KNOWN_CONTROLLERS}, got {c.name!r}")
+    check(c.adaptation_error in ("compensated", "tracking"), "controller.adaptation_error",
+          f"must be 'compensated' or 'tracking', got {c.adaptation_error!r}")  # fmt: skip
     check(c.nodes >= 1, "controller.nodes", f"must be >= 1 RBF node, got {c.nodes}")
     for k in ("gamma1", "gamma3", "kappa1", "kappa3", "alpha1", "alpha3", "mu_u", "mu_r", "filter_T_u", "filter_T_r"):
         check(getattr(c, k) >= 0, f"controller.{k}", f"must be >= 0, got {getattr(c, k)}")

@@ -58,7 +58,10 @@ class RBFController:
         beta1_dot = -alpha1 beta1 + (delta1(tau_u) - tau_u) / m11*
         beta3_dot = -alpha3 beta3 + m22* (delta3(tau_r) - tau_r) / m_r
 
-    u_e = u_d - u and r_e = r_d - r. S(Z) has ``nodes`` Gaussian nodes on Z = [u, v, r],
+    u_e = u_d - u and r_e = r_d - r. With ``adaptation_error="compensated"`` (default) eq. (4)
+    is driven by z = e + beta instead of e: since beta integrates the actuator deficit, the
+    deficit cancels in z_dot and the weights do not wind up while the input saturates
+    (``"tracking"`` is eq. (4) as printed; it winds up, see tests/test_controller.py). S(Z) has ``nodes`` Gaussian nodes on Z = [u, v, r],
     S_i = exp(-|Z - c_i|^2 / (2 b^2)), centres c_i spread evenly on the diagonal of the
     operating box ``[u_range] x [v_range] x [r_range]``. Gamma = gamma I. Weights and beta
     are integrated with explicit Euler at the control period.
@@ -85,6 +88,7 @@ class RBFController:
     filter_T_u: float = 0.5
     filter_T_r: float = 0.1
     adapt: bool = True
+    adaptation_error: str = "compensated"
 
     def __post_init__(self) -> None:
         lin = lambda lo_hi: torch.linspace(lo_hi[0], lo_hi[1], self.nodes, dtype=torch.float64)
@@ -134,8 +138,12 @@ class RBFController:
         beta1 = st.beta1 + dt * (-self.alpha1 * st.beta1 + du / p.m11)
         beta3 = st.beta3 + dt * (-self.alpha3 * st.beta3 + p.m22 * dr / p.m_r)
         if self.adapt:
-            W1 = st.W1 + (dt * self.gamma1) * (S * u_e - self.kappa1 * st.W1)
-            W3 = st.W3 + (dt * self.gamma3) * (S * r_e - self.kappa3 * st.W3)
+            if self.adaptation_error == "compensated":  # z = e + beta: the deficit cancels in z_dot
+                z_u, z_r = u_e + st.beta1, r_e + st.beta3
+            else:  # "tracking": eq. (4) as printed
+                z_u, z_r = u_e, r_e
+            W1 = st.W1 + (dt * self.gamma1) * (S * z_u - self.kappa1 * st.W1)
+            W3 = st.W3 + (dt * self.gamma3) * (S * z_r - self.kappa3 * st.W3)
         else:
             W1, W3 = st.W1, st.W3
         return tau_u, tau_r, RBFState(W1, W3, beta1, beta3, u_f, r_f)
@@ -205,7 +213,7 @@ def make_controller(cfg, vessel: CyberShip2, tau_u_max: float, tau_r_max: float)
             nodes=cfg.nodes, gamma1=cfg.gamma1, gamma3=cfg.gamma3, kappa1=cfg.kappa1, kappa3=cfg.kappa3,
             K1=cfg.K1, K3=cfg.K3, alpha1=cfg.alpha1, alpha3=cfg.alpha3, mu_u=cfg.mu_u, mu_r=cfg.mu_r,
             width=cfg.width, u_range=tuple(cfg.u_range), v_range=tuple(cfg.v_range), r_range=tuple(cfg.r_range),
-            adapt=cfg.adapt,
+            adapt=cfg.adapt, adaptation_error=cfg.adaptation_error,
         )  # fmt: skip
     if cfg.name == "pid":
         return PIDController(

@@ -62,30 +62,36 @@ class FleetCore:
         self.device = torch.device(self.device)
         self.state = VesselState.zeros(self.batch_shape, self.device, self.dtype)
         self.ctrl = self.controller.init_state(self.batch_shape, self.device, self.dtype)
-        self.t = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
+        self.steps = torch.zeros(self.batch_shape, device=self.device, dtype=torch.int64)
         self.time_offset = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
         self._fn = torch.compile(self._closed_loop, dynamic=False) if self.compile else self._closed_loop
 
     # -- pure step ---------------------------------------------------------------------
+    @property
+    def t(self) -> Tensor:
+        """Time since each vessel's last reset, s (exact multiples of dt)."""
+        return self.steps.to(self.dtype) * self.dt
+
     def _closed_loop(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
         tau_u_cmd, tau_r_cmd, c = self.controller.step(c, s, u_d, r_d, self.dt)
         tau_u = saturate(tau_u_cmd, self.tau_u_max)
         tau_r = saturate(tau_r_cmd, self.tau_r_max)
         ext = self.forces.with_offset(t0) if self.forces.active else None
         s = integrate(self.vessel, s, t, self.dt, tau_u, tau_r, ext, self.substeps, self.method)
-        return s, c, t + self.dt, StepInfo(tau_u_cmd, tau_r_cmd, tau_u, tau_r)
+        return s, c, StepInfo(tau_u_cmd, tau_r_cmd, tau_u, tau_r)
 
     def step(self, u_d: Tensor, r_d: Tensor) -> StepInfo:
         """Advance every vessel by dt under commands u_d (m/s) and r_d (rad/s)."""
         u_d = torch.as_tensor(u_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         r_d = torch.as_tensor(r_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
-        s, c, t, info = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
+        s, c, info = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
         if self.check_finite:
-            self._assert_finite(s, t)
-        self.state, self.ctrl, self.t = s, c, t
+            self._assert_finite(s)
+        self.state, self.ctrl = s, c
+        self.steps = self.steps + 1
         return info
 
-    def _assert_finite(self, s: VesselState, t: Tensor) -> None:
+    def _assert_finite(self, s: VesselState) -> None:
         bad = ~torch.stack([torch.isfinite(x) for x in s]).all(0)
         if bool(bad.any()):
             idx = tuple(i.item() for i in bad.nonzero()[0])
@@ -114,13 +120,13 @@ class FleetCore:
         t0 = full(time_offset)
         if mask is None:
             self.state, self.ctrl = new, fresh
-            self.t = torch.zeros_like(self.t)
+            self.steps = torch.zeros_like(self.steps)
             self.time_offset = t0.clone()
         else:
             mask = mask.to(self.device).expand(self.batch_shape)
             self.state = self.state.where(mask, new)
             self.ctrl = self.controller.reset_state(self.ctrl, mask, fresh)
-            self.t = torch.where(mask, torch.zeros_like(self.t), self.t)
+            self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
             self.time_offset = torch.where(mask, t0, self.time_offset)
 
     def external_force(self) -> BodyForce:

@@ -97,7 +97,7 @@ class LOS(GuidanceLaw):
 @dataclass
 class ILOS(GuidanceLaw):
     delta: float = 5.0
-    kappa: float = 0.4
+    kappa: float = 0.2
     name = "ilos"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):
@@ -110,7 +110,7 @@ class ILOS(GuidanceLaw):
 @dataclass
 class ALOS(GuidanceLaw):
     delta: float = 5.0
-    gamma: float = 0.001
+    gamma: float = 0.005
     name = "alos"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 
-@dataclass(frozen=True)
+@dataclass
 class CyberShip2:
     """Rigid-body, added-mass and damping coefficients of CyberShip II (SI units)."""
 

@@ -1,0 +1,22 @@
+# Primary config of `python -m usv_marl.evaluate`: one scenario, one guidance law.
+defaults:
+  - evaluate_schema
+  - vessel: cybership2
+  - sim: default
+  - controller: rbf
+  - guidance: los
+  - scenario: paper_pf
+  - _self_
+
+seed: 0
+figures: true
+threads: 0
+
+hydra:
+  run:
+    dir: outputs/evaluate/${scenario.name}/${guidance.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${guidance.name}_${controller.name}
+  job:
+    chdir: false

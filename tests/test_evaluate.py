@@ -1,0 +1,105 @@
+"""The evaluation CLI end to end: artefacts, public overrides, bad input, the baseline table."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+KEYS = [
+    "cross_track_rmse_after_25s", "cross_track_rmse", "max_overshoot_m", "settling_time_s",
+    "final_cross_track_m", "heading_error_final_deg", "surge_error_rmse", "yaw_rate_error_rmse",
+    "tau_u_abs_max", "tau_r_abs_max", "saturation_fraction", "weight_norm_max",
+    "command_total_variation", "mean_reward_target", "config",
+]  # fmt: skip
+
+
+def cli(*args, module="usv_marl.evaluate"):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, env=env)
+
+
+def test_evaluate_writes_metrics_series_and_figures(tmp_path):
+    p = cli("scenario=paper_pf", "guidance=los", f"hydra.run.dir={tmp_path}")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == str(tmp_path / "metrics.json")
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert all(k in m for k in KEYS)
+    assert m["config"]["scenario"]["name"] == "paper_pf"
+    for f in ("timeseries.npz", "timeseries.csv", "pf_run.png"):
+        assert (tmp_path / f).stat().st_size > 0
+
+
+def test_public_overrides(tmp_path):
+    p = cli(
+        "scenario.path.start=[0,0]", "scenario.path.end=[0,100]", "scenario.initial_pose=[-6,0,90]",
+        "scenario.speed=1.2", "scenario.duration=20", "scenario.disturbance.enabled=false",
+        "scenario.disturbance.scale=0.5", "scenario.uncertainty.enabled=false", "controller=pid", "seed=3",
+        "figures=false", f"hydra.run.dir={tmp_path}",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    c = m["config"]
+    assert c["scenario"]["path"]["end"] == [0, 100] and c["controller"]["name"] == "pid" and c["seed"] == 3
+    assert m["duration_s"] == pytest.approx(20.0)
+    # path to the east, vessel 6 m south of it = 6 m to starboard: y_e(0) = +6
+    import numpy as np
+
+    s = np.load(tmp_path / "timeseries.npz")
+    assert s["y_e"][0] == pytest.approx(6.0, abs=1e-5) and abs(s["u"][-1] - 1.2) < 0.05
+
+
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("sim.dt=-0.05", "sim.dt"),
+        ("scenario.duration=-1", "scenario.duration"),
+        ("scenario.path.end=[0,0]", "scenario.path"),
+        ("scenario.initial_pose=[0,nan,0]", "scenario.initial_pose"),
+        ("vessel.tau_u_max=-3", "vessel.tau_u_max"),
+        ("controller.nodes=0", "controller.nodes"),
+        ("guidance=nope", "guidance"),
+        ("scenario=nope", "scenario"),
+    ],
+)
+def test_bad_input_is_one_clear_line(override, key, tmp_path):
+    p = cli(override, f"hydra.run.dir={tmp_path}")
+    assert p.returncode != 0
+    assert "Traceback" not in p.stderr + p.stdout
+    assert key in p.stderr, p.stderr
+    if override.startswith(("guidance=", "scenario=")):
+        assert "Available options" in p.stderr  # Hydra lists the known ones
+    else:
+        assert len([ln for ln in p.stderr.splitlines() if ln.strip()]) == 1, p.stderr
+
+
+@pytest.fixture(scope="module")
+def baseline_sweep(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sweep")
+    p = cli("-m", "scenario=paper_pf", "guidance=los,plos,ilos,alos", "figures=false", f"hydra.sweep.dir={d}")
+    assert p.returncode == 0, p.stderr
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    q = subprocess.run([sys.executable, str(ROOT / "experiments/compare_baselines.py"), str(d)], capture_output=True, text=True, env=env)
+    assert q.returncode == 0, q.stderr
+    runs = {json.loads(f.read_text())["guidance"]: json.loads(f.read_text()) for f in d.rglob("metrics.json")}
+    return d, runs
+
+
+def test_baseline_table_and_overlay(baseline_sweep):
+    d, runs = baseline_sweep
+    assert set(runs) == {"los", "plos", "ilos", "alos"}
+    md = (d / "baselines.md").read_text()
+    assert all(f"| {g} | rbf |" in md for g in runs)
+    assert (d / "baselines_overlay.png").stat().st_size > 0
+
+
+def test_integral_laws_remove_most_of_the_los_offset(baseline_sweep):
+    _, r = baseline_sweep
+    los = abs(r["los"]["final_cross_track_m"])
+    assert los > 0.5  # the disturbance leaves LOS off the path
+    for g in ("ilos", "alos"):
+        assert abs(r[g]["final_cross_track_m"]) < 0.5 * los
+        assert r[g]["cross_track_rmse_after_25s"] < 0.6 * r["los"]["cross_track_rmse_after_25s"]

@@ -1,0 +1,109 @@
+"""``python -m usv_marl.bench``: speed figures, as JSON lines (one figure per line).
+
+Every figure carries torch's version and thread count. Ratios are against a baseline
+measured in the same run (e.g. the compiled step against the eager step, a batch
+against batch 1). Figure names are stable; later issues add figures.
+
+    python -m usv_marl.bench                 # everything
+    python -m usv_marl.bench --only core     # one group
+    python -m usv_marl.bench --quick         # fewer repetitions, no compiled variants
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+from usv_marl.config import ControllerConfig, DisturbanceConfig, SimConfig, UncertaintyConfig, VesselConfig
+from usv_marl.core import make_core
+
+BATCHES = (1, 64, 4096, 65536)
+
+
+def _emit(rec: dict) -> dict:
+    rec = {**rec, "torch": torch.__version__, "threads": torch.get_num_threads()}
+    print(json.dumps(rec), flush=True)
+    return rec
+
+
+def time_core(batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu") -> float:
+    """Closed-loop vehicle-steps/s: disturbance + RBF controller + saturation + RK4."""
+    core = make_core(
+        VesselConfig(), ControllerConfig(), SimConfig(compile=compile, device=device), (batch,),
+        DisturbanceConfig(), UncertaintyConfig(),
+    )  # fmt: skip
+    core.reset(0.0, -10.0, 0.0, 0.5)
+    g = torch.Generator(device="cpu").manual_seed(0)
+    u_d = (torch.rand(batch, generator=g) * 2.0).to(device)
+    r_d = (torch.rand(batch, generator=g) - 0.5).to(device)
+    for _ in range(3):  # warm-up (and compilation)
+        core.step(u_d, r_d)
+    n, el = 0, 0.0
+    while el < min_time:
+        k = max(1, n)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(k):
+            core.step(u_d, r_d)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        el += time.perf_counter() - t0
+        n += k
+    return batch * n / el
+
+
+def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
+    out = []
+    base = None
+    eager = {}
+    for b in BATCHES:
+        v = time_core(b, False, 0.3 if quick else 1.0, device)
+        eager[b] = v
+        base = base or v
+        out.append(_emit({"name": "core_closed_loop_vehicle_steps_per_s", "batch": b, "compiled": False,
+                          "value": v, "unit": "vehicle-steps/s", "device": device,
+                          "ratio_vs_batch1_eager": v / base}))  # fmt: skip
+    if not quick:
+        for b in BATCHES:
+            v = time_core(b, True, 1.0, device)
+            out.append(_emit({"name": "core_closed_loop_vehicle_steps_per_s", "batch": b, "compiled": True,
+                              "value": v, "unit": "vehicle-steps/s", "device": device,
+                              "ratio_vs_eager_same_batch": v / eager[b], "ratio_vs_batch1_eager": v / base}))  # fmt: skip
+    return out
+
+
+GROUPS = {"core": bench_core}
+
+
+def _register_optional_groups() -> None:
+    try:  # the environments' figures (usv_marl.envs)
+        from usv_marl.envs.bench import bench_envs
+
+        GROUPS["envs"] = lambda quick=False, device="cpu": [_emit(r) for r in bench_envs(quick=quick)]
+    except ImportError:
+        pass
+
+
+def main(argv=None) -> None:
+    _register_optional_groups()
+    ap = argparse.ArgumentParser(prog="python -m usv_marl.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default="", help=f"comma-separated groups ({', '.join(GROUPS)})")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    names = [g for g in a.only.split(",") if g] or list(GROUPS)
+    for g in names:
+        if g not in GROUPS:
+            ap.error(f"unknown group {g!r} (known: {', '.join(GROUPS)})")
+        GROUPS[g](quick=a.quick, device=a.device)
+
+
+if __name__ == "__main__":
+    main()

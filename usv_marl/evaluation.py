@@ -1,0 +1,158 @@
+"""Closed-loop evaluation of a path-following guidance law, and the metrics of a run.
+
+``simulate_pf`` drives a ``FleetCore`` (batch of B vessels, e.g. one scenario or many
+variants at once) with a guidance policy for a fixed duration and records the time
+series; ``pf_metrics`` turns one vessel's series into the numbers of ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from usv_marl.core import FleetCore
+from usv_marl.geometry import PathErrors, path_angle, path_errors
+from usv_marl.guidance import GuidanceLaw, init_guidance_state
+from usv_marl.rewards import DEG, TARGET_REWARD, PFRewardParams, pf_reward
+from usv_marl.vessel import VesselState
+
+
+class PFGuidance(Protocol):
+    """Anything that maps path errors to a yaw-rate command r_d, with its own state."""
+
+    def reset(self, batch_shape, device, dtype) -> None: ...
+
+    def __call__(self, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float) -> Tensor: ...
+
+
+@dataclass
+class BaselineGuidance:
+    """A stateful wrapper around a ``GuidanceLaw`` (LOS, PLOS, ILOS, ALOS)."""
+
+    law: GuidanceLaw
+
+    def reset(self, batch_shape, device, dtype) -> None:
+        self.state = init_guidance_state(batch_shape, device, dtype)
+
+    def __call__(self, e, s, gamma_p, end, dt):
+        r_d, self.state = self.law.step(self.state, e, s, gamma_p, end, dt)
+        return r_d
+
+
+SERIES = (
+    "t", "x", "y", "psi", "u", "v", "r", "u_d", "r_d", "x_e", "y_e", "psi_e",
+    "tau_u", "tau_r", "tau_u_cmd", "tau_r_cmd", "W1_norm", "W3_norm", "reward_target",
+)  # fmt: skip
+
+
+@torch.no_grad()
+def simulate_pf(
+    core: FleetCore,
+    guidance: PFGuidance,
+    start: Tensor,
+    end: Tensor,
+    pose: tuple,
+    speed: Tensor | float,
+    duration: float,
+    velocity: tuple = (0.0, 0.0, 0.0),
+    reward: PFRewardParams = TARGET_REWARD,
+) -> dict[str, np.ndarray]:
+    """Run the closed loop for ``duration`` seconds; returns arrays of shape (T, *batch).
+
+    ``start``/``end`` are (2,) or (*batch, 2) tensors, ``pose`` = (x, y, psi[rad]).
+    Row k holds the state at t_k, the commands issued at t_k and the inputs applied over
+    [t_k, t_k + dt).
+    """
+    dev, dt_ = core.device, core.dtype
+    start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
+    end = torch.as_tensor(end, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
+    gamma_p = path_angle(start, end)
+    core.reset(*pose, *velocity)
+    guidance.reset(core.batch_shape, dev, dt_)
+    n = int(round(duration / core.dt))
+    rec = {k: [] for k in SERIES}
+    r_prev = None
+    has_w = hasattr(core.ctrl, "W1")
+    zeros = torch.zeros(core.batch_shape, device=dev, dtype=dt_)
+    u_d = torch.as_tensor(speed, device=dev, dtype=dt_).expand(core.batch_shape)
+    for _ in range(n):
+        s = core.state
+        e = path_errors(s, end, gamma_p)
+        r_d = guidance(e, s, gamma_p, end, core.dt)
+        r_d_dot = zeros if r_prev is None else (r_d - r_prev) / core.dt
+        r_prev = r_d
+        rew = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, reward).reward
+        w1, w3 = (core.ctrl.W1.norm(dim=0), core.ctrl.W3.norm(dim=0)) if has_w else (zeros, zeros)
+        info = core.step(u_d, r_d)
+        row = (core.t - core.dt, s.x, s.y, s.psi, s.u, s.v, s.r, u_d, r_d, e.x_e, e.y_e, e.psi_e,
+               info.tau_u, info.tau_r, info.tau_u_cmd, info.tau_r_cmd, w1, w3, rew)  # fmt: skip
+        for k, val in zip(SERIES, row):
+            rec[k].append(val)
+    out = {k: torch.stack(v).cpu().numpy().astype(np.float64) for k, v in rec.items()}
+    out["has_weights"] = np.array(has_w)
+    out["tau_u_max"] = np.array(core.tau_u_max)
+    out["tau_r_max"] = np.array(core.tau_r_max)
+    return out
+
+
+def take(series: dict[str, np.ndarray], idx) -> dict[str, np.ndarray]:
+    """One vessel's series (index ``idx`` into the batch axes)."""
+    idx = idx if isinstance(idx, tuple) else (idx,)
+    return {k: (v[(slice(None), *idx)] if v.ndim > 1 else v) for k, v in series.items()}
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, band: float) -> float | None:
+    """First time after which |err| < band holds to the end of the series (None if never)."""
+    outside = np.nonzero(np.abs(err) >= band)[0]
+    if outside.size == 0:
+        return float(t[0])
+    k = outside[-1] + 1
+    return float(t[k]) if k < len(t) else None
+
+
+def pf_metrics(s: dict[str, np.ndarray], dt: float) -> dict:
+    """Metrics of one path-following run (series of one vessel, 1-D arrays)."""
+    t, y_e = s["t"], s["y_e"]
+    after25, after5 = t >= 25.0 - 1e-9, t >= 5.0 - 1e-9
+    y0 = y_e[0]
+    if abs(y0) > 1e-9:
+        overshoot = float(max(0.0, np.max(-np.sign(y0) * y_e)))
+    else:
+        overshoot = float(np.max(np.abs(y_e)))
+    sat = (np.abs(s["tau_u_cmd"]) > s["tau_u_max"]) | (np.abs(s["tau_r_cmd"]) > s["tau_r_max"])
+    w_max = float(max(s["W1_norm"].max(), s["W3_norm"].max())) if bool(s["has_weights"]) else None
+    # Final state: one step past the last record would need the post-step state; the last
+    # recorded row (t = T - dt) is used, which is what the time series shows.
+    return {
+        "cross_track_rmse_after_25s": _rms(y_e[after25]),
+        "cross_track_rmse": _rms(y_e),
+        "max_overshoot_m": overshoot,
+        "settling_time_s": settling_time(t, y_e, 0.5),
+        "final_cross_track_m": float(y_e[-1]),
+        "heading_error_final_deg": float(s["psi_e"][-1] * DEG),
+        "surge_error_rmse": _rms((s["u_d"] - s["u"])[after5]),
+        "yaw_rate_error_rmse": _rms((s["r_d"] - s["r"])[after5]),
+        "tau_u_abs_max": float(np.abs(s["tau_u"]).max()),
+        "tau_r_abs_max": float(np.abs(s["tau_r"]).max()),
+        "tau_u_cmd_abs_max": float(np.abs(s["tau_u_cmd"]).max()),
+        "tau_r_cmd_abs_max": float(np.abs(s["tau_r_cmd"]).max()),
+        "saturation_fraction": float(sat.mean()),
+        "weight_norm_max": w_max,
+        "command_total_variation": float(np.abs(np.diff(s["r_d"])).sum()),
+        "mean_reward_target": float(s["reward_target"].mean()),
+        "duration_s": float(t[-1] + dt),
+    }
+
+
+def pose_from_config(initial_pose) -> tuple[float, float, float]:
+    x, y, psi_deg = (float(a) for a in initial_pose)
+    return x, y, math.radians(psi_deg)
