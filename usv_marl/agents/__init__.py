@@ -1,0 +1,5 @@
+"""Learning agents (TorchRL modules and losses)."""
+
+from usv_marl.agents.ddpg import DDPGAgent, DDPGConfig, make_actor, make_critic
+
+__all__ = ["DDPGAgent", "DDPGConfig", "make_actor", "make_critic"]

@@ -1,0 +1,156 @@
+"""DDPG (Lillicrap et al. 2016) on TorchRL: the PFACN and FACN actor-critics of the letter.
+
+Actor and critic have two hidden layers of 400 and 300 ReLU units; the actor ends in
+tanh scaled to the action bounds, the critic is linear. Losses, target networks and the
+soft update are TorchRL's (``DDPGLoss``, ``SoftUpdate``); exploration is TorchRL's
+``AdditiveGaussianModule`` or ``OrnsteinUhlenbeckProcessModule``, annealed.
+
+Observations are divided by a fixed, documented scale before the first layer (part of
+the actor, so a shipped actor carries it): the letter does not say how it normalised
+inputs, and x_e spans about 100 m while psi_e spans about 3 rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
+from torchrl.objectives import DDPGLoss, SoftUpdate
+
+
+@dataclass
+class DDPGConfig:
+    """conf/agent/ddpg.yaml."""
+
+    hidden: list = field(default_factory=lambda: [400, 300])
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.001  # soft target update rate
+    batch_size: int = 128
+    buffer_size: int = 1_000_000
+    noise: str = "gaussian"  # gaussian | ou
+    sigma_init: float = 0.3  # exploration scale, fraction of the action half-range
+    sigma_end: float = 0.05
+    annealing_frames: int = 200_000  # frames over which sigma goes from init to end
+    ou_theta: float = 0.15
+    weight_decay: float = 0.0
+
+
+class ObsScale(nn.Module):
+    """x / scale, a fixed input normalisation that travels with the actor."""
+
+    def __init__(self, scale):
+        super().__init__()
+        self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float32))
+
+    def forward(self, x):
+        return x / self.scale
+
+
+def _mlp(in_dim: int, out_dim: int, hidden, scale=None) -> nn.Module:
+    net = MLP(in_features=in_dim, out_features=out_dim, num_cells=list(hidden), activation_class=nn.ReLU)
+    return net if scale is None else nn.Sequential(ObsScale(scale), net)
+
+
+def make_actor(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", key="observation") -> TensorDictSequential:
+    """Deterministic actor: observation -> tanh-scaled action in [low, high]."""
+    low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
+    high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+    act_dim = low.numel()
+    body = TensorDictModule(_mlp(obs_dim, act_dim, hidden, obs_scale), in_keys=[key], out_keys=["param"])
+    squash = TanhModule(in_keys=["param"], out_keys=["action"], low=low, high=high)
+    return TensorDictSequential(body, squash).to(device)
+
+
+class _Critic(nn.Module):
+    def __init__(self, obs_dim, act_dim, hidden, obs_scale, act_scale):
+        super().__init__()
+        self.obs = ObsScale(obs_scale if obs_scale is not None else torch.ones(obs_dim))
+        self.act = ObsScale(act_scale)
+        self.net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU)
+
+    def forward(self, obs, action):
+        return self.net(torch.cat([self.obs(obs), self.act(action)], -1))
+
+
+def make_critic(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu") -> ValueOperator:
+    """Q(observation, action) with a linear output."""
+    low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
+    high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+    act_scale = torch.maximum(high.abs(), low.abs())
+    net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale)
+    return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"]).to(device)
+
+
+class DDPGAgent:
+    """Actor, critic, TorchRL's DDPG loss with target networks, optimisers and exploration."""
+
+    def __init__(self, cfg: DDPGConfig, obs_dim: int, low, high, obs_scale=None, device="cpu"):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
+        self.high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+        self.actor = make_actor(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
+        self.critic = make_critic(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
+        self.loss = DDPGLoss(self.actor, self.critic, delay_actor=True, delay_value=True)
+        self.loss.make_value_estimator(gamma=cfg.gamma)
+        self.target = SoftUpdate(self.loss, tau=cfg.tau)
+        self.opt_actor = torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=cfg.actor_lr)
+        self.opt_critic = torch.optim.Adam(
+            self.loss.value_network_params.flatten_keys().values(), lr=cfg.critic_lr, weight_decay=cfg.weight_decay
+        )
+        spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
+        half = float((self.high - self.low).max() / 2)
+        if cfg.noise == "gaussian":
+            self.noise = AdditiveGaussianModule(
+                spec, sigma_init=cfg.sigma_init * half, sigma_end=cfg.sigma_end * half,
+                annealing_num_steps=max(1, cfg.annealing_frames), device=self.device,
+            )  # fmt: skip
+        elif cfg.noise == "ou":
+            self.noise = OrnsteinUhlenbeckProcessModule(
+                spec, theta=cfg.ou_theta, sigma=cfg.sigma_init * half, sigma_min=cfg.sigma_end * half,
+                annealing_num_steps=max(1, cfg.annealing_frames), device=self.device,
+            )  # fmt: skip
+        else:
+            raise ValueError(f"agent.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
+        self.explore = TensorDictSequential(self.actor, self.noise)
+
+    def exploration_scale(self) -> float:
+        s = getattr(self.noise, "sigma", None)
+        if s is None:
+            s = getattr(self.noise, "eps", torch.tensor(0.0))
+        return float(s)
+
+    def update(self, batch: TensorDict) -> dict[str, float]:
+        """One critic step, one actor step and a soft target update.
+
+        DDPGLoss detaches the critic in the actor loss and the actor in the value loss, so
+        one backward of their sum gives each network exactly its own gradient."""
+        losses = self.loss(batch)
+        self.opt_critic.zero_grad(set_to_none=True)
+        self.opt_actor.zero_grad(set_to_none=True)
+        (losses["loss_value"] + losses["loss_actor"]).backward()
+        self.opt_critic.step()
+        self.opt_actor.step()
+        self.target.step()
+        return losses
+
+    def state_dict(self) -> dict:
+        return {
+            "loss": self.loss.state_dict(),
+            "opt_actor": self.opt_actor.state_dict(),
+            "opt_critic": self.opt_critic.state_dict(),
+            "noise": self.noise.state_dict(),
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.loss.load_state_dict(sd["loss"])
+        self.opt_actor.load_state_dict(sd["opt_actor"])
+        self.opt_critic.load_state_dict(sd["opt_critic"])
+        self.noise.load_state_dict(sd["noise"])

@@ -1,0 +1,482 @@
+"""Batched task logic shared by the PettingZoo and the TorchRL environments.
+
+``FleetTask`` holds ``E`` independent episodes of one leader and ``N`` followers, i.e. one
+``FleetCore`` of batch shape ``(E, 1 + N)`` (agent 0 is the leader), and everything the
+tasks add on top of the physics: paths, observations, rewards, termination, the leader's
+speed profile, the heading policy of the formation task, follower slots and agents
+leaving. Both environments are thin adapters over it (PettingZoo: E = 1 plus dict
+conversion; TorchRL: E = num_envs), so they agree by construction.
+
+No equation lives here: errors come from ``usv_marl.geometry``, rewards from
+``usv_marl.rewards``, guidance laws from ``usv_marl.guidance`` and the closed loop
+(controller, saturation, disturbance, integration) from ``usv_marl.core``.
+
+Tasks (see docs/envs.md):
+
+- ``path_following``: every agent (leader and followers) commands its own yaw rate
+  r_d (rad/s) and follows its own straight path at the scenario speed;
+  observation X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot], reward r_PF.
+- ``formation``: followers command their surge speed u_d (m/s); observation
+  X_F = [alpha_e, alpha_e_dot], reward r_F. Every vehicle's heading comes from a
+  path-following ``heading_policy``. The leader is scripted (speed profile u_c(t));
+  it is still an agent of the env (observation X_PF, reward r_PF for logging) but its
+  action is ignored unless ``leader_controlled=True``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple, Optional
+
+import torch
+from torch import Tensor
+
+from usv_marl.config import (
+    ControllerConfig,
+    DisturbanceConfig,
+    GuidanceConfig,
+    SimConfig,
+    UncertaintyConfig,
+    VesselConfig,
+)
+from usv_marl.core import make_core
+from usv_marl.geometry import PathErrors, bearing_errors, offset_path, path_angle, path_errors
+from usv_marl.guidance import GUIDANCE_LAWS, init_guidance_state, make_guidance, reset_guidance_state
+from usv_marl.rewards import DEG, PFRewardParams, formation_reward, pf_reward, potential_speed
+from usv_marl.vessel import VesselState
+
+TASKS = ("path_following", "formation")
+OBS_DIM = {"path_following": 6, "formation": 2}
+PF_OBS_NAMES = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")
+F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
+INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t")  # alpha_e in degrees
+INF = math.inf
+# Observation bounds (documented in docs/envs.md): angles are wrapped, the rest unbounded.
+PF_OBS_LOW = (-math.pi, -INF, -INF, -INF, -INF, -INF)
+PF_OBS_HIGH = (math.pi, INF, INF, INF, INF, INF)
+F_OBS_LOW = (-math.pi, -INF)
+F_OBS_HIGH = (math.pi, INF)
+
+
+def default_followers(n: int) -> list[dict]:
+    """Default follower slots. Follower i is on side s = +1 (starboard) for even i and
+    -1 (port) for odd i, in rank k = i // 2 + 1: offset = 10 k s metres, alpha_d = 90 s
+    degrees (abeam of the leader), start_along = 10 s metres (starboard followers start
+    ahead of their slot, port followers behind). n = 2 gives the two-follower default
+    {10, 90, 10}, {-10, -90, -10}."""
+    out = []
+    for i in range(n):
+        s = 1.0 if i % 2 == 0 else -1.0
+        k = i // 2 + 1
+        out.append({"offset": 10.0 * k * s, "alpha_d_deg": 90.0 * s, "start_along": 10.0 * s})
+    return out
+
+
+@dataclass
+class FleetConfig:
+    """Every knob of the environments; ``parallel_env(**overrides)`` sets these."""
+
+    task: str = "path_following"
+    num_followers: int = 2
+    max_steps: int = 600  # truncation, steps of sim.dt
+    path_start: tuple = (0.0, 0.0)  # leader path, m (NED)
+    path_end: tuple = (100.0, 0.0)
+    speed: float = 1.0  # PF: u_d of every vehicle; formation: leader's u_c, m/s
+    speed_burst: Optional[dict] = None  # formation leader: {"start": s, "end": s, "speed": m/s}
+    followers: Optional[list] = None  # [{"offset", "alpha_d_deg", "start_along"}], None: default_followers
+    initial_y_e: Optional[float] = None  # initial cross-track offset, m; None: -10 (PF), 0 (formation)
+    initial_psi_deg: float = 0.0  # initial heading relative to the path angle, deg
+    initial_u: Optional[float] = None  # initial surge speed, m/s; None: 0
+    corridor: float = 50.0  # |y_e| beyond which the episode terminates, m
+    r_max: float = 0.5  # PF action bound |r_d|, rad/s
+    u_max: float = 2.0  # formation action bound, u_d in [0, u_max] m/s
+    lambda_x: float = 1.0  # r_PF parameters (source task: 1, 1, 0)
+    lambda_y: float = 1.0
+    c: float = 0.0
+    heading_policy: Any = "los"  # formation headings: a guidance law name or callable(PathErrors) -> r_d
+    guidance: Any = None  # GuidanceConfig (or dict) of the named heading law
+    leader_controlled: bool = False  # formation: the leader's action sets its u_d
+    potential_field: bool = False  # formation: u_d = u_c + zeta_u(alpha_e) where |alpha_e| < 1 deg
+    faults: list = field(default_factory=list)  # [{"agent": "follower_1", "t": 10.0}]
+    action_out_of_bounds: str = "raise"  # raise | clip
+    # per-episode randomisation (None = off); draws are seeded by reset(seed=...)
+    random_speed: Optional[tuple] = None  # (lo, hi) m/s
+    random_y_e: Optional[tuple] = None  # (lo, hi) m, added to initial_y_e
+    random_psi_deg: Optional[tuple] = None  # (lo, hi) deg, added to initial_psi_deg
+    random_path_angle_deg: Optional[tuple] = None  # (lo, hi) deg, rotates the whole scenario
+    random_time_offset: Optional[tuple] = None  # (lo, hi) s, phase of omega(t)
+    sim: Any = None  # SimConfig or dict
+    vessel: Any = None  # VesselConfig or dict
+    controller: Any = None  # ControllerConfig or dict
+    disturbance: Any = True  # bool, DisturbanceConfig or dict
+    uncertainty: Any = True  # bool, UncertaintyConfig or dict
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r} (known: {', '.join(TASKS)})")
+        if int(self.num_followers) < 0:
+            raise ValueError(f"num_followers must be >= 0, got {self.num_followers}")
+        self.num_followers = int(self.num_followers)
+        if self.followers is None:
+            self.followers = default_followers(self.num_followers)
+        if len(self.followers) != self.num_followers:
+            raise ValueError(f"followers lists {len(self.followers)} slots for num_followers={self.num_followers}")
+        for i, f in enumerate(self.followers):
+            unknown = set(f) - {"offset", "alpha_d_deg", "start_along"}
+            if unknown:
+                raise ValueError(f"followers[{i}]: unknown keys {sorted(unknown)} (known: offset, alpha_d_deg, start_along)")
+            if "alpha_d_deg" in f and not (0 < abs(float(f["alpha_d_deg"])) < 180):
+                raise ValueError(f"followers[{i}].alpha_d_deg must be in (-180, 0) or (0, 180), got {f['alpha_d_deg']}")
+        self.sim = _as(self.sim, SimConfig)
+        self.vessel = _as(self.vessel, VesselConfig)
+        self.controller = _as(self.controller, ControllerConfig)
+        self.guidance = _as(self.guidance, GuidanceConfig)
+        self.disturbance = _flag(self.disturbance, DisturbanceConfig)
+        self.uncertainty = _flag(self.uncertainty, UncertaintyConfig)
+        if self.action_out_of_bounds not in ("raise", "clip"):
+            raise ValueError(f"action_out_of_bounds must be 'raise' or 'clip', got {self.action_out_of_bounds!r}")
+        if isinstance(self.heading_policy, str) and self.heading_policy not in GUIDANCE_LAWS:
+            raise ValueError(f"unknown heading_policy {self.heading_policy!r} (known: {', '.join(GUIDANCE_LAWS)} or a callable)")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+    @property
+    def agents(self) -> list[str]:
+        return ["leader_0"] + [f"follower_{i}" for i in range(self.num_followers)]
+
+    def agent_index(self, name: str) -> int:
+        names = self.agents
+        if name not in names:
+            raise ValueError(f"unknown agent {name!r} (known: {', '.join(names)})")
+        return names.index(name)
+
+    @property
+    def action_bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((leader low, high), (follower low, high))."""
+        if self.task == "path_following":
+            b = (-float(self.r_max), float(self.r_max))
+            return b, b
+        return (0.0, float(self.u_max)), (0.0, float(self.u_max))
+
+
+def _as(v, cls):
+    if v is None:
+        return cls()
+    if isinstance(v, cls):
+        return v
+    if isinstance(v, dict):
+        base = cls()
+        return dataclasses.replace(base, **v)
+    return v  # e.g. an omegaconf node; attribute access is all we need
+
+
+def _flag(v, cls):
+    if isinstance(v, bool):
+        return cls(enabled=v)
+    return _as(v, cls)
+
+
+class Scenario(NamedTuple):
+    """Per-episode constants, shape (E, A) unless noted."""
+
+    start: Tensor  # (E, A, 2) path start points
+    end: Tensor  # (E, A, 2) path end points
+    gamma_p: Tensor  # path angle (all paths are parallel)
+    alpha_d: Tensor  # desired bearing, rad (0 for the leader)
+    speed: Tensor  # (E,) PF speed / leader u_c
+    fault_t: Tensor  # time at which the agent leaves (inf: never)
+
+
+class Carry(NamedTuple):
+    """Task state advanced by one step (besides the core's own state)."""
+
+    gs: Any  # GuidanceState of the heading law (formation)
+    r_d_prev: Tensor  # (E, A) last r_d, for r_d_dot
+    steps: Tensor  # (E,) steps since reset
+    active: Tensor  # (E, A) bool: agent still in the episode
+    leave: Tensor  # (E, A) bool: asked to leave at the next step
+
+
+class Out(NamedTuple):
+    obs_pf: Tensor  # (E, A, 6)
+    obs_f: Tensor  # (E, A, 2)
+    reward: Tensor  # (E, A)
+    terminated: Tensor  # (E, A) bool
+    truncated: Tensor  # (E, A) bool
+    info: Tensor  # (E, A, len(INFO_KEYS))
+
+
+class FleetTask:
+    """E episodes of 1 leader + N followers over one FleetCore of batch (E, 1 + N)."""
+
+    def __init__(self, cfg: FleetConfig, num_envs: int = 1, device: torch.device | str | None = None):
+        self.cfg = cfg
+        self.E = int(num_envs)
+        self.N = cfg.num_followers
+        self.A = 1 + self.N
+        sim = cfg.sim
+        if device is not None:
+            sim = dataclasses.replace(sim, device=str(device))
+        compile_ = bool(sim.compile)  # the core compiles its closed loop, the task its two halves
+        self.core = make_core(cfg.vessel, cfg.controller, sim, (self.E, self.A), cfg.disturbance, cfg.uncertainty)
+        self.device = self.core.device
+        self.dtype = self.core.dtype
+        self.dt = float(self.core.dt)
+        self.formation = cfg.task == "formation"
+        self.law = make_guidance(dataclasses.replace(cfg.guidance, name=cfg.heading_policy)) if isinstance(cfg.heading_policy, str) else None
+        self.heading_fn: Callable | None = None if isinstance(cfg.heading_policy, str) else cfg.heading_policy
+        self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c)
+        (ll, lh), (fl, fh) = cfg.action_bounds
+        self.act_low = self._t([ll] + [fl] * self.N)
+        self.act_high = self._t([lh] + [fh] * self.N)
+        f = cfg.followers
+        self.offsets = self._t([0.0] + [float(x.get("offset", 0.0)) for x in f])
+        self.alpha_d0 = self._t([0.0] + [math.radians(float(x.get("alpha_d_deg", 90.0))) for x in f])
+        along = [0.0] + [float(x.get("start_along", 0.0)) for x in f]
+        self.start_along = self._t(along if self.formation else [0.0] * self.A)
+        fault_t = [INF] * self.A
+        for fl_ in cfg.faults:
+            i = cfg.agent_index(fl_["agent"])
+            if self.formation and i == 0:
+                raise ValueError("faults: the leader cannot leave in the formation task (only followers)")
+            fault_t[i] = min(fault_t[i], float(fl_["t"]))
+        self.fault_t0 = self._t(fault_t)
+        # (A,) bool: whose action is used (the formation leader's only with leader_controlled)
+        self.controlled = torch.ones(self.A, dtype=torch.bool, device=self.device)
+        if self.formation and not cfg.leader_controlled:
+            self.controlled[0] = False
+        self.generator = torch.Generator(device="cpu")
+        self.generator.manual_seed(0)
+        self.scen: Scenario | None = None
+        self.carry: Carry | None = None
+        self.out: Out | None = None
+        self._pre_fn = torch.compile(self._pre, dynamic=False) if compile_ else self._pre
+        self._post_fn = torch.compile(self._post, dynamic=False) if compile_ else self._post
+
+    def _t(self, x) -> Tensor:
+        return torch.as_tensor(x, device=self.device, dtype=self.dtype)
+
+    def seed(self, seed: int | None) -> None:
+        if seed is None:
+            self.generator.seed()
+        else:
+            self.generator.manual_seed(int(seed))
+
+    # ------------------------------------------------------------------ randomisation
+    def _uniform(self, rng, default: float, n: int) -> Tensor:
+        """n draws (on CPU, so results do not depend on the device) or the default."""
+        if rng is None:
+            return torch.full((n,), float(default), dtype=torch.float64)
+        lo, hi = float(rng[0]), float(rng[1])
+        return lo + (hi - lo) * torch.rand(n, generator=self.generator, dtype=torch.float64)
+
+    # -------------------------------------------------------------------------- reset
+    def reset(self, mask: Tensor | None = None, seed: int | None = None) -> Out:
+        """Reset every episode (mask None) or those where the (E,) bool mask is set."""
+        if seed is not None:
+            self.seed(seed)
+        cfg, E, A = self.cfg, self.E, self.A
+        pf = not self.formation
+        y0 = cfg.initial_y_e if cfg.initial_y_e is not None else (-10.0 if pf else 0.0)
+        speed = self._uniform(cfg.random_speed, cfg.speed, E)
+        dy = self._uniform(cfg.random_y_e, 0.0, E)
+        dpsi = self._uniform(cfg.random_psi_deg, 0.0, E)
+        rot = self._uniform(cfg.random_path_angle_deg, 0.0, E)
+        toff = self._uniform(cfg.random_time_offset, 0.0, E) + float(cfg.disturbance.time_offset if hasattr(cfg.disturbance, "time_offset") else 0.0)
+        cast = lambda a: a.to(device=self.device, dtype=self.dtype)  # noqa: E731
+        speed, dy, dpsi, rot, toff = map(cast, (speed, dy, dpsi, rot, toff))
+        # leader path, rotated about its start point by the random path angle
+        s0 = self._t(list(cfg.path_start)).expand(E, 2)
+        d = self._t(list(cfg.path_end)) - self._t(list(cfg.path_start))
+        th = torch.deg2rad(rot)
+        c, s = torch.cos(th), torch.sin(th)
+        e0 = s0 + torch.stack((c * d[0] - s * d[1], s * d[0] + c * d[1]), dim=-1)
+        start, end = offset_path(s0[:, None, :].expand(E, A, 2), e0[:, None, :].expand(E, A, 2), self.offsets.expand(E, A))
+        gamma = path_angle(start, end)
+        cg, sg = torch.cos(gamma), torch.sin(gamma)
+        along = self.start_along.expand(E, A)
+        y_e0 = y0 + dy[:, None]
+        x = start[..., 0] + along * cg - y_e0 * sg
+        y = start[..., 1] + along * sg + y_e0 * cg
+        psi = gamma + torch.deg2rad(cfg.initial_psi_deg + dpsi)[:, None]
+        u = float(cfg.initial_u) if cfg.initial_u is not None else 0.0
+        scen = Scenario(start, end, gamma, self.alpha_d0.expand(E, A).clone(), speed, self.fault_t0.expand(E, A).clone())
+        gs0 = init_guidance_state((E, A), self.device, self.dtype)
+        carry0 = Carry(
+            gs0,
+            torch.zeros((E, A), device=self.device, dtype=self.dtype),
+            torch.zeros((E,), device=self.device, dtype=torch.long),
+            torch.ones((E, A), device=self.device, dtype=torch.bool),
+            torch.zeros((E, A), device=self.device, dtype=torch.bool),
+        )
+        if mask is None or self.scen is None:
+            self.core.reset(x, y, psi, u, 0.0, 0.0, time_offset=toff[:, None])
+            self.scen, self.carry = scen, carry0
+        else:
+            m = mask.to(self.device).reshape(E)
+            ma = m[:, None].expand(E, A)
+            self.core.reset(x, y, psi, u, 0.0, 0.0, mask=ma, time_offset=toff[:, None])
+            self.scen = _where(m, scen, self.scen)
+            self.carry = Carry(
+                reset_guidance_state(self.carry.gs, ma),
+                torch.where(ma, carry0.r_d_prev, self.carry.r_d_prev),
+                torch.where(m, carry0.steps, self.carry.steps),
+                self.carry.active | ma,
+                self.carry.leave & ~ma,
+            )
+        out, _ = self._observe(self.core.state, self.scen, self.carry.active, None, self.core.t)
+        zero_b = torch.zeros((E, A), device=self.device, dtype=torch.bool)
+        out = out._replace(
+            reward=torch.zeros((E, A), device=self.device, dtype=self.dtype), terminated=zero_b, truncated=zero_b
+        )
+        if mask is None or self.out is None:
+            self.out = out
+        else:
+            self.out = _where(mask.to(self.device).reshape(E), out, self.out)
+        return self.out
+
+    # ------------------------------------------------------------------- agents leave
+    def request_leave(self, agent: int, env_mask: Tensor | None = None) -> None:
+        """Agent ``agent`` leaves at the next step (terminated then, gone afterwards)."""
+        if self.formation and agent == 0:
+            raise ValueError("the leader cannot leave in the formation task (only followers)")
+        leave = self.carry.leave.clone()
+        if env_mask is None:
+            leave[:, agent] = True
+        else:
+            leave[:, agent] = leave[:, agent] | env_mask.to(self.device)
+        self.carry = self.carry._replace(leave=leave)
+
+    # --------------------------------------------------------------------------- step
+    def check_action(self, action: Tensor) -> Tensor:
+        """Raise (or clip, per ``action_out_of_bounds``) for non-finite or out-of-range actions.
+        Returns the (E, A) action. Raising costs one host sync per step."""
+        if action.shape != (self.E, self.A):
+            raise ValueError(f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}")
+        action = action.to(device=self.device, dtype=self.dtype)
+        if self.cfg.action_out_of_bounds == "clip":
+            action = torch.nan_to_num(action, nan=0.0)
+            return torch.minimum(torch.maximum(action, self.act_low), self.act_high)
+        bad = ~torch.isfinite(action) | (action < self.act_low) | (action > self.act_high)
+        bad = bad & self.carry.active & self.controlled
+        if bool(bad.any()):
+            e, a = (int(i) for i in bad.nonzero()[0])
+            name = self.cfg.agents[a]
+            raise ValueError(
+                f"action of {name!r} (env {e}) is {float(action[e, a])}, outside its space "
+                f"[{float(self.act_low[a])}, {float(self.act_high[a])}]"
+            )
+        return action
+
+    def step(self, action: Tensor, checked: bool = False) -> Out:
+        """Advance every episode by one step under the (E, A) action."""
+        if not checked:
+            action = self.check_action(action)
+        core = self.core
+        u_d, r_d, gs, leaving, still = self._pre_fn(core.state, core.t, self.carry, self.scen, action)
+        info = core.step(u_d, r_d)
+        self.carry, self.out = self._post_fn(core.state, core.t, info, self.carry, self.scen, r_d, gs, leaving, still)
+        return self.out
+
+    # pure halves around FleetCore.step, each compiled as one graph when sim.compile is set
+    def _pre(self, st: VesselState, t: Tensor, carry: Carry, scen: Scenario, action: Tensor):
+        cfg = self.cfg
+        zero = torch.zeros_like(action)
+        gs = carry.gs
+        if self.formation:
+            errs = path_errors(st, scen.end, scen.gamma_p)
+            if self.law is not None:
+                r_d, gs = self.law.step(gs, errs, st, scen.gamma_p, scen.end, self.dt)
+            else:
+                r_d = self.heading_fn(errs).to(action.dtype)
+            tl = t[:, 0]
+            u_c = scen.speed
+            if cfg.speed_burst:
+                b = cfg.speed_burst
+                burst = (tl >= float(b["start"])) & (tl < float(b["end"]))
+                u_c = torch.where(burst, torch.full_like(u_c, float(b["speed"])), u_c)
+            u_d = action
+            if cfg.potential_field:
+                be = bearing_errors(_agent(st, 0), st, scen.alpha_d, scen.gamma_p[:, :1])
+                near = be.alpha_e.abs() * DEG < 1.0
+                u_d = torch.where(near, u_c[:, None] + potential_speed(be.alpha_e), u_d)
+            if not cfg.leader_controlled:
+                u_d = torch.cat((u_c[:, None], u_d[:, 1:]), dim=1)
+        else:
+            r_d = action
+            u_d = scen.speed[:, None].expand_as(action)
+        active = carry.active
+        leaving = active & (carry.leave | (t >= scen.fault_t))
+        still = active & ~leaving
+        # vehicles that have left drift with zero commands
+        u_d = torch.where(active, u_d, zero)
+        r_d = torch.where(active, r_d, zero)
+        return u_d, r_d, gs, leaving, still
+
+    def _post(self, st: VesselState, t: Tensor, info, carry: Carry, scen: Scenario, r_d, gs, leaving, still):
+        cfg = self.cfg
+        steps = carry.steps + 1
+        r_d_dot = (r_d - carry.r_d_prev) / self.dt
+        out, e = self._observe(st, scen, still, (info, r_d_dot), t)
+        term_v = (e.y_e.abs() > cfg.corridor) | (e.x_e > 0)
+        ep_term = (term_v & still).any(dim=1, keepdim=True)
+        terminated = ep_term | leaving | ~carry.active
+        truncated = (steps >= cfg.max_steps)[:, None] & ~terminated
+        new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving)
+        return new_carry, out._replace(terminated=terminated, truncated=truncated)
+
+    def _observe(self, st: VesselState, scen: Scenario, active: Tensor, stepped, t: Tensor):
+        e = path_errors(st, scen.end, scen.gamma_p)
+        be = bearing_errors(_agent(st, 0), st, scen.alpha_d, scen.gamma_p[:, :1])
+        is_f = torch.zeros_like(active)
+        is_f[:, 1:] = True
+        alpha_e = torch.where(is_f, be.alpha_e, torch.zeros_like(be.alpha_e))
+        alpha_e_dot = torch.where(is_f, be.alpha_e_dot, torch.zeros_like(be.alpha_e_dot))
+        obs_pf = torch.stack((e.psi_e, e.psi_e_dot, e.y_e, e.y_e_dot, e.x_e, e.x_e_dot), dim=-1)
+        obs_f = torch.stack((alpha_e, alpha_e_dot), dim=-1)
+        obs_pf = torch.where(active[..., None], obs_pf, torch.zeros_like(obs_pf))
+        obs_f = torch.where(active[..., None], obs_f, torch.zeros_like(obs_f))
+        z = torch.zeros_like(e.y_e)
+        if stepped is None:
+            tau_u = tau_r = z
+            reward = z
+        else:
+            info, r_d_dot = stepped
+            tau_u, tau_r = info.tau_u, info.tau_r
+            r_pf = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, self.pf_params).reward
+            if self.formation:
+                reward = torch.where(is_f, formation_reward(alpha_e, alpha_e_dot), r_pf)
+            else:
+                reward = r_pf
+            reward = torch.where(active, reward, z)
+        info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t), dim=-1)
+        return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t), e
+
+    # ----------------------------------------------------------------- group views
+    def group_obs(self, out: Out) -> tuple[Tensor, Tensor]:
+        """(leader obs (E, 1, 6), follower obs (E, N, d_f)) in float32."""
+        lead = out.obs_pf[:, :1]
+        fol = out.obs_f[:, 1:] if self.formation else out.obs_pf[:, 1:]
+        return lead.float(), fol.float()
+
+    @property
+    def obs_dims(self) -> tuple[int, int]:
+        return 6, OBS_DIM[self.cfg.task]
+
+    @property
+    def time(self) -> Tensor:
+        return self.core.t
+
+
+def _agent(st: VesselState, i: int) -> VesselState:
+    return VesselState(*(a[:, i : i + 1] for a in st))
+
+
+def _where(m: Tensor, new, old):
+    """Select ``new`` where the (E,) mask is set, field by field, for NamedTuples of tensors."""
+    if isinstance(new, tuple):
+        return type(new)(*(_where(m, a, b) for a, b in zip(new, old)))
+    mm = m.reshape(m.shape + (1,) * (new.dim() - 1))
+    return torch.where(mm, new, old)

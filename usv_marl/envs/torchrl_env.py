@@ -1,0 +1,162 @@
+"""Native TorchRL env of the USV fleet: ``FleetTask`` with E = num_envs as an ``EnvBase``.
+
+Keys and shapes are exactly those ``PettingZooWrapper(usv_fleet_v0.parallel_env(...))``
+produces (groups "leader" and "follower", see docs/envs.md):
+
+    ("leader", "observation")      [E, 1, 6]          ("follower", "observation")  [E, N, 6 or 2]
+    ("leader", "info", k)          [E, 1]             ("follower", "info", k)      [E, N]
+    ("leader", "action")           [E, 1, 1]          ("follower", "action")       [E, N, 1]
+    ("leader", "reward")           [E, 1, 1]          ("follower", "reward")       [E, N, 1]
+    (group, "done" | "terminated" | "truncated")      [E, n, 1] bool
+    "done" | "terminated" | "truncated"               [E, 1] bool (any agent, as the wrapper's
+                                                      default done_on_any=True for parallel envs)
+
+k in (y_e, alpha_e [deg], tau_u, tau_r, t). Everything lives on ``device``; partial resets
+follow the "_reset" mask (global [E, 1] or per group [E, n, 1]: an env is reset if any entry is set).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, PF_OBS_HIGH, PF_OBS_LOW, FleetConfig, FleetTask
+
+
+class UsvFleetEnv(EnvBase):
+    """Batched leader-follower USV env; ``overrides`` are ``FleetConfig`` fields."""
+
+    _has_dynamic_specs = False
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        task: str = "path_following",
+        num_followers: int = 2,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+        **overrides,
+    ):
+        unknown = set(overrides) - set(FleetConfig.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})")
+        super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
+        self.cfg = FleetConfig(task=task, num_followers=num_followers, **overrides)
+        self.task = FleetTask(self.cfg, num_envs=int(num_envs), device=self.device)
+        self.num_envs = int(num_envs)
+        self.groups = {"leader": 1} | ({"follower": self.cfg.num_followers} if self.cfg.num_followers else {})
+        self.group_map = {"leader": ["leader_0"]} | (
+            {"follower": [f"follower_{i}" for i in range(self.cfg.num_followers)]} if self.cfg.num_followers else {}
+        )
+        self._make_specs()
+        if seed is not None:
+            self.set_seed(seed)
+
+    # ------------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        E, dev = self.num_envs, self.device
+        formation = self.cfg.task == "formation"
+        (ll, lh), (fl, fh) = self.cfg.action_bounds
+        obs, act, rew, done = {}, {}, {}, {}
+        for g, n in self.groups.items():
+            lo, hi = (F_OBS_LOW, F_OBS_HIGH) if (formation and g == "follower") else (PF_OBS_LOW, PF_OBS_HIGH)
+            d = len(lo)
+            low = torch.tensor(lo, dtype=torch.float32, device=dev).expand(E, n, d).clone()
+            high = torch.tensor(hi, dtype=torch.float32, device=dev).expand(E, n, d).clone()
+            info = Composite({k: Unbounded(shape=(E, n), device=dev) for k in INFO_KEYS}, shape=(E, n), device=dev)
+            obs[g] = Composite(
+                observation=Bounded(low=low, high=high, shape=(E, n, d), dtype=torch.float32, device=dev),
+                info=info,
+                shape=(E, n),
+                device=dev,
+            )
+            a_lo, a_hi = (ll, lh) if g == "leader" else (fl, fh)
+            act[g] = Composite(
+                action=Bounded(low=a_lo, high=a_hi, shape=(E, n, 1), dtype=torch.float32, device=dev), shape=(E, n), device=dev
+            )
+            rew[g] = Composite(reward=Unbounded(shape=(E, n, 1), dtype=torch.float32, device=dev), shape=(E, n), device=dev)
+            done[g] = Composite(
+                {k: Categorical(n=2, shape=(E, n, 1), dtype=torch.bool, device=dev) for k in ("done", "terminated", "truncated")},
+                shape=(E, n),
+                device=dev,
+            )
+        for k in ("done", "terminated", "truncated"):
+            done[k] = Categorical(n=2, shape=(E, 1), dtype=torch.bool, device=dev)
+        self.full_observation_spec = Composite(obs, shape=(E,), device=dev)
+        self.full_action_spec = Composite(act, shape=(E,), device=dev)
+        self.full_reward_spec = Composite(rew, shape=(E,), device=dev)
+        self.full_done_spec = Composite(done, shape=(E,), device=dev)
+
+    # ---------------------------------------------------------------------- helpers
+    def _to_td(self, out, with_reward: bool) -> TensorDictBase:
+        E, dev = self.num_envs, self.device
+        lead, fol = self.task.group_obs(out)
+        group_obs = {"leader": lead, "follower": fol}
+        info = out.info.float()
+        rew = out.reward.float().unsqueeze(-1)
+        term = out.terminated.unsqueeze(-1)
+        trunc = out.truncated.unsqueeze(-1)
+        done = term | trunc
+        src = {}
+        sl = {"leader": slice(0, 1), "follower": slice(1, None)}
+        for g, n in self.groups.items():
+            s = sl[g]
+            gi = info[:, s]
+            d = {
+                "observation": group_obs[g],
+                "info": TensorDict({k: gi[..., j] for j, k in enumerate(INFO_KEYS)}, batch_size=(E, n), device=dev),
+                "done": done[:, s],
+                "terminated": term[:, s],
+                "truncated": trunc[:, s],
+            }
+            if with_reward:
+                d["reward"] = rew[:, s]
+            src[g] = TensorDict(d, batch_size=(E, n), device=dev)
+        src["done"] = done.any(dim=1)
+        src["terminated"] = term.any(dim=1)
+        src["truncated"] = trunc.any(dim=1)
+        return TensorDict(src, batch_size=(E,), device=dev)
+
+    def _reset_mask(self, tensordict: TensorDictBase | None):
+        if tensordict is None:
+            return None
+        masks = []
+        r = tensordict.get("_reset", None)
+        if r is not None:
+            masks.append(r.reshape(self.num_envs, -1).any(-1))
+        for g in self.groups:
+            r = tensordict.get((g, "_reset"), None)
+            if r is not None:
+                masks.append(r.reshape(self.num_envs, -1).any(-1))
+        if not masks:
+            return None
+        m = masks[0]
+        for x in masks[1:]:
+            m = m | x
+        return m
+
+    # ------------------------------------------------------------------------- API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = self._reset_mask(tensordict)
+        if self.task.scen is None:
+            mask = None
+        out = self.task.reset(mask)
+        return self._to_td(out, with_reward=False)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        parts = [tensordict.get(("leader", "action"))]
+        if "follower" in self.groups:
+            parts.append(tensordict.get(("follower", "action")))
+        a = torch.cat(parts, dim=1).squeeze(-1)
+        out = self.task.step(a)
+        return self._to_td(out, with_reward=True)
+
+    def _set_seed(self, seed: int | None):
+        self.task.seed(seed)
+
+    def remove_agent(self, agent: str, env_mask: torch.Tensor | None = None) -> None:
+        """``agent`` leaves at the next step in every env (or where the (E,) mask is set):
+        it is terminated then and stays done, with zero observation and reward, until reset."""
+        self.task.request_leave(self.cfg.agent_index(agent), env_mask)

@@ -1,0 +1,162 @@
+"""PettingZoo ParallelEnv of the USV fleet: ``FleetTask`` with one episode plus dicts.
+
+    from usv_marl.envs import usv_fleet_v0
+    env = usv_fleet_v0.parallel_env(task="formation", num_followers=2)
+    obs, infos = env.reset(seed=0)
+    obs, rew, term, trunc, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+
+See docs/envs.md for spaces, bounds, termination and every config key.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, PF_OBS_HIGH, PF_OBS_LOW, FleetConfig, FleetTask
+
+
+def parallel_env(task: str = "path_following", num_followers: int = 2, render_mode: str | None = None, **overrides):
+    """Build the env; ``overrides`` are ``FleetConfig`` fields (see docs/envs.md)."""
+    return UsvFleetParallelEnv(task=task, num_followers=num_followers, render_mode=render_mode, **overrides)
+
+
+def env(**kwargs):  # PettingZoo convention: AEC version
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(**kwargs))
+
+
+class UsvFleetParallelEnv(ParallelEnv):
+    metadata = {"name": "usv_fleet_v0", "render_modes": ["rgb_array", "human"], "render_fps": 20, "is_parallelizable": True}
+
+    def __init__(self, task: str = "path_following", num_followers: int = 2, render_mode: str | None = None, **overrides):
+        unknown = set(overrides) - set(FleetConfig.__dataclass_fields__)
+        if unknown:
+            raise TypeError(f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})")
+        if render_mode not in (None, "rgb_array", "human"):
+            raise ValueError(f"unknown render_mode {render_mode!r} (known: None, 'rgb_array', 'human')")
+        self.cfg = FleetConfig(task=task, num_followers=num_followers, **overrides)
+        self.render_mode = render_mode
+        self.task = FleetTask(self.cfg, num_envs=1)
+        self.possible_agents = self.cfg.agents
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        (ll, lh), (fl, fh) = self.cfg.action_bounds
+        pf_box = spaces.Box(np.array(PF_OBS_LOW, np.float32), np.array(PF_OBS_HIGH, np.float32), dtype=np.float32)
+        f_box = spaces.Box(np.array(F_OBS_LOW, np.float32), np.array(F_OBS_HIGH, np.float32), dtype=np.float32)
+        formation = self.cfg.task == "formation"
+        self.observation_spaces = {
+            a: (f_box if (formation and a != "leader_0") else pf_box) for a in self.possible_agents
+        }
+        self.action_spaces = {
+            a: spaces.Box(np.float32(ll if a == "leader_0" else fl), np.float32(lh if a == "leader_0" else fh), shape=(1,), dtype=np.float32)
+            for a in self.possible_agents
+        }
+        self._low = np.array([ll] + [fl] * self.cfg.num_followers, np.float64)
+        self._high = np.array([lh] + [fh] * self.cfg.num_followers, np.float64)
+        self._controlled = self.task.controlled.cpu().numpy()
+        self.agents: list[str] = []
+        self._renderer = None
+        self._trail: list[np.ndarray] = []
+
+    def observation_space(self, agent):
+        return self.observation_spaces[self._check_agent(agent)]
+
+    def action_space(self, agent):
+        return self.action_spaces[self._check_agent(agent)]
+
+    def _check_agent(self, agent: str) -> str:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r} (known: {', '.join(self.possible_agents)})")
+        return agent
+
+    # ------------------------------------------------------------------------- API
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        out = self.task.reset(seed=seed)
+        self.agents = list(self.possible_agents)
+        self._trail = []
+        obs, _, _, _, infos = self._convert(out, self.agents)
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    def remove_agent(self, agent: str) -> None:
+        """``agent`` leaves: it is terminated at the next ``step`` and then gone."""
+        self._check_agent(agent)
+        if agent not in self.agents:
+            raise ValueError(f"agent {agent!r} is not active (active: {', '.join(self.agents)})")
+        self.task.request_leave(self._index[agent])
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        unknown = [a for a in actions if a not in self._index]
+        if unknown:
+            raise ValueError(f"unknown agent(s) {unknown} in actions (known: {', '.join(self.possible_agents)})")
+        a = np.zeros(len(self.possible_agents), np.float64)
+        for name in self.agents:
+            if name not in actions:
+                raise ValueError(f"missing action for agent {name!r} (active agents: {', '.join(self.agents)})")
+            v = np.asarray(actions[name], dtype=np.float64)
+            if v.size != 1 or v.ndim > 1:
+                raise ValueError(f"action of {name!r} must have shape (1,), got shape {v.shape}")
+            a[self._index[name]] = v.reshape(())
+        if self.cfg.action_out_of_bounds == "clip":
+            a = np.clip(np.nan_to_num(a, nan=0.0), self._low, self._high)
+        else:
+            bad = ~np.isfinite(a) | (a < self._low) | (a > self._high)
+            live = np.array([n in self.agents for n in self.possible_agents]) & self._controlled
+            bad &= live
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                name = self.possible_agents[i]
+                raise ValueError(
+                    f"action of {name!r} is {a[i]}, outside its space [{self._low[i]}, {self._high[i]}] (or not finite)"
+                )
+        act = torch.from_numpy(a).to(device=self.task.device, dtype=self.task.dtype).reshape(1, -1)
+        out = self.task.step(act, checked=True)
+        agents = self.agents
+        obs, rew, term, trunc, infos = self._convert(out, agents)
+        self.agents = [n for n in agents if not (term[n] or trunc[n])]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rew, term, trunc, infos
+
+    def _convert(self, out, agents):
+        lead, fol = self.task.group_obs(out)
+        lead = lead[0].cpu().numpy()
+        fol = fol[0].cpu().numpy()
+        rew = out.reward[0].tolist()
+        term = out.terminated[0].tolist()
+        trunc = out.truncated[0].tolist()
+        info = out.info[0].tolist()
+        obs, r, te, tr, inf = {}, {}, {}, {}, {}
+        for name in agents:
+            i = self._index[name]
+            obs[name] = lead[0] if i == 0 else fol[i - 1]
+            r[name] = rew[i]
+            te[name] = term[i]
+            tr[name] = trunc[i]
+            inf[name] = dict(zip(INFO_KEYS, info[i]))
+        return obs, r, te, tr, inf
+
+    # ----------------------------------------------------------------------- render
+    def state(self) -> np.ndarray:
+        """Global state: (1 + N, 6) array of [x, y, psi, u, v, r] of every vehicle."""
+        return torch.stack(tuple(self.task.core.state), dim=-1)[0].cpu().numpy()
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from usv_marl.envs.render import FleetRenderer
+
+        if self._renderer is None:
+            self._renderer = FleetRenderer(self.task, human=self.render_mode == "human")
+        return self._renderer.draw(env_index=0)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
