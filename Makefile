@@ -6,7 +6,7 @@ TORCH  ?= torch==2.13.0
 # A GPU user: make install TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 # (or install torch first by hand, then `make install`; a torch already in .venv is kept).
 
-.PHONY: install test bench evaluate compare clean
+.PHONY: install test bench evaluate compare train pretrained reproduce-pf tensorboard clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 test: install
-	$(PY) -m pytest
+	$(PY) -m pytest -q
 
 bench: install
 	$(PY) -m usv_marl.bench
@@ -29,6 +29,20 @@ evaluate: install
 compare: install
 	$(PY) -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos hydra.sweep.dir=outputs/compare
 	$(PY) experiments/compare_baselines.py outputs/compare
+
+train: install
+	$(PY) -m usv_marl.train +experiment=pf_target
+
+# The shipped PFACN: the default pf_source -> pf_target curriculum, seed 0, exported with its card.
+pretrained: install
+	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=1 export=usv_marl/pretrained/pfacn.pt
+
+# The letter's Table 1 and Fig. 3 (DDPG, LOS, PLOS, ILOS, ALOS on paper_pf).
+reproduce-pf: install
+	$(PY) experiments/reproduce_pf.py --out experiments/results/pf
+
+tensorboard: install
+	$(PY) -m tensorboard.main --logdir runs
 
 clean:
 	rm -rf outputs multirun runs .pytest_cache

@@ -417,3 +417,29 @@ def test_render_rgb_array_and_gif(tmp_path):
     env.close()
     with pytest.raises(ValueError, match="render_mode"):
         usv_fleet_v0.parallel_env(render_mode="video")
+
+
+# ------------------------------------------------------------------------ compile
+@pytest.mark.slow
+def test_compiled_step_matches_eager():
+    """sim.compile=True (the whole step as one graph) gives the eager results to float
+    tolerance, and a bad action raises in "raise" mode without advancing the state."""
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    kw = dict(task="formation", num_followers=2, max_steps=40, faults=[{"agent": "follower_1", "t": 0.5}])
+    eager = FleetTask(FleetConfig(**kw), num_envs=2)
+    comp = FleetTask(FleetConfig(**kw, sim={"compile": True}), num_envs=2)
+    eager.reset(seed=3), comp.reset(seed=3)
+    g = torch.Generator().manual_seed(0)
+    for k in range(25):
+        a = eager.act_high * torch.rand(2, 3, generator=g)
+        oe, oc = eager.step(a), comp.step(a)
+        for x, y in zip(oe, oc):
+            torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4)
+    for x, y in zip(eager.core.state, comp.core.state):
+        torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4)
+    before = [x.clone() for x in comp.core.state]
+    with pytest.raises(ValueError, match="follower_0"):
+        comp.step(torch.tensor([[1.0, 5.0, 1.0], [1.0, 1.0, 1.0]]))
+    assert all(torch.equal(x, y) for x, y in zip(before, comp.core.state))
+    assert int(comp.core.steps[0, 0]) == 25

@@ -103,3 +103,10 @@ def test_integral_laws_remove_most_of_the_los_offset(baseline_sweep):
     for g in ("ilos", "alos"):
         assert abs(r[g]["final_cross_track_m"]) < 0.5 * los
         assert r[g]["cross_track_rmse_after_25s"] < 0.6 * r["los"]["cross_track_rmse_after_25s"]
+
+
+def test_missing_ddpg_checkpoint_names_file_and_command(tmp_path):
+    p = cli("guidance=ddpg", f"guidance.checkpoint={tmp_path}/none.pt", f"hydra.run.dir={tmp_path}")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert f"{tmp_path}/none.pt does not exist" in p.stderr and "usv_marl.train" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1

@@ -76,7 +76,82 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
     return out
 
 
-GROUPS = {"core": bench_core}
+def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
+    """The same networks (deep copies of the agent's) updated with plain PyTorch: the baseline."""
+    import copy
+
+    actor = copy.deepcopy(agent.actor.module[0].module)  # obs scale + MLP -> pre-tanh
+    critic = copy.deepcopy(agent.critic.module)
+    actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
+    lo, hi = agent.low, agent.high
+    squash = lambda x: lo + (hi - lo) * (torch.tanh(x) + 1) / 2  # noqa: E731
+    oa = torch.optim.Adam(actor.parameters(), lr=lr_a)
+    oc = torch.optim.Adam(critic.parameters(), lr=lr_c)
+    params = list(actor.parameters()) + list(critic.parameters())
+    targets = list(actor_t.parameters()) + list(critic_t.parameters())
+
+    def update(b):
+        o, a, o2 = b["observation"], b["action"], b["next", "observation"]
+        r, term = b["next", "reward"], b["next", "terminated"].float()
+        with torch.no_grad():
+            y = r + gamma * (1 - term) * critic_t(o2, squash(actor_t(o2)))
+        lc = ((critic(o, a) - y) ** 2).mean()
+        oc.zero_grad()
+        lc.backward()
+        oc.step()
+        la = -critic(o, squash(actor(o))).mean()
+        oa.zero_grad()
+        la.backward()
+        oa.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(targets, params, tau)
+
+    return update
+
+
+def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
+    """DDPG updates/s of the training loop's agent (TorchRL DDPGLoss + SoftUpdate) against
+    a plain-PyTorch update of the same 400-300 networks, batch 128, in the same run."""
+    from tensordict import TensorDict
+
+    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.config import AgentConfig
+
+    cfg = AgentConfig()
+    agent = DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    B = cfg.batch_size
+    g = torch.Generator().manual_seed(0)
+    r = lambda *s: torch.randn(*s, generator=g).to(device)  # noqa: E731
+    batch = TensorDict(
+        {"observation": r(B, 6), "action": (torch.rand(B, 1, generator=g) - 0.5).to(device),
+         "next": TensorDict({"observation": r(B, 6), "reward": r(B, 1),
+                             "done": torch.zeros(B, 1, dtype=torch.bool, device=device),
+                             "terminated": torch.zeros(B, 1, dtype=torch.bool, device=device)}, [B])},
+        [B], device=device,
+    )  # fmt: skip
+    plain = _plain_ddpg(agent, cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr)
+    n = 50 if quick else 300
+
+    def rate(fn):
+        for _ in range(10):
+            fn(batch)
+        best = 0.0
+        for _ in range(3):  # best of three, interleaved below
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn(batch)
+            best = max(best, n / (time.perf_counter() - t0))
+        return best
+
+    ours, base = rate(agent.update), rate(plain)
+    return [
+        _emit({"name": "ddpg_updates_per_s", "impl": "plain_pytorch", "value": base, "unit": "updates/s", "batch": B}),
+        _emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl", "value": ours, "unit": "updates/s",
+               "batch": B, "ratio_vs_plain_pytorch": ours / base}),  # fmt: skip
+    ]
+
+
+GROUPS = {"core": bench_core, "ddpg": bench_ddpg}
 
 
 def _register_optional_groups() -> None:

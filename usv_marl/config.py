@@ -148,6 +148,50 @@ class ScenarioConfig:
 
 
 @dataclass
+class FollowerSlot:
+    """One follower: its path offset (m to starboard of the leader's path, negative to port),
+    its desired bearing alpha_d (deg, in (-180, 0) or (0, 180)) and where it starts
+    (m ahead of the leader's start along the path, negative behind)."""
+
+    offset: float = 10.0
+    alpha_d_deg: float = 90.0
+    start_along: float = 0.0
+
+
+@dataclass
+class BurstConfig:
+    start: float = 20.0  # s
+    end: float = 30.0  # s
+    speed: float = 1.3  # m/s
+
+
+@dataclass
+class FormationScenarioConfig:
+    """conf/scenario/paper_formation.yaml: leader-follower formation."""
+
+    name: str = "paper_formation"
+    task: str = "formation"
+    path: PathConfig = field(default_factory=lambda: PathConfig(start=[0.0, 0.0], end=[200.0, 0.0]))
+    speed: float = 1.0  # u_c, the common speed exchanged once at t = 0, m/s
+    duration: float = 60.0
+    followers: list[FollowerSlot] = field(
+        default_factory=lambda: [FollowerSlot(10.0, 90.0, 10.0), FollowerSlot(-10.0, -90.0, -10.0)]
+    )
+    leader_burst: Optional[BurstConfig] = field(default_factory=BurstConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+
+
+@dataclass
+class FormationConfig:
+    """How followers choose u_d: the FACN, and the potential function of eq. (5)."""
+
+    potential: bool = True  # |alpha_e| < 1 deg: u_d = u_c + zeta_u(alpha_e); else u_d = u_DRL
+    facn_checkpoint: Optional[str] = None  # None: the shipped usv_marl/pretrained/facn.pt
+    heading: str = "ddpg"  # every vehicle's path-following law (ddpg = the PFACN, or a baseline)
+
+
+@dataclass
 class EvaluateConfig:
     """Primary config of ``python -m usv_marl.evaluate`` (conf/evaluate.yaml)."""
 
@@ -155,10 +199,122 @@ class EvaluateConfig:
     sim: SimConfig = MISSING
     controller: ControllerConfig = MISSING
     guidance: GuidanceConfig = MISSING
-    scenario: ScenarioConfig = MISSING
+    scenario: Any = MISSING  # ScenarioConfig (path following) or FormationScenarioConfig
+    formation: FormationConfig = field(default_factory=FormationConfig)
     seed: int = 0
     figures: bool = True
     threads: int = 0  # torch threads, 0 = leave torch's default
+
+
+# --------------------------------------------------------------------------- training
+@dataclass
+class AgentConfig:
+    """conf/agent: DDPG (usv_marl/agents/ddpg.py)."""
+
+    name: str = "ddpg"
+    hidden: list = field(default_factory=lambda: [400, 300])
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.001
+    batch_size: int = 128
+    buffer_size: int = 1_000_000
+    noise: str = "gaussian"  # gaussian | ou
+    sigma_init: float = 0.3  # fraction of the action half-range
+    sigma_end: float = 0.05
+    annealing_frames: int = 0  # frames over which sigma goes from init to end; 0: the stage's frames
+    ou_theta: float = 0.15
+    weight_decay: float = 0.0
+    pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
+    formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])
+
+
+@dataclass
+class BudgetConfig:
+    """conf/budget: how much experience each stage collects, and how it is used."""
+
+    name: str = "fast"
+    num_envs: int = 16  # parallel episodes collected as one batch (UsvFleetEnv)
+    pf_frames: int = 30_000  # transitions of a path-following stage from scratch (pf_source)
+    pf_transfer_frames: int = 15_000  # transitions of a transferred path-following stage (pf_target)
+    formation_frames: int = 40_000
+    init_random_frames: int = 2_000  # uniform random actions first
+    updates_per_step: int = 4  # gradient updates per batched env step (UTD = this / num_envs)
+    n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
+    tau: Optional[float] = None  # soft-update rate for this budget; None: agent.tau
+    eval_every_frames: int = 20_000
+    checkpoint_every_frames: int = 20_000
+
+
+@dataclass
+class TrainEnvConfig:
+    """Distribution of training episodes (documented in docs/training.md)."""
+
+    max_steps: int = 600  # 30 s episodes, as the letter
+    path_length: float = 100.0  # m, as paper_pf
+    random_speed: list = field(default_factory=lambda: [0.5, 1.5])  # constant u_d per episode, m/s
+    random_y_e: list = field(default_factory=lambda: [-15.0, 15.0])  # initial cross-track offset, m
+    random_psi_deg: list = field(default_factory=lambda: [-45.0, 45.0])  # initial heading vs the path, deg
+    random_path_angle_deg: list = field(default_factory=lambda: [-180.0, 180.0])
+    random_time_offset: list = field(default_factory=lambda: [0.0, 600.0])  # phase of omega(t), s
+    disturbance: bool = True
+    uncertainty: bool = True
+    # formation stage: leader + followers on offset paths, starting at random along-track
+    # offsets from their slots; the leader holds formation_speed (u_c)
+    formation_followers: list = field(
+        default_factory=lambda: [{"offset": 10.0, "alpha_d_deg": 90.0, "start_along": 0.0},
+                                 {"offset": -10.0, "alpha_d_deg": -90.0, "start_along": 0.0}]
+    )  # fmt: skip
+    random_start_along: list = field(default_factory=lambda: [-15.0, 15.0])  # m, per follower
+    formation_speed: float = 1.0
+
+
+@dataclass
+class RewardConfig:
+    lambda_x: float = 1.0
+    lambda_y: float = 1.0
+    c: float = 0.0
+
+
+@dataclass
+class StageConfig:
+    """One stage of a curriculum: a task, its reward, and what it starts from."""
+
+    name: str = MISSING
+    task: str = "path_following"
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    init_from: Optional[str] = None  # name of an earlier stage, or a checkpoint path
+    frames: int = 0  # 0: the budget's frames for the task
+
+
+@dataclass
+class CurriculumConfig:
+    stages: list[StageConfig] = field(default_factory=list)
+    # the frozen PFACN of formation stages: null uses the last path-following stage before them
+    pf_checkpoint: Optional[str] = None
+
+
+@dataclass
+class TrainConfig:
+    """Primary config of ``python -m usv_marl.train`` (conf/train.yaml)."""
+
+    experiment: str = "pf"
+    vessel: VesselConfig = MISSING
+    sim: SimConfig = MISSING
+    controller: ControllerConfig = MISSING
+    agent: AgentConfig = MISSING
+    budget: BudgetConfig = MISSING
+    scenario: ScenarioConfig = MISSING  # evaluation scenario (paper_pf)
+    env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
+    eval_formation: FormationScenarioConfig = field(default_factory=FormationScenarioConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0
+    runs_dir: str = "runs"  # TensorBoard logs and stage checkpoints live under here
+    cache: bool = True  # skip a stage whose checkpoint for the same stage config exists
+    progress: bool = True
+    export: Optional[str] = None  # write the last stage's actor checkpoint here
 
 
 def register_configs() -> None:
@@ -168,7 +324,11 @@ def register_configs() -> None:
     cs.store(group="controller", name="controller_schema", node=ControllerConfig)
     cs.store(group="guidance", name="guidance_schema", node=GuidanceConfig)
     cs.store(group="scenario", name="pf_scenario_schema", node=ScenarioConfig)
+    cs.store(group="scenario", name="formation_scenario_schema", node=FormationScenarioConfig)
     cs.store(name="evaluate_schema", node=EvaluateConfig)
+    cs.store(group="agent", name="agent_schema", node=AgentConfig)
+    cs.store(group="budget", name="budget_schema", node=BudgetConfig)
+    cs.store(name="train_schema", node=TrainConfig)
 
 
 # ------------------------------------------------------------------------- validation
@@ -221,6 +381,29 @@ def _point(v, key: str, n: int = 2) -> list[float]:
     return [float(a) for a in v]
 
 
+def validate_formation_scenario(c) -> None:
+    s = _point(c.path.start, "scenario.path.start")
+    e = _point(c.path.end, "scenario.path.end")
+    check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
+    check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")
+    check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
+    check(len(c.followers) > 0, "scenario.followers", "is empty: the formation task needs at least one follower")
+    slots = []
+    for i, f in enumerate(c.followers):
+        a = float(f.alpha_d_deg)
+        check(_finite(a) and 0 < abs(a) < 180, f"scenario.followers[{i}].alpha_d_deg",
+              f"must be in (-180, 0) or (0, 180) deg, got {a}")  # fmt: skip
+        check(_finite(f.offset) and _finite(f.start_along), f"scenario.followers[{i}]", "offset and start_along must be finite")
+        slot = (round(float(f.offset), 6), round(a, 6))
+        check(slot not in slots, f"scenario.followers[{i}]", f"has the same slot (offset {slot[0]} m, alpha_d {slot[1]} deg) as follower {slots.index(slot) if slot in slots else -1}")
+        slots.append(slot)
+    b = c.leader_burst
+    if b is not None:
+        check(0 <= b.start < b.end, "scenario.leader_burst", f"needs 0 <= start < end, got start={b.start}, end={b.end}")
+        check(b.speed >= 0, "scenario.leader_burst.speed", f"must be >= 0 m/s, got {b.speed}")
+    check(c.disturbance.scale >= 0, "scenario.disturbance.scale", f"must be >= 0, got {c.disturbance.scale}")
+
+
 def validate_pf_scenario(c) -> None:
     s = _point(c.path.start, "scenario.path.start")
     e = _point(c.path.end, "scenario.path.end")
@@ -231,6 +414,51 @@ def validate_pf_scenario(c) -> None:
     check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
     check(c.disturbance.scale >= 0, "scenario.disturbance.scale", f"must be >= 0, got {c.disturbance.scale}")
     check(c.uncertainty.scale >= 0, "scenario.uncertainty.scale", f"must be >= 0, got {c.uncertainty.scale}")
+
+
+KNOWN_TASKS = ("path_following", "formation")
+
+
+def validate_train(c) -> None:
+    validate_vessel(c.vessel)
+    validate_sim(c.sim)
+    validate_controller(c.controller)
+    validate_pf_scenario(c.scenario)
+    a, b = c.agent, c.budget
+    check(a.noise in ("gaussian", "ou"), "agent.noise", f"must be 'gaussian' or 'ou', got {a.noise!r}")
+    check(0 < a.tau <= 1, "agent.tau", f"must be in (0, 1], got {a.tau}")
+    check(0 <= a.gamma < 1, "agent.gamma", f"must be in [0, 1), got {a.gamma}")
+    for k in ("actor_lr", "critic_lr"):
+        check(getattr(a, k) > 0, f"agent.{k}", f"must be > 0, got {getattr(a, k)}")
+    check(a.batch_size >= 1, "agent.batch_size", f"must be >= 1, got {a.batch_size}")
+    check(a.buffer_size >= a.batch_size, "agent.buffer_size", f"must be >= agent.batch_size, got {a.buffer_size}")
+    check(len(a.pf_obs_scale) == 6 and all(x > 0 for x in a.pf_obs_scale), "agent.pf_obs_scale", "must be 6 numbers > 0")
+    check(b.num_envs >= 1, "budget.num_envs", f"must be >= 1, got {b.num_envs}")
+    check(b.n_step >= 1, "budget.n_step", f"must be >= 1, got {b.n_step}")
+    check(b.updates_per_step >= 0, "budget.updates_per_step", f"must be >= 0, got {b.updates_per_step}")
+    check(b.tau is None or 0 < b.tau <= 1, "budget.tau", f"must be null or in (0, 1], got {b.tau}")
+    for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "eval_every_frames", "checkpoint_every_frames"):
+        check(getattr(b, k) > 0, f"budget.{k}", f"must be > 0, got {getattr(b, k)}")
+    check(len(c.curriculum.stages) > 0, "curriculum.stages", "is empty: choose an experiment, e.g. +experiment=pf_target")
+    seen, pf_seen = [], False
+    for i, st in enumerate(c.curriculum.stages):
+        key = f"curriculum.stages[{i}]"
+        check(st.task in KNOWN_TASKS, f"{key}.task", f"must be one of {KNOWN_TASKS}, got {st.task!r}")
+        check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
+        if st.init_from is not None and not str(st.init_from).endswith(".pt"):
+            check(st.init_from in seen, f"{key}.init_from", f"{st.init_from!r} is not an earlier stage ({seen}) nor a .pt file")
+        if st.task == "formation":
+            check(pf_seen or c.curriculum.pf_checkpoint is not None, f"{key}",
+                  "a formation stage needs a PFACN: put a path_following stage before it, "
+                  "or set curriculum.pf_checkpoint=PATH")  # fmt: skip
+        pf_seen = pf_seen or st.task == "path_following"
+        seen.append(st.name)
+    for k in ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg", "random_time_offset"):
+        v = list(getattr(c.env, k))
+        check(len(v) == 2 and v[0] <= v[1], f"env.{k}", f"must be [low, high] with low <= high, got {v}")
+    check(c.env.random_speed[0] >= 0, "env.random_speed", "speeds must be >= 0")
+    check(c.env.path_length > 0, "env.path_length", f"must be > 0 m, got {c.env.path_length}")
+    check(c.env.max_steps >= 1, "env.max_steps", f"must be >= 1, got {c.env.max_steps}")
 
 
 def to_object(cfg: Any, cls):

@@ -115,6 +115,7 @@ class RBFController:
 
     def init_state(self, batch_shape, device=None, dtype=torch.float32) -> RBFState:
         z = torch.zeros(batch_shape, device=device, dtype=dtype)
+        self._centres(z)  # fill the cache here: a miss inside a compiled step costs a recompile
         w = torch.zeros((self.nodes, *z.shape), device=device, dtype=dtype)
         return RBFState(w, w.clone(), z, z.clone(), z.clone(), z.clone())
 

@@ -85,11 +85,17 @@ class FleetCore:
         u_d = torch.as_tensor(u_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         r_d = torch.as_tensor(r_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         s, c, info = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
+        self.commit(s, c)
+        return info
+
+    def commit(self, s: VesselState, c, steps: Tensor | None = None) -> None:
+        """Install the result (state s, controller state c) of one closed-loop step computed
+        outside ``step`` (e.g. by a caller that fuses ``_closed_loop`` into a larger compiled
+        graph); ``steps`` is the new step counter (default: the current one + 1)."""
         if self.check_finite:
             self._assert_finite(s)
         self.state, self.ctrl = s, c
-        self.steps = self.steps + 1
-        return info
+        self.steps = self.steps + 1 if steps is None else steps
 
     def _assert_finite(self, s: VesselState) -> None:
         bad = ~torch.stack([torch.isfinite(x) for x in s]).all(0)

@@ -17,6 +17,7 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from usv_marl.agents.checkpoint import CheckpointError
 from usv_marl.config import (
     ConfigError,
     register_configs,
@@ -38,7 +39,11 @@ def make_pf_guidance(cfg):
     name = cfg.guidance.name
     if name in GUIDANCE_LAWS:
         return BaselineGuidance(make_guidance(cfg.guidance))
-    raise ConfigError(f"guidance.name: unknown guidance {name!r} (known: {', '.join(GUIDANCE_LAWS)})")
+    if name == "ddpg":
+        from usv_marl.agents.guidance import load_pf_guidance
+
+        return load_pf_guidance(cfg.guidance.checkpoint)
+    raise ConfigError(f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})")
 
 
 def validate(cfg) -> None:
@@ -89,6 +94,9 @@ def main(cfg: DictConfig) -> float:
         m = run(cfg, out)
     except ConfigError as e:
         print(f"usv_marl.evaluate: invalid config: {e}", file=sys.stderr)
+        sys.exit(2)
+    except CheckpointError as e:
+        print(f"usv_marl.evaluate: {e}", file=sys.stderr)
         sys.exit(2)
     print(out / "metrics.json")
     return float(m["cross_track_rmse_after_25s"])

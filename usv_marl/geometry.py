@@ -83,3 +83,11 @@ def bearing_errors(leader: VesselState, follower: VesselState, alpha_d: Tensor, 
     sign = torch.where(alpha_d > 0, 1.0, -1.0).to(dx.dtype)
     alpha_e = sign * wrap_angle(alpha_d + gamma_p - alpha_p)
     return BearingErrors(alpha_p, alpha_e, -sign * alpha_p_dot)
+
+
+PF_OBSERVATION = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")
+
+
+def pf_observation(e: PathErrors) -> Tensor:
+    """The PFACN state X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot] (SI), shape (..., 6)."""
+    return torch.stack((e.psi_e, e.psi_e_dot, e.y_e, e.y_e_dot, e.x_e, e.x_e_dot), dim=-1)

@@ -1,5 +1,5 @@
 """Learning agents (TorchRL modules and losses)."""
 
-from usv_marl.agents.ddpg import DDPGAgent, DDPGConfig, make_actor, make_critic
+from usv_marl.agents.ddpg import DDPGAgent, make_actor, make_critic
 
-__all__ = ["DDPGAgent", "DDPGConfig", "make_actor", "make_critic"]
+__all__ = ["DDPGAgent", "make_actor", "make_critic"]

@@ -12,8 +12,6 @@ inputs, and x_e spans about 100 m while psi_e spans about 3 rad.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -22,24 +20,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
-
-@dataclass
-class DDPGConfig:
-    """conf/agent/ddpg.yaml."""
-
-    hidden: list = field(default_factory=lambda: [400, 300])
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    gamma: float = 0.99
-    tau: float = 0.001  # soft target update rate
-    batch_size: int = 128
-    buffer_size: int = 1_000_000
-    noise: str = "gaussian"  # gaussian | ou
-    sigma_init: float = 0.3  # exploration scale, fraction of the action half-range
-    sigma_end: float = 0.05
-    annealing_frames: int = 200_000  # frames over which sigma goes from init to end
-    ou_theta: float = 0.15
-    weight_decay: float = 0.0
+from usv_marl.config import AgentConfig
 
 
 class ObsScale(nn.Module):
@@ -91,7 +72,7 @@ def make_critic(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, devi
 class DDPGAgent:
     """Actor, critic, TorchRL's DDPG loss with target networks, optimisers and exploration."""
 
-    def __init__(self, cfg: DDPGConfig, obs_dim: int, low, high, obs_scale=None, device="cpu"):
+    def __init__(self, cfg: AgentConfig, obs_dim: int, low, high, obs_scale=None, device="cpu"):
         self.cfg = cfg
         self.device = torch.device(device)
         self.low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)

@@ -74,14 +74,18 @@ def _torchrl(num_envs: int, steps: int, compile_: bool, device: str = "cpu") -> 
     }
 
 
-def bench_envs(sizes=(1, 256, 4096), pz_steps: int = 3000, device: str = "cpu", compile_modes=(False, True)) -> list[dict]:
+def bench_envs(
+    sizes=(1, 256, 4096), pz_steps: int = 3000, device: str = "cpu", compile_modes=(False, True), quick: bool = False
+) -> list[dict]:
+    """``quick``: a fifth of the steps (for a smoke run; the figures are noisier)."""
+    div = 5 if quick else 1
     out = []
     for c in compile_modes:
-        out.append(_pettingzoo(pz_steps if c else max(pz_steps // 5, 200), c))
+        out.append(_pettingzoo(max((pz_steps if c else max(pz_steps // 5, 200)) // div, 100), c))
     for c in compile_modes:
         for e in sizes:
             steps = 1000 if e <= 1 else (300 if e <= 256 else 100)
-            out.append(_torchrl(e, steps, c, device))
+            out.append(_torchrl(e, max(steps // div, 20), c, device))
     return out
 
 

@@ -219,7 +219,7 @@ class FleetTask:
         sim = cfg.sim
         if device is not None:
             sim = dataclasses.replace(sim, device=str(device))
-        compile_ = bool(sim.compile)  # the core compiles its closed loop, the task its two halves
+        compile_ = bool(sim.compile)  # one graph per step: action check, task logic and the core's closed loop
         self.core = make_core(cfg.vessel, cfg.controller, sim, (self.E, self.A), cfg.disturbance, cfg.uncertainty)
         self.device = self.core.device
         self.dtype = self.core.dtype
@@ -252,8 +252,8 @@ class FleetTask:
         self.scen: Scenario | None = None
         self.carry: Carry | None = None
         self.out: Out | None = None
-        self._pre_fn = torch.compile(self._pre, dynamic=False) if compile_ else self._pre
-        self._post_fn = torch.compile(self._post, dynamic=False) if compile_ else self._post
+        # size_asserts off: dynamo's guards already check every input's shape and strides
+        self._step_fn = torch.compile(self._step_pure, dynamic=False, options={"size_asserts": False}) if compile_ else self._step_pure
 
     def _t(self, x) -> Tensor:
         return torch.as_tensor(x, device=self.device, dtype=self.dtype)
@@ -371,16 +371,46 @@ class FleetTask:
         return action
 
     def step(self, action: Tensor, checked: bool = False) -> Out:
-        """Advance every episode by one step under the (E, A) action."""
-        if not checked:
-            action = self.check_action(action)
-        core = self.core
-        u_d, r_d, gs, leaving, still = self._pre_fn(core.state, core.t, self.carry, self.scen, action)
-        info = core.step(u_d, r_d)
-        self.carry, self.out = self._post_fn(core.state, core.t, info, self.carry, self.scen, r_d, gs, leaving, still)
-        return self.out
+        """Advance every episode by one step under the (E, A) action.
 
-    # pure halves around FleetCore.step, each compiled as one graph when sim.compile is set
+        One pure function (``_step_pure``: action check or clip, heading law, the core's
+        closed loop, observations, rewards, dones) does the whole step; with ``sim.compile``
+        it is one compiled graph. Nothing is committed when the action check fails."""
+        if action.shape != (self.E, self.A):
+            raise ValueError(f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}")
+        action = action.to(device=self.device, dtype=self.dtype)
+        core = self.core
+        s, c, steps, carry, out, bad = self._step_fn(
+            core.state, core.ctrl, core.steps, core.time_offset, self.carry, self.scen, action, not checked
+        )
+        if bad is not None and bool(bad):  # the one host sync of "raise" mode
+            self.check_action(action)  # raises with the offending agent's name
+            raise ValueError("action outside its space")  # pragma: no cover (check_action raises)
+        core.commit(s, c, steps)
+        self.carry, self.out = carry, out
+        return out
+
+    def _step_pure(self, st: VesselState, ctrl, steps: Tensor, t0: Tensor, carry: Carry, scen: Scenario, action: Tensor, check: bool):
+        """One whole step as a pure function of the state; returns (state, controller state,
+        core steps, carry, out, bad) with bad the 0-d "some action is out of bounds" flag
+        (None when not checked or when clipping)."""
+        bad = None
+        if check:
+            if self.cfg.action_out_of_bounds == "clip":
+                action = torch.nan_to_num(action, nan=0.0)
+                action = torch.minimum(torch.maximum(action, self.act_low), self.act_high)
+            else:
+                bad_a = ~torch.isfinite(action) | (action < self.act_low) | (action > self.act_high)
+                bad = (bad_a & carry.active & self.controlled).any()
+        core = self.core
+        t = steps.to(self.dtype) * self.dt  # = core.t
+        u_d, r_d, gs, leaving, still = self._pre(st, t, carry, scen, action)
+        s, c, info = core._closed_loop(st, ctrl, t, t0, u_d, r_d)
+        steps = steps + 1
+        new_carry, out = self._post(s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still)
+        return s, c, steps, new_carry, out, bad
+
+    # the task halves of _step_pure, around the core's closed loop
     def _pre(self, st: VesselState, t: Tensor, carry: Carry, scen: Scenario, action: Tensor):
         cfg = self.cfg
         zero = torch.zeros_like(action)

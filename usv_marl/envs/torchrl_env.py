@@ -51,6 +51,9 @@ class UsvFleetEnv(EnvBase):
             {"follower": [f"follower_{i}" for i in range(self.cfg.num_followers)]} if self.cfg.num_followers else {}
         )
         self._make_specs()
+        self._group_sizes = [1] + ([self.cfg.num_followers] if self.cfg.num_followers else [])
+        self._group_bs = [(g, torch.Size([self.num_envs, n])) for g, n in self.groups.items()]
+        self._batch_size_E = torch.Size([self.num_envs])
         if seed is not None:
             self.set_seed(seed)
 
@@ -91,33 +94,38 @@ class UsvFleetEnv(EnvBase):
 
     # ---------------------------------------------------------------------- helpers
     def _to_td(self, out, with_reward: bool) -> TensorDictBase:
-        E, dev = self.num_envs, self.device
-        lead, fol = self.task.group_obs(out)
-        group_obs = {"leader": lead, "follower": fol}
-        info = out.info.float()
-        rew = out.reward.float().unsqueeze(-1)
+        # Built with as few tensor ops as possible (split/unbind return all views in one call)
+        # and TensorDict._new_unsafe: every value already has the spec's shape, dtype and
+        # device, so the checks of TensorDict(...) would only cost time.
+        E, dev, A = self.num_envs, self.device, self.task.A
+        new = TensorDict._new_unsafe
+        obs = self.task.group_obs(out)
+        f32 = torch.float32
+        info = out.info if out.info.dtype == f32 else out.info.float()
         term = out.terminated.unsqueeze(-1)
         trunc = out.truncated.unsqueeze(-1)
         done = term | trunc
+        sizes = self._group_sizes
+        parts = [info.split(sizes, 1), done.split(sizes, 1), term.split(sizes, 1), trunc.split(sizes, 1)]
+        if with_reward:
+            rew = out.reward if out.reward.dtype == f32 else out.reward.float()
+            parts.append(rew.unsqueeze(-1).split(sizes, 1))
         src = {}
-        sl = {"leader": slice(0, 1), "follower": slice(1, None)}
-        for g, n in self.groups.items():
-            s = sl[g]
-            gi = info[:, s]
+        for j, (g, bs) in enumerate(self._group_bs):
             d = {
-                "observation": group_obs[g],
-                "info": TensorDict({k: gi[..., j] for j, k in enumerate(INFO_KEYS)}, batch_size=(E, n), device=dev),
-                "done": done[:, s],
-                "terminated": term[:, s],
-                "truncated": trunc[:, s],
+                "observation": obs[j],
+                "info": new(dict(zip(INFO_KEYS, parts[0][j].unbind(-1))), batch_size=bs, device=dev, nested=False),
+                "done": parts[1][j],
+                "terminated": parts[2][j],
+                "truncated": parts[3][j],
             }
             if with_reward:
-                d["reward"] = rew[:, s]
-            src[g] = TensorDict(d, batch_size=(E, n), device=dev)
+                d["reward"] = parts[4][j]
+            src[g] = new(d, batch_size=bs, device=dev, nested=False)
         src["done"] = done.any(dim=1)
         src["terminated"] = term.any(dim=1)
         src["truncated"] = trunc.any(dim=1)
-        return TensorDict(src, batch_size=(E,), device=dev)
+        return new(src, batch_size=self._batch_size_E, device=dev, nested=False)
 
     def _reset_mask(self, tensordict: TensorDictBase | None):
         if tensordict is None:

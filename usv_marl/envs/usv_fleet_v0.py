@@ -57,6 +57,10 @@ class UsvFleetParallelEnv(ParallelEnv):
         self._low = np.array([ll] + [fl] * self.cfg.num_followers, np.float64)
         self._high = np.array([lh] + [fh] * self.cfg.num_followers, np.float64)
         self._controlled = self.task.controlled.cpu().numpy()
+        self._formation = formation
+        self._np_dtype = np.float64 if self.task.dtype == torch.float64 else np.float32
+        self._low_f, self._high_f = self._low.tolist(), self._high.tolist()
+        self._controlled_f = self._controlled.tolist()
         self.agents: list[str] = []
         self._renderer = None
         self._trail: list[np.ndarray] = []
@@ -92,30 +96,33 @@ class UsvFleetParallelEnv(ParallelEnv):
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        unknown = [a for a in actions if a not in self._index]
+        index = self._index
+        unknown = [a for a in actions if a not in index]
         if unknown:
             raise ValueError(f"unknown agent(s) {unknown} in actions (known: {', '.join(self.possible_agents)})")
-        a = np.zeros(len(self.possible_agents), np.float64)
+        # per-agent checks on Python floats: for a handful of agents much cheaper than numpy ufuncs
+        a = [0.0] * len(self.possible_agents)
+        clip = self.cfg.action_out_of_bounds == "clip"
         for name in self.agents:
             if name not in actions:
                 raise ValueError(f"missing action for agent {name!r} (active agents: {', '.join(self.agents)})")
             v = np.asarray(actions[name], dtype=np.float64)
             if v.size != 1 or v.ndim > 1:
                 raise ValueError(f"action of {name!r} must have shape (1,), got shape {v.shape}")
-            a[self._index[name]] = v.reshape(())
-        if self.cfg.action_out_of_bounds == "clip":
-            a = np.clip(np.nan_to_num(a, nan=0.0), self._low, self._high)
-        else:
-            bad = ~np.isfinite(a) | (a < self._low) | (a > self._high)
-            live = np.array([n in self.agents for n in self.possible_agents]) & self._controlled
-            bad &= live
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                name = self.possible_agents[i]
+            a[index[name]] = float(v.reshape(()))
+        for name in self.agents:
+            i = index[name]
+            x, lo, hi = a[i], self._low_f[i], self._high_f[i]
+            if clip:
+                x = 0.0 if x != x else min(max(x, lo), hi)  # = np.clip(np.nan_to_num(x, nan=0), lo, hi)
+            elif self._controlled_f[i] and not (lo <= x <= hi):  # also catches NaN and +-inf
                 raise ValueError(
-                    f"action of {name!r} is {a[i]}, outside its space [{self._low[i]}, {self._high[i]}] (or not finite)"
+                    f"action of {name!r} is {np.float64(x)}, outside its space [{self._low[i]}, {self._high[i]}] (or not finite)"
                 )
-        act = torch.from_numpy(a).to(device=self.task.device, dtype=self.task.dtype).reshape(1, -1)
+            a[i] = x
+        act = torch.from_numpy(np.array(a, dtype=self._np_dtype).reshape(1, -1))
+        if self.task.device.type != "cpu":
+            act = act.to(self.task.device)
         out = self.task.step(act, checked=True)
         agents = self.agents
         obs, rew, term, trunc, infos = self._convert(out, agents)
@@ -125,17 +132,19 @@ class UsvFleetParallelEnv(ParallelEnv):
         return obs, rew, term, trunc, infos
 
     def _convert(self, out, agents):
-        lead, fol = self.task.group_obs(out)
-        lead = lead[0].cpu().numpy()
-        fol = fol[0].cpu().numpy()
-        rew = out.reward[0].tolist()
-        term = out.terminated[0].tolist()
-        trunc = out.truncated[0].tolist()
-        info = out.info[0].tolist()
+        # whole arrays to numpy once (zero-copy on the CPU), then plain numpy/Python slicing
+        np_ = lambda x: x.numpy(force=True)[0]  # noqa: E731  (= detach().cpu().numpy(), zero-copy on the CPU)
+        obs_pf = np_(out.obs_pf).astype(np.float32, copy=False)
+        obs_f = np_(out.obs_f).astype(np.float32, copy=False) if self._formation else obs_pf
+        rew = np_(out.reward).tolist()
+        term = np_(out.terminated).tolist()
+        trunc = np_(out.truncated).tolist()
+        info = np_(out.info).tolist()
         obs, r, te, tr, inf = {}, {}, {}, {}, {}
+        index = self._index
         for name in agents:
-            i = self._index[name]
-            obs[name] = lead[0] if i == 0 else fol[i - 1]
+            i = index[name]
+            obs[name] = obs_pf[0] if i == 0 else obs_f[i]
             r[name] = rew[i]
             te[name] = term[i]
             tr[name] = trunc[i]

@@ -1,0 +1,20 @@
+# DDPG as in the letter (Lillicrap et al. 2016 hyperparameters where the letter gives them).
+defaults:
+  - agent_schema
+  - _self_
+name: ddpg
+hidden: [400, 300]       # ReLU hidden layers of actor and critic (letter)
+actor_lr: 1.0e-4         # letter
+critic_lr: 1.0e-3        # letter
+gamma: 0.99              # letter
+tau: 0.001               # soft target update (letter)
+batch_size: 128          # letter
+buffer_size: 1000000     # letter
+noise: gaussian          # gaussian | ou (Ornstein-Uhlenbeck, theta = ou_theta)
+sigma_init: 0.3          # exploration std, fraction of the action half-range
+sigma_end: 0.05
+annealing_frames: 0      # 0: anneal over the whole stage
+ou_theta: 0.15
+weight_decay: 0.0
+pf_obs_scale: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0]   # X_PF is divided by this (not in the letter)
+formation_obs_scale: [0.1, 0.05]                     # X_F (rad, rad/s)

@@ -1,0 +1,9 @@
+# The trained PFACN (DDPG) as the guidance law: r_d = actor(X_PF).
+# checkpoint: null uses the policy shipped in usv_marl/pretrained/pfacn.pt (make pretrained);
+# any actor or stage checkpoint of a path-following stage works.
+defaults:
+  - guidance_schema
+  - _self_
+name: ddpg
+checkpoint: null
+r_max: 0.5

@@ -1,0 +1,40 @@
+# Primary config of `python -m usv_marl.train`. Choose a curriculum with +experiment=NAME
+# (conf/experiment/): pf_source, pf_target.
+defaults:
+  - train_schema
+  - vessel: cybership2
+  - sim: default
+  - controller: rbf
+  - agent: ddpg
+  - budget: fast
+  - scenario: paper_pf     # the evaluation scenario
+  - _self_
+
+experiment: pf
+seed: 0
+device: cpu
+threads: 0
+runs_dir: runs
+cache: true
+progress: true
+
+hydra:
+  run:
+    dir: outputs/train/${experiment}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/train/${experiment}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false
+
+# The distribution of training episodes (usv_marl/config.py: TrainEnvConfig, docs/training.md).
+env:
+  max_steps: 600                      # 30 s episodes (letter)
+  path_length: 100.0                  # m, path (0,0) -> (L,0), rotated by a random path angle
+  random_speed: [0.5, 1.5]            # constant u_d per episode, m/s (letter: "random constant speed")
+  random_y_e: [-15.0, 15.0]           # initial cross-track offset, m
+  random_psi_deg: [-45.0, 45.0]       # initial heading relative to the path, deg
+  random_path_angle_deg: [-180.0, 180.0]
+  random_time_offset: [0.0, 600.0]    # phase of omega(t), s
+  disturbance: true
+  uncertainty: true

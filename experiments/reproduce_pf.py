@@ -1,0 +1,101 @@
+"""The letter's Table 1 and Fig. 3 on ``paper_pf``: DDPG (the shipped PFACN, or --checkpoint)
+against LOS and PLOS (and ILOS, ALOS), written as a markdown report with figures.
+
+    python experiments/reproduce_pf.py [--out experiments/results/pf] [--checkpoint PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from usv_marl.evaluate import run  # noqa: E402
+from usv_marl.rewards import DEG  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+LAWS = ["ddpg", "los", "plos", "ilos", "alos"]
+
+
+def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:
+    res = {}
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        for g in LAWS:
+            ov = [f"guidance={g}", "scenario=paper_pf", "figures=false", *extra]
+            if g == "ddpg" and checkpoint:
+                ov.append(f"guidance.checkpoint={checkpoint}")
+            d = out / "runs" / g
+            m = run(compose("evaluate", overrides=ov), d)
+            res[g] = (m, dict(np.load(d / "timeseries.npz")))
+    return res
+
+
+def figure3(res: dict, path: Path) -> Path:
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
+    sc = next(iter(res.values()))[0]["config"]["scenario"]
+    s0, e0 = sc["path"]["start"], sc["path"]["end"]
+    ax[0, 0].plot([s0[1], e0[1]], [s0[0], e0[0]], "k--", lw=1, label="path")
+    for g, (m, s) in res.items():
+        ax[0, 0].plot(s["y"], s["x"], label=g)
+        ax[0, 1].plot(s["t"], s["reward_target"], label=g)
+        ax[1, 0].plot(s["t"], s["psi_e"] * DEG, label=g)
+        if g in ("ddpg", "los"):
+            ax[1, 1].plot(s["t"], s["W1_norm"], label=f"{g}: |W1|")
+            ax[1, 1].plot(s["t"], s["W3_norm"], "--", label=f"{g}: |W3|")
+    ax[0, 0].set(title="(a) trajectories (NED)", xlabel="y east (m)", ylabel="x north (m)")
+    ax[0, 0].set_xlim(-15, 10)
+    ax[0, 1].set(title="(b) target reward r_PF", xlabel="t (s)")
+    ax[1, 0].set(title="(c) heading error psi_e (deg)", xlabel="t (s)")
+    ax[1, 1].set(title="(d) RBF weight norms", xlabel="t (s)")
+    for a in ax.flat:
+        a.legend(fontsize=8), a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> Path:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/pf")
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    res = evaluate_all(a.out, a.checkpoint, a.overrides)
+    fig = figure3(res, a.out / "fig3.png")
+    rows = ["| guidance | y_e RMSE after 25 s (m) | mean target reward | settling time (s) | overshoot (m) | sum abs(delta r_d) (rad/s) |",
+            "|---|---|---|---|---|---|"]  # fmt: skip
+    for g, (m, _) in res.items():
+        st = "never" if m["settling_time_s"] is None else f"{m['settling_time_s']:.1f}"
+        rows.append(f"| {g} | {m['cross_track_rmse_after_25s']:.3f} | {m['mean_reward_target']:.3f} | {st} | "
+                    f"{m['max_overshoot_m']:.2f} | {m['command_total_variation']:.3f} |")  # fmt: skip
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    ck = a.checkpoint or "usv_marl/pretrained/pfacn.pt (shipped)"
+    md = a.out / "report.md"
+    md.write_text(
+        "# Table 1 and Fig. 3 on `paper_pf`\n\n"
+        f"Command: `make reproduce-pf` (`python experiments/reproduce_pf.py`), commit `{commit}`, "
+        f"{datetime.date.today().isoformat()}. DDPG policy: `{ck}`.\n\n"
+        "## Table 1: cross-track RMSE after 25 s and mean target reward\n\n" + "\n".join(rows) + "\n\n"
+        f"## Fig. 3\n\n![fig3]({fig.name})\n"
+    )
+    (a.out / "table1.json").write_text(json.dumps({g: m for g, (m, _) in res.items()}, indent=2, default=str))
+    print(md)
+    return md
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""DDPG training: configs, checkpoints, transfer, and a short run that must learn."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from tests.conftest import CONF_DIR
+from usv_marl.agents.checkpoint import CheckpointError, atomic_save, load_actor, safe_load
+from usv_marl.config import ConfigError, register_configs, validate_train
+
+ROOT = Path(__file__).resolve().parents[1]
+register_configs()
+
+
+def train_cfg(*overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("train", overrides=list(overrides))
+
+
+@pytest.mark.parametrize(
+    "overrides,key",
+    [
+        (["+experiment=pf_source", "agent.tau=0"], "agent.tau"),
+        (["+experiment=pf_source", "agent.noise=brown"], "agent.noise"),
+        (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
+        (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
+        (["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"], "curriculum.stages[1].init_from"),
+        ([], "curriculum.stages"),
+    ],
+)
+def test_bad_training_config_names_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+        validate_train(train_cfg(*overrides))
+
+
+def test_experiments_compose_as_curricula():
+    c = train_cfg("+experiment=pf_target")
+    names = [s.name for s in c.curriculum.stages]
+    assert names == ["pf_source", "pf_target"]
+    assert c.curriculum.stages[1].init_from == "pf_source"
+    assert (c.curriculum.stages[1].reward.lambda_y, c.curriculum.stages[1].reward.c) == (1.5, 0.02)
+    validate_train(c)
+
+
+def test_checkpoint_errors_name_the_file(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist.*make pretrained"):
+        safe_load(tmp_path / "nope.pt", "make pretrained")
+    bad = tmp_path / "trunc.pt"
+    atomic_save({"format": 1, "kind": "actor", "x": torch.zeros(1000)}, bad)
+    bad.write_bytes(bad.read_bytes()[:200])  # truncate it
+    with pytest.raises(CheckpointError, match="trunc.pt is unreadable"):
+        safe_load(bad)
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": 1, "obj": Path("x")}, evil)  # not weights-only: refused
+    with pytest.raises(CheckpointError, match="unreadable"):
+        safe_load(evil)
+
+
+def test_actor_checkpoint_task_and_shape_mismatch(tmp_path):
+    from usv_marl.agents.checkpoint import actor_payload
+    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.config import AgentConfig
+
+    cfg = AgentConfig(hidden=[32, 32])
+    ag = DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
+    p = atomic_save(actor_payload(ag, "path_following", 6, cfg.pf_obs_scale), tmp_path / "a.pt")
+    actor, ck = load_actor(p, "path_following", 6)
+    assert torch.load(p, weights_only=True)["obs_dim"] == 6
+    with pytest.raises(CheckpointError, match="for task 'path_following', not 'formation'"):
+        load_actor(p, "formation", 2)
+    with pytest.raises(CheckpointError, match="observations of size 6, this task gives 4"):
+        load_actor(p, "path_following", 4)
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A short pf_source run (about a minute here) and the untrained actor's evaluation."""
+    d = tmp_path_factory.mktemp("train")
+    cfg = train_cfg(
+        "+experiment=pf_source", "budget.pf_frames=16000", "budget.num_envs=16", "budget.init_random_frames=2000",
+        "budget.updates_per_step=4", "budget.eval_every_frames=16000", "budget.checkpoint_every_frames=8000",
+        "agent.tau=0.005", "agent.annealing_frames=16000", f"runs_dir={d}/runs", "progress=false",
+    )  # fmt: skip
+    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.train import run_curriculum
+    from usv_marl.training import evaluate_pf_actor
+
+    torch.manual_seed(cfg.seed)
+    untrained = DDPGAgent(cfg.agent, 6, [-0.5], [0.5], cfg.agent.pf_obs_scale)
+    before = evaluate_pf_actor(cfg, untrained.actor)
+    summary = run_curriculum(cfg, d / "out")
+    return cfg, d, before, summary
+
+
+def test_short_training_run_learns(short_run):
+    cfg, d, before, summary = short_run
+    after = summary["stages"][0]["metrics"]
+    # the untrained actor drifts off (RMSE after 25 s of several metres); a minute of DDPG must
+    # at least halve it and raise the letter's target reward
+    assert after["cross_track_rmse_after_25s"] < 0.5 * before["cross_track_rmse_after_25s"], (before, after)
+    assert after["mean_reward_target"] > before["mean_reward_target"]
+
+
+def test_stage_artifacts_and_cache(short_run, capsys):
+    cfg, d, _, summary = short_run
+    st = summary["stages"][0]
+    ck = torch.load(st["checkpoint"], weights_only=True)  # a stage checkpoint never executes code
+    assert ck["counters"]["frames"] == 16000 and ck["kind"] == "stage"
+    assert (Path(st["dir"]) / "tb").is_dir() and any((Path(st["dir"]) / "tb").rglob("events.*"))
+    load_actor(st["actor"], "path_following", 6)
+    from usv_marl.train import run_curriculum
+
+    again = run_curriculum(cfg, d / "out2")  # same stage config: skipped
+    assert again["stages"][0]["skipped"] and again["stages"][0]["checkpoint"] == st["checkpoint"]
+
+
+def test_train_cli_bad_value_is_one_line(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run(
+        [sys.executable, "-m", "usv_marl.train", "+experiment=pf_source", "agent.tau=-1", f"hydra.run.dir={tmp_path}"],
+        cwd=ROOT, capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "agent.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1

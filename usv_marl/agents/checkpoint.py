@@ -1,0 +1,98 @@
+"""Checkpoints: atomic writes, ``weights_only=True`` loads, and clear errors.
+
+Two kinds:
+
+* a *stage checkpoint* (``stage.pt``): everything needed to continue or transfer a
+  training stage: actor, critic, their targets, optimisers, exploration state, counters
+  and the resolved config (as YAML text);
+* an *actor checkpoint* (``pfacn.pt``, ``facn.pt``): the deterministic policy and what is
+  needed to rebuild it (observation size, action bounds, hidden sizes, input scale, task).
+
+Both hold only tensors, numbers, strings, lists and dicts, so they load with
+``torch.load(weights_only=True)``: a checkpoint never executes code.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+FORMAT = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, unreadable or does not match; the message names the file."""
+
+
+def atomic_save(obj, path: str | Path) -> Path:
+    """torch.save to a temporary file in the same folder, then rename: never a half file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def safe_load(path: str | Path, make_hint: str = "") -> dict:
+    """torch.load(weights_only=True) with one clear error for a missing or bad file."""
+    path = Path(path)
+    hint = f"; make it with: {make_hint}" if make_hint else ""
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist{hint}")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated, corrupted, or not a weights-only file
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]}){hint}") from None
+    if not isinstance(obj, dict) or "format" not in obj:
+        raise CheckpointError(f"checkpoint {path} is not a usv_marl checkpoint{hint}")
+    return obj
+
+
+def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None = None) -> dict:
+    """The actor checkpoint of a DDPGAgent."""
+    return {
+        "format": FORMAT,
+        "kind": "actor",
+        "task": task,
+        "obs_dim": int(obs_dim),
+        "low": agent.low.tolist(),
+        "high": agent.high.tolist(),
+        "hidden": list(agent.cfg.hidden),
+        "obs_scale": [float(x) for x in obs_scale],
+        "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
+        **(extra or {}),
+    }
+
+
+def load_actor(path: str | Path, task: str, obs_dim: int, make_hint: str = "", device="cpu"):
+    """Rebuild the deterministic actor of an actor (or stage) checkpoint; checks the task."""
+    from usv_marl.agents.ddpg import make_actor
+
+    ck = safe_load(path, make_hint)
+    if ck.get("kind") == "stage":
+        ck = ck["actor_checkpoint"]
+    if ck.get("task") != task:
+        raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
+    if int(ck["obs_dim"]) != obs_dim:
+        raise CheckpointError(f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {obs_dim}")
+    actor = make_actor(ck["obs_dim"], ck["low"], ck["high"], ck["hidden"], ck["obs_scale"], device)
+    try:
+        actor.load_state_dict(ck["actor"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {path} does not match the actor it describes: {str(e).splitlines()[0][:200]}") from None
+    actor.eval()
+    return actor, ck

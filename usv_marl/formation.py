@@ -1,0 +1,118 @@
+"""Formation evaluation on ``FleetTask`` (the envs' task logic): the letter's Figs. 4-5.
+
+Every vehicle steers along its own path with a path-following policy (the PFACN by
+default); the leader holds the common speed u_c (with an optional burst); each follower
+commands u_d = u_DRL from the shared FACN, or, with the potential function, u_c +
+zeta_u(alpha_e) once |alpha_e| < 1 deg (eq. (5)). u_c reaches each follower once, at t = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from usv_marl.rewards import DEG
+
+
+def fleet_config(cfg, heading, potential: bool):
+    """The ``FleetConfig`` of a formation scenario (cfg: an evaluate config)."""
+    from usv_marl.envs.fleet import FleetConfig
+
+    sc = cfg.scenario
+    b = sc.leader_burst
+    return FleetConfig(
+        task="formation",
+        num_followers=len(sc.followers),
+        followers=[{"offset": float(f.offset), "alpha_d_deg": float(f.alpha_d_deg), "start_along": float(f.start_along)}
+                   for f in sc.followers],  # fmt: skip
+        max_steps=int(round(sc.duration / cfg.sim.dt)),
+        path_start=tuple(sc.path.start),
+        path_end=tuple(sc.path.end),
+        speed=float(sc.speed),
+        speed_burst=None if b is None else {"start": float(b.start), "end": float(b.end), "speed": float(b.speed)},
+        corridor=1e9,
+        heading_policy=heading,
+        potential_field=potential,
+        sim=OmegaConf.to_object(cfg.sim),
+        vessel=OmegaConf.to_object(cfg.vessel),
+        controller=OmegaConf.to_object(cfg.controller),
+        disturbance=OmegaConf.to_object(sc.disturbance),
+        uncertainty=OmegaConf.to_object(sc.uncertainty),
+    )
+
+
+@torch.no_grad()
+def simulate_formation(cfg, facn, heading, potential: bool) -> dict[str, np.ndarray]:
+    """Run the formation scenario; arrays (T, A) for vehicles, (T, N) for followers."""
+    from usv_marl.envs.fleet import FleetTask
+
+    task = FleetTask(fleet_config(cfg, heading, potential), num_envs=1)
+    out = task.reset()
+    rec = {k: [] for k in ("t", "x", "y", "psi", "u", "u_d", "u_drl", "alpha_e", "alpha_e_dot", "y_e")}
+    n = task.cfg.max_steps
+    for _ in range(n):
+        s = task.core.state
+        _, obs_f = task.group_obs(out)
+        u_drl = facn(obs_f)  # (1, N)
+        action = torch.cat([torch.zeros_like(u_drl[:, :1]), u_drl], 1).to(task.dtype)
+        t = task.core.t[0, 0].clone()
+        out = task.step(action)
+        u_d = task.last_command[0]
+        for k, v in (("t", t), ("x", s.x[0]), ("y", s.y[0]), ("psi", s.psi[0]), ("u", s.u[0]), ("u_d", u_d[0, 1:]),
+                     ("u_drl", u_drl[0]), ("alpha_e", obs_f[0, :, 0]), ("alpha_e_dot", obs_f[0, :, 1]),
+                     ("y_e", out.info[0, :, 0])):  # fmt: skip
+            rec[k].append(v.detach().double().cpu())
+    series = {k: torch.stack(v).numpy() for k, v in rec.items()}
+    series["communication_events"] = task.communication_events[0].cpu().numpy()
+    return series
+
+
+def _hold_from(t: np.ndarray, ok: np.ndarray, t0: float, t1: float) -> float | None:
+    """First time in [t0, t1) after which ``ok`` holds until t1 (None if never)."""
+    win = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+    tt, oo = t[win], ok[win]
+    if tt.size == 0:
+        return None
+    bad = np.nonzero(~oo)[0]
+    if bad.size == 0:
+        return float(tt[0])
+    k = bad[-1] + 1
+    return float(tt[k]) if k < tt.size else None
+
+
+def formation_metrics(s: dict, cfg) -> dict:
+    """Per follower and the fleet's worst: formation and recovery times, the largest
+    |alpha_e| once formed, the total variation of u_d and the communication events."""
+    sc = cfg.scenario
+    t, T = s["t"], float(sc.duration)
+    b = sc.leader_burst
+    burst_start = float(b.start) if b is not None else T
+    burst_end = float(b.end) if b is not None else None
+    per = []
+    for i in range(s["alpha_e"].shape[1]):
+        a = np.abs(s["alpha_e"][:, i]) * DEG
+        ok = a < 1.0
+        ft = _hold_from(t, ok, 0.0, burst_start)
+        rt = _hold_from(t, ok, burst_end, T + 1e-6) if burst_end is not None else None
+        after = t >= (ft if ft is not None else T)
+        per.append({
+            "formation_time_s": ft,
+            "recovery_time_s": rt,
+            "max_alpha_error_after_formed_deg": float(a[after].max()) if after.any() else None,
+            "speed_command_total_variation": float(np.abs(np.diff(s["u_d"][:, i])).sum()),
+            "communication_events": int(s["communication_events"][i]),
+        })  # fmt: skip
+
+    def worst(k, fn=max):
+        v = [p[k] for p in per]
+        return None if any(x is None for x in v) else fn(v)
+
+    return {
+        "followers": per,
+        "formation_time_s": worst("formation_time_s"),
+        "recovery_time_s": worst("recovery_time_s"),
+        "max_alpha_error_after_formed_deg": worst("max_alpha_error_after_formed_deg"),
+        "speed_command_total_variation": worst("speed_command_total_variation"),
+        "communication_events": sum(p["communication_events"] for p in per),
+    }

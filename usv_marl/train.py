@@ -1,0 +1,166 @@
+"""``python -m usv_marl.train +experiment=pf_target``: run a curriculum of DDPG stages.
+
+A curriculum (``curriculum.stages`` in the experiment config) is an ordered list of
+stages; each names its task, its reward and what it is initialised from (an earlier
+stage, whose every network parameter is transferred, or a checkpoint file). A stage
+whose checkpoint for the same stage config (and everything it depends on) already exists
+is skipped (``cache=false`` retrains). Stage folders live under
+``runs_dir/stages/<name>-<hash>/`` (checkpoints, metrics.json, TensorBoard events);
+the Hydra run folder gets ``train_summary.json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from usv_marl.agents.checkpoint import CheckpointError, atomic_save, safe_load
+from usv_marl.config import ConfigError, register_configs, validate_train
+
+register_configs()
+
+
+def stage_key(cfg, stage, parent_key: str | None) -> str:
+    """A hash of everything that determines a stage's result."""
+    parts = {
+        "stage": OmegaConf.to_container(stage, resolve=True),
+        "parent": parent_key,
+        **{k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("agent", "budget", "env", "vessel", "controller", "scenario")},
+        "sim": {k: v for k, v in OmegaConf.to_container(cfg.sim, resolve=True).items() if k not in ("compile", "check_finite")},
+        "seed": cfg.seed,
+    }
+    return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
+    from torchrl.record.loggers import TensorboardLogger
+
+    from usv_marl.training import StageResult, train_stage
+
+    validate_train(cfg)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    results: dict[str, StageResult] = {}
+    keys: dict[str, str] = {}
+    pf_actor, pf_key = None, None
+    if cfg.curriculum.pf_checkpoint:
+        pf_actor = Path(cfg.curriculum.pf_checkpoint)
+        safe_load(pf_actor, "python -m usv_marl.train +experiment=pf_target")
+        pf_key = hashlib.sha1(pf_actor.read_bytes()).hexdigest()[:10]
+    for stage in cfg.curriculum.stages:
+        init, parent = None, None
+        if stage.task == "formation":
+            parent = pf_key
+        if stage.init_from is not None:
+            if stage.init_from in results:
+                init, parent = results[stage.init_from].checkpoint, keys[stage.init_from]
+            else:
+                init = Path(stage.init_from)
+                parent = hashlib.sha1(init.read_bytes() if init.is_file() else b"").hexdigest()[:10]
+                safe_load(init, "python -m usv_marl.train +experiment=pf_source")
+        key = stage_key(cfg, stage, parent)
+        keys[stage.name] = key
+        d = Path(cfg.runs_dir) / "stages" / f"{stage.name}-{key}"
+        done = d / "stage.pt"
+        if cfg.cache and done.is_file():
+            ck = safe_load(done)
+            m = json.loads(ck.get("metrics", "{}"))
+            results[stage.name] = StageResult(stage.name, d, done, d / "actor.pt", m, skipped=True)
+            print(f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr)
+            if stage.task == "path_following" and not cfg.curriculum.pf_checkpoint:
+                pf_actor, pf_key = d / "actor.pt", key
+            continue
+        d.mkdir(parents=True, exist_ok=True)
+        logger = TensorboardLogger(exp_name=f"{stage.name}-{key}", log_dir=str(d / "tb"))
+        flat = _flatten(OmegaConf.to_container(cfg, resolve=True))
+        res = train_stage(cfg, stage, d, init, logger, pf_checkpoint=pf_actor)
+        try:
+            logger.log_hparams({k: v for k, v in flat.items() if isinstance(v, (int, float, str, bool))})
+        except Exception:
+            pass
+        results[stage.name] = res
+        if stage.task == "path_following" and not cfg.curriculum.pf_checkpoint:
+            pf_actor, pf_key = res.actor_checkpoint, key
+    last = list(results.values())[-1]
+    summary = {
+        "experiment": cfg.experiment,
+        "stages": [
+            {"name": r.name, "dir": str(r.directory), "checkpoint": str(r.checkpoint), "actor": str(r.actor_checkpoint),
+             "skipped": r.skipped, "metrics": r.metrics}
+            for r in results.values()
+        ],
+    }  # fmt: skip
+    if cfg.export:
+        card = {
+            "command": " ".join(["python -m usv_marl.train", *_overrides()]),
+            "experiment": cfg.experiment,
+            "seed": cfg.seed,
+            "stage": last.name,
+            "git_commit": _git_commit(),
+            "torch": torch.__version__,
+            "metrics_paper_pf": last.metrics,
+            "stages": summary["stages"],
+            "config": OmegaConf.to_container(cfg, resolve=True),
+        }
+        actor = safe_load(last.actor_checkpoint)
+        actor["card"] = json.dumps(card, default=str)
+        atomic_save(actor, cfg.export)
+        Path(cfg.export).with_suffix(".json").write_text(json.dumps(card, indent=2, default=str))
+        summary["exported"] = str(cfg.export)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _overrides() -> list[str]:
+    try:
+        return list(HydraConfig.get().overrides.task)
+    except ValueError:  # not under Hydra
+        return []
+
+
+def _git_commit() -> str:
+    import subprocess
+
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent)
+        return r.stdout.strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        elif isinstance(v, list):
+            out[key] = str(v)
+        else:
+            out[key] = v
+    return out
+
+
+@hydra.main(config_path="../conf", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float:
+    try:
+        out = Path(HydraConfig.get().runtime.output_dir)
+        summary = run_curriculum(cfg, out)
+    except (ConfigError, CheckpointError) as e:
+        print(f"usv_marl.train: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(out / "train_summary.json")
+    m = summary["stages"][-1]["metrics"]
+    return float(m.get("cross_track_rmse_after_25s", float("nan")))
+
+
+if __name__ == "__main__":
+    main()

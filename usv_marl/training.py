@@ -1,0 +1,323 @@
+"""One DDPG training stage on the batched ``UsvFleetEnv``, read top to bottom.
+
+``train_stage`` collects experience from ``budget.num_envs`` parallel episodes, stores
+per-agent transitions in a TorchRL replay buffer, runs ``budget.updates_per_step``
+DDPG updates per batched env step, evaluates the deterministic actor on the paper
+scenario, logs to TensorBoard and writes checkpoints. ``usv_marl.train`` chains stages
+into a curriculum.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from tqdm import tqdm
+
+from usv_marl.agents.checkpoint import actor_payload, atomic_save, safe_load
+from usv_marl.agents.ddpg import DDPGAgent
+from usv_marl.agents.guidance import ActorGuidance
+from usv_marl.core import make_core
+from usv_marl.evaluation import pf_metrics, pose_from_config, simulate_pf, take
+from usv_marl.rewards import PFRewardParams, pf_reward
+
+GROUP = {"path_following": "leader", "formation": "follower"}
+
+
+@dataclass
+class StageResult:
+    name: str
+    directory: Path
+    checkpoint: Path
+    actor_checkpoint: Path
+    metrics: dict
+    skipped: bool = False
+
+
+def make_train_env(cfg, stage, seed: int, pf_actor=None):
+    """The batched env of a stage, with the training distribution of cfg.env."""
+    from usv_marl.envs import UsvFleetEnv
+
+    e = cfg.env
+    common = dict(
+        num_envs=cfg.budget.num_envs, device=cfg.device, seed=seed, max_steps=e.max_steps,
+        path_start=(0.0, 0.0), path_end=(float(e.path_length), 0.0),
+        lambda_x=stage.reward.lambda_x, lambda_y=stage.reward.lambda_y, c=stage.reward.c,
+        sim=OmegaConf.to_object(cfg.sim), vessel=OmegaConf.to_object(cfg.vessel),
+        controller=OmegaConf.to_object(cfg.controller),
+        disturbance=bool(e.disturbance), uncertainty=bool(e.uncertainty),
+        random_time_offset=tuple(e.random_time_offset),
+    )  # fmt: skip
+    if stage.task == "path_following":
+        return UsvFleetEnv(
+            task="path_following", num_followers=0, initial_y_e=0.0,
+            random_speed=tuple(e.random_speed), random_y_e=tuple(e.random_y_e),
+            random_psi_deg=tuple(e.random_psi_deg), random_path_angle_deg=tuple(e.random_path_angle_deg),
+            **common,
+        )  # fmt: skip
+    if stage.task == "formation":
+        from usv_marl.agents.guidance import ActorHeading
+
+        return UsvFleetEnv(
+            task="formation", num_followers=len(e.formation_followers),
+            followers=[dict(f) for f in e.formation_followers],
+            random_start_along=tuple(e.random_start_along), speed=float(e.formation_speed),
+            heading_policy=ActorHeading(pf_actor), potential_field=False, corridor=1e9,
+            **common,
+        )  # fmt: skip
+    raise ValueError(f"unknown task {stage.task!r}")
+
+
+def evaluate_formation_actor(cfg, actor, pf_actor) -> dict:
+    """FACN alone (no potential) on the evaluation formation scenario."""
+    from usv_marl.agents.guidance import ActorHeading, FACNSpeed
+    from usv_marl.formation import formation_metrics, simulate_formation
+
+    ecfg = OmegaConf.create({"scenario": OmegaConf.to_container(cfg.eval_formation), "sim": cfg.sim,
+                             "vessel": cfg.vessel, "controller": cfg.controller})  # fmt: skip
+    s = simulate_formation(ecfg, FACNSpeed(actor), ActorHeading(pf_actor), potential=False)
+    m = formation_metrics(s, ecfg)
+    a = abs(s["alpha_e"][s["t"] >= 15.0]) * 57.29577951308232
+    return {**m, "alpha_error_mean_after_15s_deg": float(a.mean())}
+
+
+def evaluate_pf_actor(cfg, actor) -> dict:
+    """Deterministic run of the actor on the evaluation scenario (cfg.scenario)."""
+    sc = cfg.scenario
+    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
+    core.forces.time_offset = float(sc.disturbance.time_offset)
+    s = simulate_pf(
+        core, ActorGuidance(actor), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
+        pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
+    )  # fmt: skip
+    one = take(s, 0)
+    return {**pf_metrics(one, cfg.sim.dt), "_series": one}
+
+
+def _transitions(td: TensorDict, g: str) -> TensorDict:
+    """Per-agent transitions of group g, flattened over (envs, agents)."""
+    nxt = td["next", g]
+    tr = TensorDict(
+        {
+            "observation": td[g, "observation"],
+            "action": td[g, "action"],
+            "next": TensorDict(
+                {k: nxt[k] for k in ("observation", "reward", "done", "terminated")}, batch_size=nxt.batch_size
+            ),
+        },
+        batch_size=td[g].batch_size,
+    )
+    return tr.reshape(-1)
+
+
+class NStep:
+    """n-step transitions from a stream of one-step ones (n = 1: the letter's DDPG).
+
+    The stored reward is sum_k gamma^k r_k up to the first episode end in the window, the
+    next observation the one n steps later (or at that end), and the loss bootstraps with
+    gamma^n. Windows that end in a truncation (the 600-step limit) are dropped: their
+    bootstrap would need gamma^k with k < n; that is n - 1 transitions per episode.
+    """
+
+    def __init__(self, n: int, gamma: float):
+        self.n, self.gamma, self.window = n, gamma, []
+
+    def push(self, tr: TensorDict) -> TensorDict | None:
+        if self.n == 1:
+            return tr
+        self.window.append(tr)
+        if len(self.window) < self.n:
+            return None
+        w, self.window = self.window, self.window[1:]
+        r = torch.stack([x["next", "reward"] for x in w])  # (n, B, 1)
+        done = torch.stack([x["next", "done"] for x in w])
+        term = torch.stack([x["next", "terminated"] for x in w])
+        alive = torch.cumprod(torch.cat([torch.ones_like(done[:1]), ~done[:-1]]).float(), 0)
+        disc = self.gamma ** torch.arange(self.n, dtype=r.dtype).reshape(-1, 1, 1)
+        ret = (disc * alive * r).sum(0)
+        ended = done.any(0)
+        first = torch.argmax(done.int(), 0)  # index of the first end (0 if none)
+        pick = torch.where(ended, first, torch.full_like(first, self.n - 1))
+        nobs = torch.stack([x["next", "observation"] for x in w])
+        idx = pick.unsqueeze(0).expand(1, *nobs.shape[1:-1], 1).expand(1, *nobs.shape[1:])
+        next_obs = nobs.gather(0, idx)[0]
+        terminated = torch.gather(term, 0, pick.unsqueeze(0))[0] & ended
+        out = w[0].clone()
+        out["next", "reward"] = ret
+        out["next", "observation"] = next_obs
+        out["next", "terminated"] = terminated
+        out["next", "done"] = ended
+        keep = (~ended | terminated).reshape(-1)
+        return out[keep]
+
+
+def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_checkpoint: Path | None = None) -> StageResult:
+    """Train one stage; returns where its checkpoints are and its final evaluation."""
+    task, g = stage.task, GROUP[stage.task]
+    frames_total = int(stage.frames or (cfg.budget.pf_frames if task == "path_following" else cfg.budget.formation_frames))
+    b = cfg.budget
+    a = OmegaConf.merge(cfg.agent, {"annealing_frames": cfg.agent.annealing_frames or frames_total,
+                                    "tau": b.tau if b.tau is not None else cfg.agent.tau})  # fmt: skip
+    random_frames = b.init_random_frames
+    if init is not None:
+        # a transferred stage continues where its source ended: no random warm-up, and
+        # exploration at the source's final scale (a fresh, large noise would undo the
+        # source policy while the critic learns the new reward)
+        a.sigma_init = a.sigma_end
+        random_frames = 0
+    torch.manual_seed(cfg.seed)
+    pf_actor = None
+    if task == "formation":  # every vehicle steers with the frozen PFACN
+        from usv_marl.agents.checkpoint import load_actor
+
+        pf_actor, _ = load_actor(pf_checkpoint, "path_following", 6, "python -m usv_marl.train +experiment=pf_target")
+        for p_ in pf_actor.parameters():
+            p_.requires_grad_(False)
+    env = make_train_env(cfg, stage, cfg.seed, pf_actor)
+    spec = env.full_action_spec[g, "action"]
+    low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
+    obs_dim = env.full_observation_spec[g, "observation"].shape[-1]
+    obs_scale = list(a.pf_obs_scale if task == "path_following" else a.formation_obs_scale)
+    agent = DDPGAgent(a, obs_dim, low, high, obs_scale, cfg.device)
+    nstep = NStep(int(b.n_step), a.gamma)
+    agent.loss.make_value_estimator(gamma=a.gamma ** int(b.n_step))
+    if init is not None:  # transfer: every network parameter (actor, critic and their targets)
+        ck = safe_load(init)
+        agent.loss.load_state_dict(ck["agent"]["loss"])
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(min(a.buffer_size, frames_total), device=cfg.device), batch_size=a.batch_size
+    )
+    rp = PFRewardParams(stage.reward.lambda_x, stage.reward.lambda_y, stage.reward.c)
+
+    td = env.reset()
+    E = cfg.budget.num_envs
+    frames, updates, next_eval, next_ckpt = 0, 0, b.eval_every_frames, b.checkpoint_every_frames
+    ep_ret = torch.zeros(E)
+    ep_parts = torch.zeros(E, 4)
+    a_prev = torch.zeros(E)
+    history, last_eval = [], None
+    t0 = time.perf_counter()
+    tty = sys.stderr.isatty()
+    bar = tqdm(total=frames_total, desc=stage.name, unit="fr", disable=not cfg.progress, dynamic_ncols=True,
+               mininterval=0.5 if tty else 15.0)  # fmt: skip
+    while frames < frames_total:
+        # 1. act: uniform random first, then the actor plus annealed exploration noise
+        with torch.no_grad():
+            if frames < random_frames:
+                td[g, "action"] = spec.rand()
+            else:
+                td[g] = agent.explore(td[g].exclude("action"))
+        # 2. step every env; finished episodes are reset in td_next
+        td, td_next = env.step_and_maybe_reset(td)
+        tr = nstep.push(_transitions(td, g))
+        if tr is not None and tr.numel():
+            rb.extend(tr)
+        n_new = td[g].batch_size.numel()
+        frames += n_new
+        agent.noise.step(n_new)
+        bar.update(n_new)
+        # episode bookkeeping: returns and, for PF, the reward's parts
+        if task == "path_following":
+            obs1 = td["next", g, "observation"][:, 0]
+            act = td[g, "action"][:, 0, 0]
+            terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - a_prev) / cfg.sim.dt, rp)
+            ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
+            a_prev = act
+        ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
+        done = td["next", "done"].reshape(E)
+        if done.any():
+            for i in done.nonzero().flatten().tolist():
+                history.append(float(ep_ret[i]))
+                if logger is not None:
+                    logger.log_scalar(f"{stage.name}/episode_reward", float(ep_ret[i]), step=frames)
+                    if task == "path_following":
+                        for k, name in enumerate(("r_xe", "r_ye", "r_psi_e", "action_rate_penalty")):
+                            logger.log_scalar(f"{stage.name}/episode_{name}", float(ep_parts[i, k]), step=frames)
+            ep_ret[done] = 0.0
+            ep_parts[done] = 0.0
+            a_prev[done] = 0.0
+        # 3. learn
+        if frames >= random_frames and len(rb) >= a.batch_size:
+            for _ in range(b.updates_per_step):
+                losses = agent.update(rb.sample())
+                updates += 1
+            if logger is not None and updates % 200 < b.updates_per_step:
+                logger.log_scalar(f"{stage.name}/loss_actor", float(losses["loss_actor"].detach()), step=frames)
+                logger.log_scalar(f"{stage.name}/loss_value", float(losses["loss_value"].detach()), step=frames)
+                logger.log_scalar(f"{stage.name}/q_value", float(losses["pred_value"].detach().mean()), step=frames)
+                logger.log_scalar(f"{stage.name}/exploration_sigma", agent.exploration_scale(), step=frames)
+        td = td_next
+        # 4. evaluate and checkpoint
+        if frames >= next_eval or frames >= frames_total:
+            next_eval += b.eval_every_frames
+            if task == "formation":
+                last_eval = evaluate_formation_actor(cfg, agent.actor, pf_actor)
+                bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=f"{_mean(history[-20:]):.1f}")
+                if logger is not None:
+                    logger.log_scalar(f"{stage.name}/eval_alpha_error_mean_after_15s_deg",
+                                      last_eval["alpha_error_mean_after_15s_deg"], step=frames)  # fmt: skip
+            if task == "path_following":
+                last_eval = evaluate_pf_actor(cfg, agent.actor)
+                bar.set_postfix(rmse25=f"{last_eval['cross_track_rmse_after_25s']:.3f}", ret=f"{_mean(history[-20:]):.1f}")
+                if logger is not None:
+                    for k in ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target"):
+                        logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
+                    _log_trajectory(logger, stage.name, last_eval["_series"], cfg, frames)
+        if frames >= next_ckpt and frames < frames_total:
+            next_ckpt += b.checkpoint_every_frames
+            _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=False)
+    bar.close()
+    wall = time.perf_counter() - t0
+    metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
+    if task == "formation":
+        metrics["pf_checkpoint"] = str(pf_checkpoint)
+    metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(history[-20:]))
+    ck, actor_ck = _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=True, metrics=metrics)
+    (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
+
+
+def _mean(x) -> float:
+    return float(sum(x) / len(x)) if x else math.nan
+
+
+def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None):
+    actor = actor_payload(agent, task, obs_dim, obs_scale, {"stage": stage.name, "frames": frames})
+    payload = {
+        "format": 1,
+        "kind": "stage",
+        "task": task,
+        "agent": agent.state_dict(),
+        "actor_checkpoint": actor,
+        "counters": {"frames": frames, "updates": updates},
+        "config": OmegaConf.to_yaml(cfg),
+        "stage": OmegaConf.to_yaml(stage),
+        "metrics": json.dumps(metrics or {}),
+    }
+    ck = atomic_save(payload, d / ("stage.pt" if final else "stage_last.pt"))
+    actor_ck = atomic_save(actor, d / "actor.pt") if final else None
+    return ck, actor_ck
+
+
+def _log_trajectory(logger, name, s, cfg, step) -> None:
+    from usv_marl.plotting import plot_pf_run
+
+    try:
+        import matplotlib.pyplot as plt
+        from PIL import Image
+
+        path = Path(logger.log_dir) / f"_traj_{name}.png"
+        plot_pf_run(s, list(cfg.scenario.path.start), list(cfg.scenario.path.end), path, f"{name} @ {step} frames")
+        img = torch.from_numpy(__import__("numpy").array(Image.open(path).convert("RGB"))).permute(2, 0, 1)
+        logger.experiment.add_image(f"{name}/eval_trajectory", img, global_step=step)
+        plt.close("all")
+    except Exception:  # figures are a convenience; never let them stop training
+        pass
