@@ -6,7 +6,7 @@ TORCH  ?= torch==2.13.0
 # A GPU user: make install TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 # (or install torch first by hand, then `make install`; a torch already in .venv is kept).
 
-.PHONY: install test bench evaluate compare train pretrained reproduce-pf tensorboard clean
+.PHONY: install test bench evaluate compare train pretrained pretrained-formation reproduce-pf reproduce-formation tensorboard clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -37,9 +37,17 @@ train: install
 pretrained: install
 	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=1 export=usv_marl/pretrained/pfacn.pt
 
+# The shipped FACN, trained with the shipped PFACN steering every vehicle.
+pretrained-formation: install
+	$(PY) -m usv_marl.train +experiment=formation_only seed=0 cache=false threads=2 export=usv_marl/pretrained/facn.pt
+
 # The letter's Table 1 and Fig. 3 (DDPG, LOS, PLOS, ILOS, ALOS on paper_pf).
 reproduce-pf: install
 	$(PY) experiments/reproduce_pf.py --out experiments/results/pf
+
+# The letter's Figs. 4 and 5, and plug-and-play fleets of 4 and 6 followers.
+reproduce-formation: install
+	$(PY) experiments/reproduce_formation.py --out experiments/results/formation
 
 tensorboard: install
 	$(PY) -m tensorboard.main --logdir runs

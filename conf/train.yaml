@@ -38,3 +38,10 @@ env:
   random_time_offset: [0.0, 600.0]    # phase of omega(t), s
   disturbance: true
   uncertainty: true
+  # formation stage: leader + 2 followers (+-10 m, alpha_d = +-90 deg) starting at random
+  # along-track offsets from their slots; the leader holds formation_speed = u_c
+  formation_followers:
+    - {offset: 10.0, alpha_d_deg: 90.0, start_along: 0.0}
+    - {offset: -10.0, alpha_d_deg: -90.0, start_along: 0.0}
+  random_start_along: [-10.0, 10.0]
+  formation_speed: 1.0

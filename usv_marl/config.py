@@ -237,7 +237,7 @@ class BudgetConfig:
     num_envs: int = 16  # parallel episodes collected as one batch (UsvFleetEnv)
     pf_frames: int = 30_000  # transitions of a path-following stage from scratch (pf_source)
     pf_transfer_frames: int = 15_000  # transitions of a transferred path-following stage (pf_target)
-    formation_frames: int = 40_000
+    formation_frames: int = 80_000
     init_random_frames: int = 2_000  # uniform random actions first
     updates_per_step: int = 4  # gradient updates per batched env step (UTD = this / num_envs)
     n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
@@ -265,7 +265,7 @@ class TrainEnvConfig:
         default_factory=lambda: [{"offset": 10.0, "alpha_d_deg": 90.0, "start_along": 0.0},
                                  {"offset": -10.0, "alpha_d_deg": -90.0, "start_along": 0.0}]
     )  # fmt: skip
-    random_start_along: list = field(default_factory=lambda: [-15.0, 15.0])  # m, per follower
+    random_start_along: list = field(default_factory=lambda: [-10.0, 10.0])  # m, per follower
     formation_speed: float = 1.0
 
 

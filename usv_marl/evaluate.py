@@ -54,8 +54,53 @@ def validate(cfg) -> None:
     validate_pf_scenario(cfg.scenario)
 
 
+def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
+    """The formation scenario: PFACN headings, FACN speeds (with or without eq. (5))."""
+    from usv_marl.agents.checkpoint import load_actor
+    from usv_marl.agents.guidance import FACN_PATH, MAKE_FACN, ActorHeading, FACNSpeed, load_pf_guidance
+    from usv_marl.config import validate_formation_scenario
+    from usv_marl.formation import formation_metrics, plot_formation, simulate_formation
+
+    validate_vessel(cfg.vessel)
+    validate_sim(cfg.sim)
+    validate_controller(cfg.controller)
+    validate_formation_scenario(cfg.scenario)
+    torch.manual_seed(cfg.seed)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    f = cfg.formation
+    if f.heading == "ddpg":
+        heading = ActorHeading(load_pf_guidance(cfg.guidance.checkpoint if cfg.guidance.name == "ddpg" else None).actor)
+    elif f.heading in GUIDANCE_LAWS:
+        heading = f.heading
+    else:
+        raise ConfigError(f"formation.heading: unknown {f.heading!r} (known: ddpg, {', '.join(GUIDANCE_LAWS)})")
+    facn_path = Path(f.facn_checkpoint) if f.facn_checkpoint else FACN_PATH
+    facn, _ = load_actor(facn_path, "formation", 2, MAKE_FACN if not f.facn_checkpoint else "python -m usv_marl.train +experiment=formation")
+    frames: list = []
+    s = simulate_formation(cfg, FACNSpeed(facn), heading, bool(f.potential), frames_every=20 if cfg.figures else 0, frames=frames)
+    metrics = formation_metrics(s, cfg)
+    metrics.update(scenario=cfg.scenario.name, potential=bool(f.potential), heading=f.heading,
+                   config=OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    np.savez_compressed(out_dir / "timeseries.npz", **s)
+    if cfg.figures:
+        from usv_marl.envs.render import save_gif
+
+        b = cfg.scenario.leader_burst
+        name = "fig5_formation.png" if f.potential else "fig4_facn_only.png"
+        title = f"{cfg.scenario.name}: FACN {'+ potential (eq. 5)' if f.potential else 'alone'}"
+        plot_formation(s, out_dir / name, title, None if b is None else (b.start, b.end))
+        if frames:
+            save_gif(frames, out_dir / "fleet.gif", fps=10)
+    return metrics
+
+
 def run(cfg: DictConfig, out_dir: Path) -> dict:
     """Evaluate ``cfg`` and write its artefacts into ``out_dir``; returns the metrics."""
+    if cfg.scenario.task == "formation":
+        return run_formation(cfg, out_dir)
     validate(cfg)
     torch.manual_seed(cfg.seed)
     if cfg.threads > 0:
@@ -99,7 +144,7 @@ def main(cfg: DictConfig) -> float:
         print(f"usv_marl.evaluate: {e}", file=sys.stderr)
         sys.exit(2)
     print(out / "metrics.json")
-    return float(m["cross_track_rmse_after_25s"])
+    return float(m.get("cross_track_rmse_after_25s", m.get("formation_time_s") or float("nan")))
 
 
 if __name__ == "__main__":

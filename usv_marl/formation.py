@@ -43,12 +43,19 @@ def fleet_config(cfg, heading, potential: bool):
 
 
 @torch.no_grad()
-def simulate_formation(cfg, facn, heading, potential: bool) -> dict[str, np.ndarray]:
-    """Run the formation scenario; arrays (T, A) for vehicles, (T, N) for followers."""
+def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 0, frames: list | None = None):
+    """Run the formation scenario; arrays (T, A) for vehicles, (T, N) for followers.
+    With ``frames_every`` > 0, an RGB frame of the fleet is appended to ``frames`` every
+    that many steps (for a GIF)."""
     from usv_marl.envs.fleet import FleetTask
 
     task = FleetTask(fleet_config(cfg, heading, potential), num_envs=1)
     out = task.reset()
+    renderer = None
+    if frames_every > 0 and frames is not None:
+        from usv_marl.envs.render import FleetRenderer
+
+        renderer = FleetRenderer(task)
     rec = {k: [] for k in ("t", "x", "y", "psi", "u", "u_d", "u_drl", "alpha_e", "alpha_e_dot", "y_e")}
     n = task.cfg.max_steps
     for _ in range(n):
@@ -58,13 +65,17 @@ def simulate_formation(cfg, facn, heading, potential: bool) -> dict[str, np.ndar
         action = torch.cat([torch.zeros_like(u_drl[:, :1]), u_drl], 1).to(task.dtype)
         t = task.core.t[0, 0].clone()
         out = task.step(action)
-        u_d = task.last_command[0]
-        for k, v in (("t", t), ("x", s.x[0]), ("y", s.y[0]), ("psi", s.psi[0]), ("u", s.u[0]), ("u_d", u_d[0, 1:]),
+        u_d = task.last_command
+        if renderer is not None and len(rec["t"]) % frames_every == 0:
+            frames.append(renderer.draw(0))
+        for k, v in (("t", t), ("x", s.x[0]), ("y", s.y[0]), ("psi", s.psi[0]), ("u", s.u[0]), ("u_d", u_d[0][1:]),
                      ("u_drl", u_drl[0]), ("alpha_e", obs_f[0, :, 0]), ("alpha_e_dot", obs_f[0, :, 1]),
                      ("y_e", out.info[0, :, 0])):  # fmt: skip
             rec[k].append(v.detach().double().cpu())
+    if renderer is not None:
+        renderer.close()
     series = {k: torch.stack(v).numpy() for k, v in rec.items()}
-    series["communication_events"] = task.communication_events[0].cpu().numpy()
+    series["communication_events"] = task.communication_events[0, 1:].cpu().numpy()
     return series
 
 
@@ -116,3 +127,37 @@ def formation_metrics(s: dict, cfg) -> dict:
         "speed_command_total_variation": worst("speed_command_total_variation"),
         "communication_events": sum(p["communication_events"] for p in per),
     }
+
+
+def plot_formation(s: dict, path, title: str = "", burst=None):
+    """Fig. 4/5 style: trajectories, alpha_e, u_d and speeds of every vehicle."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = s["t"]
+    N = s["alpha_e"].shape[1]
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
+    names = ["leader"] + [f"follower_{i}" for i in range(N)]
+    for i, n in enumerate(names):
+        ax[0, 0].plot(s["y"][:, i], s["x"][:, i], label=n)
+        ax[1, 1].plot(t, s["u"][:, i], label=n)
+    for i in range(N):  # same colour per vehicle in every panel
+        ax[0, 1].plot(t, s["alpha_e"][:, i] * DEG, color=f"C{i + 1}", label=names[i + 1])
+        ax[1, 0].plot(t, s["u_d"][:, i], color=f"C{i + 1}", label=names[i + 1])
+    ax[0, 1].axhspan(-1, 1, color="0.9")
+    ax[0, 1].set_ylim(-10, 10)
+    ax[0, 0].set(title="(a) trajectories (NED)", xlabel="y east (m)", ylabel="x north (m)")
+    ax[0, 1].set(title="(b) alpha_e (deg), band +-1 deg", xlabel="t (s)")
+    ax[1, 0].set(title="(c) speed command u_d (m/s)", xlabel="t (s)")
+    ax[1, 1].set(title="(d) surge speed u (m/s)", xlabel="t (s)")
+    for a in ax.flat:
+        if burst is not None and a is not ax[0, 0]:
+            a.axvspan(burst[0], burst[1], color="orange", alpha=0.1)
+        a.legend(fontsize=8), a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -76,3 +76,8 @@ def potential_speed(alpha_e: Tensor) -> Tensor:
     rho = 0.2 * (1.0 + torch.cos(math.pi * (m - 1.0) / 4.0))
     phi = m / torch.sqrt(1.0 + m * m)
     return torch.where(m < 1.0, -torch.sign(a) * rho * phi, torch.zeros_like(a))
+
+
+def formation_speed_command(alpha_e: Tensor, u_drl: Tensor, u_c: Tensor) -> Tensor:
+    """The switch after eq. (5): u_d = u_DRL if |alpha_e| >= 1 deg, else u_c + zeta_u(alpha_e)."""
+    return torch.where(alpha_e.abs() * DEG < 1.0, u_c + potential_speed(alpha_e), u_drl)

@@ -215,6 +215,9 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                 td[g, "action"] = spec.rand()
             else:
                 td[g] = agent.explore(td[g].exclude("action"))
+            for other in env.groups:  # groups this stage does not learn (the scripted formation leader)
+                if other != g:
+                    td[other, "action"] = env.full_action_spec[other, "action"].zero()
         # 2. step every env; finished episodes are reset in td_next
         td, td_next = env.step_and_maybe_reset(td)
         tr = nstep.push(_transitions(td, g))

@@ -9,7 +9,7 @@ name: fast
 num_envs: 16
 pf_frames: 30000           # pf_source: 50 episodes of 600 steps
 pf_transfer_frames: 15000  # pf_target, initialised from pf_source
-formation_frames: 30000
+formation_frames: 80000     # formation: 2 followers x 16 envs per step, 0.25 updates per transition
 init_random_frames: 2000
 updates_per_step: 8        # 0.5 updates per transition
 n_step: 10

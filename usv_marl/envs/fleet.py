@@ -44,7 +44,7 @@ from usv_marl.config import (
 from usv_marl.core import make_core
 from usv_marl.geometry import PathErrors, bearing_errors, offset_path, path_angle, path_errors
 from usv_marl.guidance import GUIDANCE_LAWS, init_guidance_state, make_guidance, reset_guidance_state
-from usv_marl.rewards import DEG, PFRewardParams, formation_reward, pf_reward, potential_speed
+from usv_marl.rewards import DEG, PFRewardParams, formation_reward, formation_speed_command, pf_reward
 from usv_marl.vessel import VesselState
 
 TASKS = ("path_following", "formation")
@@ -107,6 +107,7 @@ class FleetConfig:
     random_psi_deg: Optional[tuple] = None  # (lo, hi) deg, added to initial_psi_deg
     random_path_angle_deg: Optional[tuple] = None  # (lo, hi) deg, rotates the whole scenario
     random_time_offset: Optional[tuple] = None  # (lo, hi) s, phase of omega(t)
+    random_start_along: Optional[tuple] = None  # (lo, hi) m, added to each follower's start_along (formation)
     sim: Any = None  # SimConfig or dict
     vessel: Any = None  # VesselConfig or dict
     controller: Any = None  # ControllerConfig or dict
@@ -187,6 +188,7 @@ class Scenario(NamedTuple):
     alpha_d: Tensor  # desired bearing, rad (0 for the leader)
     speed: Tensor  # (E,) PF speed / leader u_c
     fault_t: Tensor  # time at which the agent leaves (inf: never)
+    u_c_known: Tensor  # (E, A) the common speed each vehicle received at t = 0 (the one exchange)
 
 
 class Carry(NamedTuple):
@@ -297,12 +299,26 @@ class FleetTask:
         gamma = path_angle(start, end)
         cg, sg = torch.cos(gamma), torch.sin(gamma)
         along = self.start_along.expand(E, A)
+        if cfg.random_start_along is not None and self.formation:
+            lo, hi = (float(v) for v in cfg.random_start_along)
+            d_al = lo + (hi - lo) * torch.rand((E, A), generator=self.generator, dtype=torch.float64)
+            d_al[:, 0] = 0.0  # the leader starts at its path's start
+            along = along + cast(d_al)
         y_e0 = y0 + dy[:, None]
         x = start[..., 0] + along * cg - y_e0 * sg
         y = start[..., 1] + along * sg + y_e0 * cg
         psi = gamma + torch.deg2rad(cfg.initial_psi_deg + dpsi)[:, None]
         u = float(cfg.initial_u) if cfg.initial_u is not None else 0.0
-        scen = Scenario(start, end, gamma, self.alpha_d0.expand(E, A).clone(), speed, self.fault_t0.expand(E, A).clone())
+        # u_c reaches every follower once, at t = 0 (Wi-Fi or acoustic link): the only exchange
+        scen = Scenario(start, end, gamma, self.alpha_d0.expand(E, A).clone(), speed, self.fault_t0.expand(E, A).clone(),
+                        speed[:, None].expand(E, A).clone())  # fmt: skip
+        exchanged = torch.zeros((E, A), dtype=torch.long, device=self.device)
+        if self.formation:
+            exchanged[:, 1:] = 1
+        if not hasattr(self, "communication_events") or mask is None:
+            self.communication_events = exchanged
+        else:
+            self.communication_events = self.communication_events + exchanged * mask.to(self.device).reshape(E, 1)
         gs0 = init_guidance_state((E, A), self.device, self.dtype)
         carry0 = Carry(
             gs0,
@@ -380,7 +396,7 @@ class FleetTask:
             raise ValueError(f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}")
         action = action.to(device=self.device, dtype=self.dtype)
         core = self.core
-        s, c, steps, carry, out, bad = self._step_fn(
+        s, c, steps, carry, out, bad, u_d = self._step_fn(
             core.state, core.ctrl, core.steps, core.time_offset, self.carry, self.scen, action, not checked
         )
         if bad is not None and bool(bad):  # the one host sync of "raise" mode
@@ -388,6 +404,7 @@ class FleetTask:
             raise ValueError("action outside its space")  # pragma: no cover (check_action raises)
         core.commit(s, c, steps)
         self.carry, self.out = carry, out
+        self.last_command = u_d  # (E, A) the u_d applied this step (after the potential switch)
         return out
 
     def _step_pure(self, st: VesselState, ctrl, steps: Tensor, t0: Tensor, carry: Carry, scen: Scenario, action: Tensor, check: bool):
@@ -408,7 +425,7 @@ class FleetTask:
         s, c, info = core._closed_loop(st, ctrl, t, t0, u_d, r_d)
         steps = steps + 1
         new_carry, out = self._post(s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still)
-        return s, c, steps, new_carry, out, bad
+        return s, c, steps, new_carry, out, bad, u_d
 
     # the task halves of _step_pure, around the core's closed loop
     def _pre(self, st: VesselState, t: Tensor, carry: Carry, scen: Scenario, action: Tensor):
@@ -428,10 +445,9 @@ class FleetTask:
                 burst = (tl >= float(b["start"])) & (tl < float(b["end"]))
                 u_c = torch.where(burst, torch.full_like(u_c, float(b["speed"])), u_c)
             u_d = action
-            if cfg.potential_field:
+            if cfg.potential_field:  # followers use the u_c they received at t = 0, not the leader's speed now
                 be = bearing_errors(_agent(st, 0), st, scen.alpha_d, scen.gamma_p[:, :1])
-                near = be.alpha_e.abs() * DEG < 1.0
-                u_d = torch.where(near, u_c[:, None] + potential_speed(be.alpha_e), u_d)
+                u_d = formation_speed_command(be.alpha_e, u_d, scen.u_c_known)
             if not cfg.leader_controlled:
                 u_d = torch.cat((u_c[:, None], u_d[:, 1:]), dim=1)
         else:

@@ -1,0 +1,76 @@
+"""The letter's Figs. 4 and 5 on ``paper_formation``: the FACN alone against the FACN with
+the potential function of eq. (5), plus plug-and-play fleets of 4 and 6 followers with
+the same shipped policies, written as a markdown report.
+
+    python experiments/reproduce_formation.py [--out experiments/results/formation]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+from usv_marl.evaluate import run
+
+ROOT = Path(__file__).resolve().parents[1]
+FLEETS = {
+    "paper (2 followers)": [],
+    "4 followers, +-60/+-120 deg, offsets 10/20 m": [
+        "scenario.followers=[{offset: 10, alpha_d_deg: 60, start_along: 5},{offset: -10, alpha_d_deg: -60, start_along: -5},"
+        "{offset: 20, alpha_d_deg: 120, start_along: -5},{offset: -20, alpha_d_deg: -120, start_along: 5}]"
+    ],
+    "6 followers, two rows and slots behind (+-135 deg)": [
+        "scenario.followers=[{offset: 10, alpha_d_deg: 90, start_along: 10},{offset: -10, alpha_d_deg: -90, start_along: -10},"
+        "{offset: 20, alpha_d_deg: 60, start_along: 0},{offset: -20, alpha_d_deg: -60, start_along: 0},"
+        "{offset: 10, alpha_d_deg: 135, start_along: -5},{offset: -10, alpha_d_deg: -135, start_along: 5}]"
+    ],
+}
+
+
+def fmt(x, f="{:.1f}"):
+    return "never" if x is None else f.format(x)
+
+
+def main(argv=None) -> Path:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/formation")
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    rows = ["| fleet | variant | formation time (s) | recovery time (s) | max abs(alpha_e) after formed (deg) | speed-command TV (m/s) | communication events |",
+            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    results = {}
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        for fleet, ov in FLEETS.items():
+            for potential in (False, True):
+                if fleet != "paper (2 followers)" and not potential:
+                    continue
+                tag = f"{len(results)}"
+                d = a.out / f"run{tag}"
+                m = run(compose("evaluate", overrides=["scenario=paper_formation", f"formation.potential={str(potential).lower()}", *ov]), d)
+                results[f"{fleet} / {'potential' if potential else 'FACN only'}"] = {k: v for k, v in m.items() if k != "config"}
+                rows.append(f"| {fleet} | {'FACN + potential' if potential else 'FACN only'} | {fmt(m['formation_time_s'])} | "
+                            f"{fmt(m['recovery_time_s'])} | {fmt(m['max_alpha_error_after_formed_deg'], '{:.2f}')} | "
+                            f"{m['speed_command_total_variation']:.2f} | {m['communication_events']} |")  # fmt: skip
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    md = a.out / "report.md"
+    md.write_text(
+        "# Figs. 4 and 5 on `paper_formation`, and plug-and-play fleets\n\n"
+        f"Command: `make reproduce-formation`, commit `{commit}`, {datetime.date.today().isoformat()}; "
+        "policies: the shipped `usv_marl/pretrained/pfacn.pt` and `facn.pt`.\n\n" + "\n".join(rows) + "\n\n"
+        "Fig. 4 (FACN alone): ![fig4](run0/fig4_facn_only.png)\n\n"
+        "Fig. 5 (FACN + potential function): ![fig5](run1/fig5_formation.png)\n\n"
+        "The fleet: ![gif](run1/fleet.gif)\n\n"
+        "4 followers: ![4](run2/fig5_formation.png)\n\n6 followers: ![6](run3/fig5_formation.png)\n"
+    )
+    (a.out / "results.json").write_text(json.dumps(results, indent=2, default=str))
+    print(md)
+    return md
+
+
+if __name__ == "__main__":
+    main()
