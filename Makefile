@@ -35,7 +35,7 @@ train: install
 
 # The shipped PFACN: the default pf_source -> pf_target curriculum, seed 0, exported with its card.
 pretrained: install
-	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=1 export=usv_marl/pretrained/pfacn.pt
+	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=2 export=usv_marl/pretrained/pfacn.pt
 
 # The shipped FACN, trained with the shipped PFACN steering every vehicle.
 pretrained-formation: install

@@ -235,15 +235,15 @@ class BudgetConfig:
 
     name: str = "fast"
     num_envs: int = 16  # parallel episodes collected as one batch (UsvFleetEnv)
-    pf_frames: int = 30_000  # transitions of a path-following stage from scratch (pf_source)
-    pf_transfer_frames: int = 15_000  # transitions of a transferred path-following stage (pf_target)
+    pf_frames: int = 60_000  # transitions of a path-following stage from scratch (pf_source)
+    pf_transfer_frames: int = 30_000  # transitions of a transferred path-following stage (pf_target)
     formation_frames: int = 80_000
     init_random_frames: int = 2_000  # uniform random actions first
-    updates_per_step: int = 4  # gradient updates per batched env step (UTD = this / num_envs)
+    updates_per_step: int = 8  # gradient updates per batched env step (UTD = this / num_envs)
     n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
     tau: Optional[float] = None  # soft-update rate for this budget; None: agent.tau
-    eval_every_frames: int = 20_000
-    checkpoint_every_frames: int = 20_000
+    eval_every_frames: int = 30_000
+    checkpoint_every_frames: int = 10_000
 
 
 @dataclass

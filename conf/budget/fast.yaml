@@ -1,4 +1,4 @@
-# Finishes in a few minutes on a 2-core laptop-class CPU (pf_source + pf_target).
+# About 11 minutes for pf_source + pf_target on a 2-core laptop-class CPU (measured).
 # Two departures from the letter's one-step DDPG make that possible (docs/training.md):
 # 10-step returns, which carry the narrow r_ye = exp(-0.5 y_e^2) back to the approach
 # from 15 m away within a few thousand updates, and a faster target update.
@@ -7,12 +7,12 @@ defaults:
   - _self_
 name: fast
 num_envs: 16
-pf_frames: 30000           # pf_source: 50 episodes of 600 steps
-pf_transfer_frames: 15000  # pf_target, initialised from pf_source
+pf_frames: 60000           # pf_source: 100 episodes of 600 steps
+pf_transfer_frames: 30000  # pf_target, initialised from pf_source
 formation_frames: 80000     # formation: 2 followers x 16 envs per step, 0.25 updates per transition
 init_random_frames: 2000
 updates_per_step: 8        # 0.5 updates per transition
 n_step: 10
 tau: 0.005                 # the letter's 0.001 is for its 1.8M-frame budget
-eval_every_frames: 10000
+eval_every_frames: 30000
 checkpoint_every_frames: 10000
