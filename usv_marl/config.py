@@ -16,7 +16,7 @@ from typing import Any, Optional
 
 import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING
 
 from usv_marl.vessel import CyberShip2
 
@@ -459,12 +459,3 @@ def validate_train(c) -> None:
     check(c.env.random_speed[0] >= 0, "env.random_speed", "speeds must be >= 0")
     check(c.env.path_length > 0, "env.path_length", f"must be > 0 m, got {c.env.path_length}")
     check(c.env.max_steps >= 1, "env.max_steps", f"must be >= 1, got {c.env.max_steps}")
-
-
-def to_object(cfg: Any, cls):
-    """A DictConfig (or dataclass) as an instance of the schema dataclass ``cls``."""
-    if isinstance(cfg, cls):
-        return cfg
-    if isinstance(cfg, DictConfig):
-        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), cfg))
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), OmegaConf.create(cfg)))

@@ -24,17 +24,12 @@ from torch import Tensor
 from usv_marl.vessel import CyberShip2, VesselState
 
 
-class ReferenceFilter(NamedTuple):
-    T_u: float
-    T_r: float
-
-    @staticmethod
-    def advance(x_f: Tensor, x_d: Tensor, T: float, dt: float) -> tuple[Tensor, Tensor]:
-        """One step of x_f_dot = (x_d - x_f)/T; returns (x_f_new, x_f_dot)."""
-        if T <= 0.0:
-            return x_d, torch.zeros_like(x_d)
-        x_new = x_f + (1.0 - math.exp(-dt / T)) * (x_d - x_f)
-        return x_new, (x_d - x_new) / T
+def reference_filter(x_f: Tensor, x_d: Tensor, T: float, dt: float) -> tuple[Tensor, Tensor]:
+    """One step of x_f_dot = (x_d - x_f)/T (exact discretisation); returns (x_f_new, x_f_dot)."""
+    if T <= 0.0:
+        return x_d, torch.zeros_like(x_d)
+    x_new = x_f + (1.0 - math.exp(-dt / T)) * (x_d - x_f)
+    return x_new, (x_d - x_new) / T
 
 
 class RBFState(NamedTuple):
@@ -126,8 +121,8 @@ class RBFController:
     def step(self, st: RBFState, nu: VesselState, u_d: Tensor, r_d: Tensor, dt: float):
         """One control period: returns (tau_u, tau_r) before saturation and the next state."""
         p = self.vessel
-        u_f, u_f_dot = ReferenceFilter.advance(st.u_f, u_d, self.filter_T_u, dt)
-        r_f, r_f_dot = ReferenceFilter.advance(st.r_f, r_d, self.filter_T_r, dt)
+        u_f, u_f_dot = reference_filter(st.u_f, u_d, self.filter_T_u, dt)
+        r_f, r_f_dot = reference_filter(st.r_f, r_d, self.filter_T_r, dt)
         u_e = u_f - nu.u
         r_e = r_f - nu.r
         S = self.regressor(nu.u, nu.v, nu.r)
@@ -192,8 +187,8 @@ class PIDController:
         return PIDState(*(torch.where(mask, f, s) for s, f in zip(state, fresh)))
 
     def step(self, st: PIDState, nu: VesselState, u_d: Tensor, r_d: Tensor, dt: float):
-        u_f, _ = ReferenceFilter.advance(st.u_f, u_d, self.filter_T_u, dt)
-        r_f, _ = ReferenceFilter.advance(st.r_f, r_d, self.filter_T_r, dt)
+        u_f, _ = reference_filter(st.u_f, u_d, self.filter_T_u, dt)
+        r_f, _ = reference_filter(st.r_f, r_d, self.filter_T_r, dt)
         e_u = u_f - nu.u
         e_r = r_f - nu.r
         tau_u = self.kp_u * e_u + self.ki_u * st.i_u + self.kd_u * (e_u - st.e_u) / dt

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from usv_marl.controller import PIDController, RBFController
 from usv_marl.disturbance import ExternalForces
-from usv_marl.vessel import BodyForce, CyberShip2, VesselState, integrate, saturate
+from usv_marl.vessel import CyberShip2, VesselState, integrate, saturate
 
 
 class StepInfo(NamedTuple):
@@ -135,9 +135,6 @@ class FleetCore:
             self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
             self.time_offset = torch.where(mask, t0, self.time_offset)
 
-    def external_force(self) -> BodyForce:
-        """The current disturbance + model-bias force on every vessel (for logging)."""
-        return self.forces.with_offset(self.time_offset)(self.t, self.state)
 
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}

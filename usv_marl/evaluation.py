@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from usv_marl.controller import RBFController
 from usv_marl.core import FleetCore
 from usv_marl.geometry import PathErrors, path_angle, path_errors
 from usv_marl.guidance import GuidanceLaw, init_guidance_state
@@ -87,7 +88,7 @@ def simulate_pf(
         r_d_dot = zeros if r_prev is None else (r_d - r_prev) / core.dt
         r_prev = r_d
         rew = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, reward).reward
-        w1, w3 = (core.ctrl.W1.norm(dim=0), core.ctrl.W3.norm(dim=0)) if has_w else (zeros, zeros)
+        w1, w3 = RBFController.weight_norms(core.ctrl) if has_w else (zeros, zeros)
         info = core.step(u_d, r_d)
         row = (core.t - core.dt, s.x, s.y, s.psi, s.u, s.v, s.r, u_d, r_d, e.x_e, e.y_e, e.psi_e,
                info.tau_u, info.tau_r, info.tau_u_cmd, info.tau_r_cmd, w1, w3, rew)  # fmt: skip

@@ -24,7 +24,6 @@ Laws (NED, y_e > 0 to starboard, MODEL-NOTES section 3):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 

@@ -12,13 +12,17 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from usv_marl.rewards import DEG  # noqa: E402
 
 
 def _path_line(ax, start, end, **kw):
     ax.plot([start[1], end[1]], [start[0], end[0]], "k--", lw=1, **kw)
+
+
+def _ned_axes(ax, title: str) -> None:
+    ax.set_xlabel("y east (m)"), ax.set_ylabel("x north (m)"), ax.set_aspect("equal", "datalim")
+    ax.set_title(title), ax.legend()
 
 
 def plot_pf_run(s: dict, start, end, path: str | Path, title: str = "") -> Path:
@@ -28,8 +32,7 @@ def plot_pf_run(s: dict, start, end, path: str | Path, title: str = "") -> Path:
     a = ax[0, 0]
     _path_line(a, start, end, label="path")
     a.plot(s["y"], s["x"], label="vessel")
-    a.set_xlabel("y east (m)"), a.set_ylabel("x north (m)"), a.set_aspect("equal", "datalim"), a.legend()
-    a.set_title("trajectory (NED)")
+    _ned_axes(a, "trajectory (NED)")
     ax[0, 1].plot(t, s["y_e"]), ax[0, 1].axhline(0, color="k", lw=0.5)
     ax[0, 1].set_title("cross-track error y_e (m)")
     ax[0, 2].plot(t, s["psi_e"] * DEG), ax[0, 2].set_title("heading error psi_e (deg)")
@@ -59,8 +62,7 @@ def plot_overlay(runs: dict[str, dict], start, end, path: str | Path, title: str
     for name, s in runs.items():
         ax[0].plot(s["y"], s["x"], label=name)
         ax[1].plot(s["t"], s["y_e"], label=name)
-    ax[0].set_xlabel("y east (m)"), ax[0].set_ylabel("x north (m)"), ax[0].set_title("trajectories (NED)")
-    ax[0].set_aspect("equal", "datalim"), ax[0].legend()
+    _ned_axes(ax[0], "trajectories (NED)")
     ax[1].axhline(0, color="k", lw=0.5), ax[1].set_xlabel("t (s)"), ax[1].set_ylabel("y_e (m)")
     ax[1].set_title("cross-track error"), ax[1].legend(), ax[1].grid(alpha=0.3)
     fig.suptitle(title)

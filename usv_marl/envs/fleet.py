@@ -42,14 +42,14 @@ from usv_marl.config import (
     VesselConfig,
 )
 from usv_marl.core import make_core
-from usv_marl.geometry import PathErrors, bearing_errors, offset_path, path_angle, path_errors
+from usv_marl.geometry import bearing_errors, offset_path, path_angle, path_errors, PF_OBSERVATION, pf_observation
 from usv_marl.guidance import GUIDANCE_LAWS, init_guidance_state, make_guidance, reset_guidance_state
 from usv_marl.rewards import DEG, PFRewardParams, formation_reward, formation_speed_command, pf_reward
 from usv_marl.vessel import VesselState
 
 TASKS = ("path_following", "formation")
 OBS_DIM = {"path_following": 6, "formation": 2}
-PF_OBS_NAMES = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")
+PF_OBS_NAMES = PF_OBSERVATION
 F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
 INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t")  # alpha_e in degrees
 INF = math.inf
@@ -480,7 +480,7 @@ class FleetTask:
         is_f[:, 1:] = True
         alpha_e = torch.where(is_f, be.alpha_e, torch.zeros_like(be.alpha_e))
         alpha_e_dot = torch.where(is_f, be.alpha_e_dot, torch.zeros_like(be.alpha_e_dot))
-        obs_pf = torch.stack((e.psi_e, e.psi_e_dot, e.y_e, e.y_e_dot, e.x_e, e.x_e_dot), dim=-1)
+        obs_pf = pf_observation(e)
         obs_f = torch.stack((alpha_e, alpha_e_dot), dim=-1)
         obs_pf = torch.where(active[..., None], obs_pf, torch.zeros_like(obs_pf))
         obs_f = torch.where(active[..., None], obs_f, torch.zeros_like(obs_f))

@@ -97,7 +97,7 @@ class UsvFleetEnv(EnvBase):
         # Built with as few tensor ops as possible (split/unbind return all views in one call)
         # and TensorDict._new_unsafe: every value already has the spec's shape, dtype and
         # device, so the checks of TensorDict(...) would only cost time.
-        E, dev, A = self.num_envs, self.device, self.task.A
+        dev = self.device
         new = TensorDict._new_unsafe
         obs = self.task.group_obs(out)
         f32 = torch.float32
