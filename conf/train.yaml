@@ -16,6 +16,7 @@ device: cpu
 threads: 0
 runs_dir: runs
 cache: true
+resume: true        # an interrupted stage (Ctrl-C, SIGTERM, SLURM pre-emption) continues from stage_last.pt
 progress: true
 
 hydra:

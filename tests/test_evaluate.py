@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +62,7 @@ def test_public_overrides(tmp_path):
         ("scenario.initial_pose=[0,nan,0]", "scenario.initial_pose"),
         ("vessel.tau_u_max=-3", "vessel.tau_u_max"),
         ("controller.nodes=0", "controller.nodes"),
+        ("scenario.measurement_noise.y_e_std=-0.1", "scenario.measurement_noise.y_e_std"),
         ("guidance=nope", "guidance"),
         ("scenario=nope", "scenario"),
     ],
@@ -110,3 +112,21 @@ def test_missing_ddpg_checkpoint_names_file_and_command(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert f"{tmp_path}/none.pt does not exist" in p.stderr and "usv_marl.train" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_measurement_noise_reaches_the_guidance_only(compose_eval, tmp_path):
+    """Noise on y_e and psi changes the commands (the law sees it), not the recorded truth;
+    the same noise seed repeats the run exactly, and zero noise is the noiseless run."""
+    from usv_marl.evaluate import run
+
+    ov = ["scenario=paper_pf", "guidance=los", "scenario.duration=30"]
+    clean = run(compose_eval(*ov), tmp_path / "c")
+    zero = run(compose_eval(*ov, "scenario.measurement_noise.seed=7"), tmp_path / "z")
+    noisy = [run(compose_eval(*ov, "scenario.measurement_noise.y_e_std=0.5", "scenario.measurement_noise.psi_std_deg=2"),
+                 tmp_path / f"n{i}") for i in range(2)]  # fmt: skip
+    strip = lambda m: {k: v for k, v in m.items() if k != "config"}  # noqa: E731
+    assert strip(clean) == strip(zero)
+    assert strip(noisy[0]) == strip(noisy[1])
+    assert noisy[0]["command_total_variation"] > 3 * clean["command_total_variation"]
+    s = np.load(tmp_path / "n0" / "timeseries.npz")
+    assert np.allclose(s["y_e"], s["y"], atol=1e-5)  # path (0,0) -> (100,0): the true y_e is y

@@ -133,6 +133,16 @@ class UncertaintyConfig:
 
 
 @dataclass
+class MeasurementNoiseConfig:
+    """White Gaussian noise on what the guidance law measures (beyond the letter): the
+    cross-track error y_e (m) and the heading psi (deg), drawn each step; 0: exact."""
+
+    y_e_std: float = 0.0
+    psi_std_deg: float = 0.0
+    seed: int = 0
+
+
+@dataclass
 class ScenarioConfig:
     """conf/scenario: one path-following scenario (``paper_pf``)."""
 
@@ -145,6 +155,7 @@ class ScenarioConfig:
     duration: float = 60.0  # s
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
 
 
 @dataclass
@@ -240,6 +251,7 @@ class BudgetConfig:
     formation_frames: int = 80_000
     init_random_frames: int = 2_000  # uniform random actions first
     updates_per_step: int = 8  # gradient updates per batched env step (UTD = this / num_envs)
+    formation_updates_per_step: Optional[int] = None  # the formation stage's; None: updates_per_step
     n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
     tau: Optional[float] = None  # soft-update rate for this budget; None: agent.tau
     eval_every_frames: int = 30_000
@@ -313,6 +325,7 @@ class TrainConfig:
     threads: int = 0
     runs_dir: str = "runs"  # TensorBoard logs and stage checkpoints live under here
     cache: bool = True  # skip a stage whose checkpoint for the same stage config exists
+    resume: bool = True  # continue an interrupted stage from its last checkpoint (stage_last.pt)
     progress: bool = True
     export: Optional[str] = None  # write the last stage's actor checkpoint here
 
@@ -414,6 +427,10 @@ def validate_pf_scenario(c) -> None:
     check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
     check(c.disturbance.scale >= 0, "scenario.disturbance.scale", f"must be >= 0, got {c.disturbance.scale}")
     check(c.uncertainty.scale >= 0, "scenario.uncertainty.scale", f"must be >= 0, got {c.uncertainty.scale}")
+    n = c.get("measurement_noise")
+    if n is not None:
+        for k in ("y_e_std", "psi_std_deg"):
+            check(_finite(n[k]) and n[k] >= 0, f"scenario.measurement_noise.{k}", f"must be a finite number >= 0, got {n[k]}")
 
 
 KNOWN_TASKS = ("path_following", "formation")
@@ -436,6 +453,8 @@ def validate_train(c) -> None:
     check(b.num_envs >= 1, "budget.num_envs", f"must be >= 1, got {b.num_envs}")
     check(b.n_step >= 1, "budget.n_step", f"must be >= 1, got {b.n_step}")
     check(b.updates_per_step >= 0, "budget.updates_per_step", f"must be >= 0, got {b.updates_per_step}")
+    fu = b.get("formation_updates_per_step")
+    check(fu is None or fu >= 0, "budget.formation_updates_per_step", f"must be >= 0 or null, got {fu}")
     check(b.tau is None or 0 < b.tau <= 1, "budget.tau", f"must be null or in (0, 1], got {b.tau}")
     for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "eval_every_frames", "checkpoint_every_frames"):
         check(getattr(b, k) > 0, f"budget.{k}", f"must be > 0, got {getattr(b, k)}")

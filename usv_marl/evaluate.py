@@ -46,6 +46,14 @@ def make_pf_guidance(cfg):
     raise ConfigError(f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})")
 
 
+def measurement_noise(sc) -> tuple[float, float, int] | None:
+    """(y_e_std, psi_std [rad], seed) of ``scenario.measurement_noise``, or None."""
+    n = sc.get("measurement_noise")
+    if n is None or (n.y_e_std == 0 and n.psi_std_deg == 0):
+        return None
+    return float(n.y_e_std), float(np.deg2rad(n.psi_std_deg)), int(n.seed)
+
+
 def validate(cfg) -> None:
     validate_vessel(cfg.vessel)
     validate_sim(cfg.sim)
@@ -112,6 +120,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     series = simulate_pf(
         core, guidance, torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
         pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
+        noise=measurement_noise(sc),
     )  # fmt: skip
     s = take(series, 0)
     metrics = pf_metrics(s, cfg.sim.dt)

@@ -62,12 +62,15 @@ def simulate_pf(
     duration: float,
     velocity: tuple = (0.0, 0.0, 0.0),
     reward: PFRewardParams = TARGET_REWARD,
+    noise: tuple[float, float, int] | None = None,
 ) -> dict[str, np.ndarray]:
     """Run the closed loop for ``duration`` seconds; returns arrays of shape (T, *batch).
 
     ``start``/``end`` are (2,) or (*batch, 2) tensors, ``pose`` = (x, y, psi[rad]).
     Row k holds the state at t_k, the commands issued at t_k and the inputs applied over
-    [t_k, t_k + dt).
+    [t_k, t_k + dt). ``noise = (y_e_std [m], psi_std [rad], seed)``: the guidance law sees
+    y_e and psi with white Gaussian errors (its measured pose is moved across the path and
+    turned); the recorded errors, rewards and metrics are the true ones.
     """
     dev, dt_ = core.device, core.dtype
     start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
@@ -81,10 +84,19 @@ def simulate_pf(
     has_w = hasattr(core.ctrl, "W1")
     zeros = torch.zeros(core.batch_shape, device=dev, dtype=dt_)
     u_d = torch.as_tensor(speed, device=dev, dtype=dt_).expand(core.batch_shape)
+    gen = None
+    if noise is not None and (noise[0] > 0 or noise[1] > 0):
+        gen = torch.Generator(device="cpu").manual_seed(int(noise[2]))
     for _ in range(n):
         s = core.state
         e = path_errors(s, end, gamma_p)
-        r_d = guidance(e, s, gamma_p, end, core.dt)
+        if gen is None:
+            r_d = guidance(e, s, gamma_p, end, core.dt)
+        else:
+            ny, npsi = (float(sd) * torch.randn(core.batch_shape, generator=gen, dtype=torch.float64).to(dev, dt_)
+                        for sd in noise[:2])  # fmt: skip
+            sm = s._replace(x=s.x - ny * torch.sin(gamma_p), y=s.y + ny * torch.cos(gamma_p), psi=s.psi + npsi)
+            r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, core.dt)
         r_d_dot = zeros if r_prev is None else (r_d - r_prev) / core.dt
         r_prev = r_d
         rew = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, reward).reward

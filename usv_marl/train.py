@@ -11,8 +11,10 @@ the Hydra run folder gets ``train_summary.json``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -23,19 +25,32 @@ from omegaconf import DictConfig, OmegaConf
 
 from usv_marl.agents.checkpoint import CheckpointError, atomic_save, safe_load
 from usv_marl.config import ConfigError, register_configs, validate_train
+from usv_marl.training import Interrupted
 
 register_configs()
 
 
+# Config keys that cannot change a stage of the given task (so changing them keeps its cache)
+_NOT_FOR = {
+    "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
+                       "env": ("formation_followers", "random_start_along", "formation_speed")},
+    "formation": {"budget": ("pf_frames", "pf_transfer_frames"),
+                  "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg")},
+}  # fmt: skip
+
+
 def stage_key(cfg, stage, parent_key: str | None) -> str:
-    """A hash of everything that determines a stage's result."""
+    """A hash of everything that determines a stage's result (and nothing else)."""
+    drop = _NOT_FOR.get(stage.task, {})
+    groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation"]
     parts = {
         "stage": OmegaConf.to_container(stage, resolve=True),
         "parent": parent_key,
-        **{k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("agent", "budget", "env", "vessel", "controller", "scenario")},
+        **{k: {kk: v for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items() if kk not in drop.get(k, ())}
+           for k in groups},
         "sim": {k: v for k, v in OmegaConf.to_container(cfg.sim, resolve=True).items() if k not in ("compile", "check_finite")},
         "seed": cfg.seed,
-    }
+    }  # fmt: skip
     return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
 
 
@@ -78,13 +93,15 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
                 pf_actor, pf_key = d / "actor.pt", key
             continue
         d.mkdir(parents=True, exist_ok=True)
-        logger = TensorboardLogger(exp_name=f"{stage.name}-{key}", log_dir=str(d / "tb"))
-        flat = _flatten(OmegaConf.to_container(cfg, resolve=True))
-        res = train_stage(cfg, stage, d, init, logger, pf_checkpoint=pf_actor)
-        try:
-            logger.log_hparams({k: v for k, v in flat.items() if isinstance(v, (int, float, str, bool))})
-        except Exception:
-            pass
+        with _stage_lock(d):  # two jobs of one sweep with the same stage config: one trains, one waits
+            if cfg.cache and done.is_file():
+                ck = safe_load(done)
+                res = StageResult(stage.name, d, done, d / "actor.pt", json.loads(ck.get("metrics", "{}")), skipped=True)
+                print(f"[{stage.name}] trained meanwhile by another job: {done}", file=sys.stderr)
+            else:
+                logger = TensorboardLogger(exp_name=f"{stage.name}-{key}", log_dir=str(d / "tb"))
+                res = train_stage(cfg, stage, d, init, logger, pf_checkpoint=pf_actor)
+                _log_hparams(logger, cfg)
         results[stage.name] = res
         if stage.task == "path_following" and not cfg.curriculum.pf_checkpoint:
             pf_actor, pf_key = res.actor_checkpoint, key
@@ -117,6 +134,30 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "train_summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+@contextlib.contextmanager
+def _stage_lock(d: Path):
+    """An exclusive lock on a stage folder (POSIX flock; a no-op where there is none)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover (Windows)
+        yield
+        return
+    with open(d / ".lock", "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _log_hparams(logger, cfg) -> None:
+    flat = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    try:
+        logger.log_hparams({k: v for k, v in flat.items() if isinstance(v, (int, float, str, bool))})
+    except Exception:  # hparams are a convenience of TensorBoard; never fail a finished stage on them
+        pass
 
 
 def _overrides() -> list[str]:
@@ -157,6 +198,15 @@ def main(cfg: DictConfig) -> float:
     except (ConfigError, CheckpointError) as e:
         print(f"usv_marl.train: {e}", file=sys.stderr)
         sys.exit(2)
+    except Interrupted as e:
+        print(f"usv_marl.train: {e}", file=sys.stderr)
+        h = e.previous_handler
+        if callable(h) and h is not signal.default_int_handler:
+            h(e.signum, None)  # e.g. submitit's handler, which requeues the job on SLURM
+        sys.exit(128 + e.signum)
+    except KeyboardInterrupt:  # a second Ctrl-C: stop at once
+        print("usv_marl.train: stopped by a second Ctrl-C; the last periodic checkpoint is kept", file=sys.stderr)
+        sys.exit(130)
     print(out / "train_summary.json")
     m = summary["stages"][-1]["metrics"]
     return float(m.get("cross_track_rmse_after_25s", float("nan")))

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -40,6 +42,62 @@ class StageResult:
     actor_checkpoint: Path
     metrics: dict
     skipped: bool = False
+
+
+@dataclass
+class LoopState:
+    """The training loop's own counters and episode bookkeeping (saved for resuming)."""
+
+    frames: int = 0
+    updates: int = 0
+    next_eval: int = 0
+    next_ckpt: int = 0
+    ep_ret: torch.Tensor | None = None
+    ep_parts: torch.Tensor | None = None
+    a_prev: torch.Tensor | None = None
+    history: list = field(default_factory=list)
+    last_eval: dict | None = None
+    wall_s: float = 0.0
+
+
+class Interrupted(RuntimeError):
+    """Training stopped on a signal after writing its resume checkpoint."""
+
+    def __init__(self, signum: int, checkpoint: Path, frames: int):
+        self.signum, self.checkpoint, self.frames = signum, checkpoint, frames
+        self.previous_handler = None
+        name = signal.Signals(signum).name
+        super().__init__(f"{name} at {frames} frames: wrote {checkpoint}; run the same command again to continue")
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGUSR2 (SLURM's warning before a time limit or pre-emption,
+    which submitit forwards) only set a flag: the loop finishes its step, writes the resume
+    checkpoint and raises ``Interrupted``. A second SIGINT stops at once. The previous
+    handlers come back on exit; ``Interrupted.previous_handler`` is the one for the signal
+    received (submitit's requeue handler under ``hydra/launcher=submitit_slurm``)."""
+
+    NAMES = ("SIGINT", "SIGTERM", "SIGUSR2")
+
+    def __enter__(self):
+        self.received, self.previous = None, {}
+        if threading.current_thread() is threading.main_thread():
+            for name in self.NAMES:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.received == signal.SIGINT and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        for sig, h in self.previous.items():
+            signal.signal(sig, h)
+        if isinstance(exc, Interrupted):
+            exc.previous_handler = self.previous.get(exc.signum)
 
 
 def make_train_env(cfg, stage, seed: int, pf_actor=None):
@@ -167,6 +225,8 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     a = OmegaConf.merge(cfg.agent, {"annealing_frames": cfg.agent.annealing_frames or frames_total,
                                     "tau": b.tau if b.tau is not None else cfg.agent.tau})  # fmt: skip
     random_frames = b.init_random_frames
+    fu = b.get("formation_updates_per_step")
+    updates_per_step = int(fu) if task == "formation" and fu is not None else int(b.updates_per_step)
     if init is not None:
         # a transferred stage continues where its source ended: no random warm-up, and
         # exploration at the source's final scale (a fresh, large noise would undo the
@@ -199,84 +259,96 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
 
     td = env.reset()
     E = cfg.budget.num_envs
-    frames, updates, next_eval, next_ckpt = 0, 0, b.eval_every_frames, b.checkpoint_every_frames
-    ep_ret = torch.zeros(E)
-    ep_parts = torch.zeros(E, 4)
-    a_prev = torch.zeros(E)
-    history, last_eval = [], None
-    t0 = time.perf_counter()
+    loop = LoopState(next_eval=b.eval_every_frames, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E),
+                     ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E))  # fmt: skip
+    resume_ck = stage_dir / "stage_last.pt"
+    if getattr(cfg, "resume", True) and resume_ck.is_file():
+        td = _restore(resume_ck, agent, env, rb, nstep, loop)
+        print(f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)", file=sys.stderr)
+    frames, updates, next_eval, next_ckpt = loop.frames, loop.updates, loop.next_eval, loop.next_ckpt
+    ep_ret, ep_parts, a_prev, history, last_eval = loop.ep_ret, loop.ep_parts, loop.a_prev, loop.history, loop.last_eval
+    t0 = time.perf_counter() - loop.wall_s
     tty = sys.stderr.isatty()
-    bar = tqdm(total=frames_total, desc=stage.name, unit="fr", disable=not cfg.progress, dynamic_ncols=True,
-               mininterval=0.5 if tty else 15.0)  # fmt: skip
-    while frames < frames_total:
-        # 1. act: uniform random first, then the actor plus annealed exploration noise
-        with torch.no_grad():
-            if frames < random_frames:
-                td[g, "action"] = spec.rand()
-            else:
-                td[g] = agent.explore(td[g].exclude("action"))
-            for other in env.groups:  # groups this stage does not learn (the scripted formation leader)
-                if other != g:
-                    td[other, "action"] = env.full_action_spec[other, "action"].zero()
-        # 2. step every env; finished episodes are reset in td_next
-        td, td_next = env.step_and_maybe_reset(td)
-        tr = nstep.push(_transitions(td, g))
-        if tr is not None and tr.numel():
-            rb.extend(tr)
-        n_new = td[g].batch_size.numel()
-        frames += n_new
-        agent.noise.step(n_new)
-        bar.update(n_new)
-        # episode bookkeeping: returns and, for PF, the reward's parts
-        if task == "path_following":
-            obs1 = td["next", g, "observation"][:, 0]
-            act = td[g, "action"][:, 0, 0]
-            terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - a_prev) / cfg.sim.dt, rp)
-            ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
-            a_prev = act
-        ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
-        done = td["next", "done"].reshape(E)
-        if done.any():
-            for i in done.nonzero().flatten().tolist():
-                history.append(float(ep_ret[i]))
-                if logger is not None:
-                    logger.log_scalar(f"{stage.name}/episode_reward", float(ep_ret[i]), step=frames)
-                    if task == "path_following":
-                        for k, name in enumerate(("r_xe", "r_ye", "r_psi_e", "action_rate_penalty")):
-                            logger.log_scalar(f"{stage.name}/episode_{name}", float(ep_parts[i, k]), step=frames)
-            ep_ret[done] = 0.0
-            ep_parts[done] = 0.0
-            a_prev[done] = 0.0
-        # 3. learn
-        if frames >= random_frames and len(rb) >= a.batch_size:
-            for _ in range(b.updates_per_step):
-                losses = agent.update(rb.sample())
-                updates += 1
-            if logger is not None and updates % 200 < b.updates_per_step:
-                logger.log_scalar(f"{stage.name}/loss_actor", float(losses["loss_actor"].detach()), step=frames)
-                logger.log_scalar(f"{stage.name}/loss_value", float(losses["loss_value"].detach()), step=frames)
-                logger.log_scalar(f"{stage.name}/q_value", float(losses["pred_value"].detach().mean()), step=frames)
-                logger.log_scalar(f"{stage.name}/exploration_sigma", agent.exploration_scale(), step=frames)
-        td = td_next
-        # 4. evaluate and checkpoint
-        if frames >= next_eval or frames >= frames_total:
-            next_eval += b.eval_every_frames
-            if task == "formation":
-                last_eval = evaluate_formation_actor(cfg, agent.actor, pf_actor)
-                bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=f"{_mean(history[-20:]):.1f}")
-                if logger is not None:
-                    logger.log_scalar(f"{stage.name}/eval_alpha_error_mean_after_15s_deg",
-                                      last_eval["alpha_error_mean_after_15s_deg"], step=frames)  # fmt: skip
+    bar = tqdm(total=frames_total, initial=frames, desc=stage.name, unit="fr", disable=not cfg.progress,
+               dynamic_ncols=True, mininterval=0.5 if tty else 15.0)  # fmt: skip
+    with StopSignals() as stop:
+        while frames < frames_total:
+            # 1. act: uniform random first, then the actor plus annealed exploration noise
+            with torch.no_grad():
+                if frames < random_frames:
+                    td[g, "action"] = spec.rand()
+                else:
+                    td[g] = agent.explore(td[g].exclude("action"))
+                for other in env.groups:  # groups this stage does not learn (the scripted formation leader)
+                    if other != g:
+                        td[other, "action"] = env.full_action_spec[other, "action"].zero()
+            # 2. step every env; finished episodes are reset in td_next
+            td, td_next = env.step_and_maybe_reset(td)
+            tr = nstep.push(_transitions(td, g))
+            if tr is not None and tr.numel():
+                rb.extend(tr)
+            n_new = td[g].batch_size.numel()
+            frames += n_new
+            agent.noise.step(n_new)
+            bar.update(n_new)
+            # episode bookkeeping: returns and, for PF, the reward's parts
             if task == "path_following":
-                last_eval = evaluate_pf_actor(cfg, agent.actor)
-                bar.set_postfix(rmse25=f"{last_eval['cross_track_rmse_after_25s']:.3f}", ret=f"{_mean(history[-20:]):.1f}")
-                if logger is not None:
-                    for k in ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target"):
-                        logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
-                    _log_trajectory(logger, stage.name, last_eval["_series"], cfg, frames)
-        if frames >= next_ckpt and frames < frames_total:
-            next_ckpt += b.checkpoint_every_frames
-            _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=False)
+                obs1 = td["next", g, "observation"][:, 0]
+                act = td[g, "action"][:, 0, 0]
+                terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - a_prev) / cfg.sim.dt, rp)
+                ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
+                a_prev = act
+            ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
+            done = td["next", "done"].reshape(E)
+            if done.any():
+                for i in done.nonzero().flatten().tolist():
+                    history.append(float(ep_ret[i]))
+                    if logger is not None:
+                        logger.log_scalar(f"{stage.name}/episode_reward", float(ep_ret[i]), step=frames)
+                        if task == "path_following":
+                            for k, name in enumerate(("r_xe", "r_ye", "r_psi_e", "action_rate_penalty")):
+                                logger.log_scalar(f"{stage.name}/episode_{name}", float(ep_parts[i, k]), step=frames)
+                ep_ret[done] = 0.0
+                ep_parts[done] = 0.0
+                a_prev[done] = 0.0
+            # 3. learn
+            if frames >= random_frames and len(rb) >= a.batch_size:
+                for _ in range(updates_per_step):
+                    losses = agent.update(rb.sample())
+                    updates += 1
+                if logger is not None and updates % 200 < updates_per_step:
+                    logger.log_scalar(f"{stage.name}/loss_actor", float(losses["loss_actor"].detach()), step=frames)
+                    logger.log_scalar(f"{stage.name}/loss_value", float(losses["loss_value"].detach()), step=frames)
+                    logger.log_scalar(f"{stage.name}/q_value", float(losses["pred_value"].detach().mean()), step=frames)
+                    logger.log_scalar(f"{stage.name}/exploration_sigma", agent.exploration_scale(), step=frames)
+            td = td_next
+            # 4. evaluate and checkpoint
+            if frames >= next_eval or frames >= frames_total:
+                next_eval += b.eval_every_frames
+                if task == "formation":
+                    last_eval = evaluate_formation_actor(cfg, agent.actor, pf_actor)
+                    bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=f"{_mean(history[-20:]):.1f}")
+                    if logger is not None:
+                        logger.log_scalar(f"{stage.name}/eval_alpha_error_mean_after_15s_deg",
+                                          last_eval["alpha_error_mean_after_15s_deg"], step=frames)  # fmt: skip
+                if task == "path_following":
+                    last_eval = evaluate_pf_actor(cfg, agent.actor)
+                    bar.set_postfix(rmse25=f"{last_eval['cross_track_rmse_after_25s']:.3f}", ret=f"{_mean(history[-20:]):.1f}")
+                    if logger is not None:
+                        for k in ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target"):
+                            logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
+                        _log_trajectory(logger, stage.name, last_eval["_series"], cfg, frames)
+            # 5. periodic checkpoint, and the one a signal asks for: everything to continue exactly
+            interrupted = stop.received is not None
+            if (frames >= next_ckpt or interrupted) and frames < frames_total:
+                if frames >= next_ckpt:
+                    next_ckpt += b.checkpoint_every_frames
+                state = LoopState(frames, updates, next_eval, next_ckpt, ep_ret, ep_parts, a_prev, history,
+                                  _public(last_eval), time.perf_counter() - t0)  # fmt: skip
+                _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=False,
+                            resume=_resume_payload(state, td, env, rb, nstep))  # fmt: skip
+                if interrupted:
+                    raise Interrupted(stop.received, resume_ck, frames)
     bar.close()
     wall = time.perf_counter() - t0
     metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
@@ -285,14 +357,65 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(history[-20:]))
     ck, actor_ck = _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=True, metrics=metrics)
     (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
     return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
+
+
+def _public(ev: dict | None) -> dict | None:
+    return None if ev is None else {k: v for k, v in ev.items() if not k.startswith("_")}
+
+
+def _resume_payload(st: LoopState, td: TensorDict, env, rb, nstep: NStep) -> dict:
+    """What a resumed run needs beyond the agent: env state and RNG, the pending batched
+    tensordict, the n-step window, the whole replay buffer, the torch RNG and the loop's
+    counters. The same seed then continues bit for bit (tests/test_resume.py)."""
+    return {
+        "loop": {"frames": st.frames, "updates": st.updates, "next_eval": st.next_eval, "next_ckpt": st.next_ckpt,
+                 "ep_ret": st.ep_ret, "ep_parts": st.ep_parts, "a_prev": st.a_prev,
+                 "history": torch.tensor(st.history, dtype=torch.float64), "last_eval": json.dumps(st.last_eval),
+                 "wall_s": st.wall_s},
+        "td": td.state_dict(),
+        "nstep_window": [w.state_dict() for w in nstep.window],
+        "replay_buffer": rb.state_dict(),
+        "env": env.task.state_dict(),
+        "rng_torch": torch.get_rng_state(),
+    }  # fmt: skip
+
+
+def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorDict:
+    """Load a resume checkpoint written by ``_save_stage(..., resume=...)`` into fresh objects."""
+    from usv_marl.agents.checkpoint import CheckpointError
+
+    ck = safe_load(path)
+    r = ck.get("resume")
+    if r is None:
+        raise CheckpointError(f"checkpoint {path} has no resume state (written by an older version); delete it or pass resume=false")
+    try:
+        agent.load_state_dict(ck["agent"])
+        rb.load_state_dict(r["replay_buffer"])
+        env.task.load_state_dict(r["env"])
+    except (KeyError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path} does not match this stage's config ({str(e).splitlines()[0][:160]})") from None
+
+    def td_of(sd):
+        t = TensorDict()
+        t.load_state_dict(sd, strict=False)
+        return t.to(env.device)
+
+    nstep.window = [td_of(w) for w in r["nstep_window"]]
+    lp = r["loop"]
+    st.frames, st.updates, st.next_eval, st.next_ckpt = (int(lp[k]) for k in ("frames", "updates", "next_eval", "next_ckpt"))
+    st.ep_ret, st.ep_parts, st.a_prev = lp["ep_ret"], lp["ep_parts"], lp["a_prev"]
+    st.history, st.last_eval, st.wall_s = lp["history"].tolist(), json.loads(lp["last_eval"]), float(lp["wall_s"])
+    torch.set_rng_state(r["rng_torch"])
+    return td_of(r["td"])
 
 
 def _mean(x) -> float:
     return float(sum(x) / len(x)) if x else math.nan
 
 
-def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None):
+def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None, resume=None):
     actor = actor_payload(agent, task, obs_dim, obs_scale, {"stage": stage.name, "frames": frames})
     payload = {
         "format": 1,
@@ -305,6 +428,8 @@ def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, up
         "stage": OmegaConf.to_yaml(stage),
         "metrics": json.dumps(metrics or {}),
     }
+    if resume is not None:
+        payload["resume"] = resume
     ck = atomic_save(payload, d / ("stage.pt" if final else "stage_last.pt"))
     actor_ck = atomic_save(actor, d / "actor.pt") if final else None
     return ck, actor_ck

@@ -9,9 +9,11 @@ name: fast
 num_envs: 16
 pf_frames: 60000           # pf_source: 100 episodes of 600 steps
 pf_transfer_frames: 30000  # pf_target, initialised from pf_source
-formation_frames: 80000     # formation: 2 followers x 16 envs per step, 0.25 updates per transition
+formation_frames: 80000     # formation: 2 followers x 16 envs per step
 init_random_frames: 2000
 updates_per_step: 8        # 0.5 updates per transition
+formation_updates_per_step: 4   # 4 per step = 0.125 per follower transition: the same FACN quality as 8
+                                # (measured, docs/formation.md) at half the updates
 n_step: 10
 tau: 0.005                 # the letter's 0.001 is for its 1.8M-frame budget
 eval_every_frames: 30000

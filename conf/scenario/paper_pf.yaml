@@ -20,3 +20,7 @@ disturbance:
 uncertainty:
   enabled: true
   scale: 1.0
+measurement_noise:                  # beyond the letter: what the guidance law measures
+  y_e_std: 0.0                      # m, white Gaussian on y_e
+  psi_std_deg: 0.0                  # deg, white Gaussian on psi
+  seed: 0

@@ -500,6 +500,37 @@ class FleetTask:
         info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t), dim=-1)
         return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t), e
 
+    # ------------------------------------------------------------ save and restore
+    def state_dict(self) -> dict:
+        """Everything the next step and reset depend on: the core's vessel and controller
+        states, the task state, the last outputs and the episode RNG. Tensors, dicts and
+        lists only, so it loads with ``torch.load(weights_only=True)``."""
+        core = self.core
+        d = {
+            "core": {"state": _pack(core.state), "ctrl": _pack(core.ctrl), "steps": core.steps,
+                     "time_offset": core.time_offset},
+            "generator": self.generator.get_state(),
+        }  # fmt: skip
+        for k in ("scen", "carry", "out", "communication_events", "last_command"):
+            if getattr(self, k, None) is not None:
+                d[k] = _pack(getattr(self, k))
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore ``state_dict()``; the task must be built with the same config and reset
+        once (the reset gives the structure the saved tensors are put into)."""
+        if self.scen is None:
+            self.reset()
+        core = self.core
+        core.state = _unpack(d["core"]["state"], core.state)
+        core.ctrl = _unpack(d["core"]["ctrl"], core.ctrl)
+        core.steps = _unpack(d["core"]["steps"], core.steps)
+        core.time_offset = _unpack(d["core"]["time_offset"], core.time_offset)
+        self.generator.set_state(d["generator"])
+        for k in ("scen", "carry", "out", "communication_events", "last_command"):
+            if k in d:
+                setattr(self, k, _unpack(d[k], getattr(self, k, None)))
+
     # ----------------------------------------------------------------- group views
     def group_obs(self, out: Out) -> tuple[Tensor, Tensor]:
         """(leader obs (E, 1, 6), follower obs (E, N, d_f)) in float32."""
@@ -526,3 +557,24 @@ def _where(m: Tensor, new, old):
         return type(new)(*(_where(m, a, b) for a, b in zip(new, old)))
     mm = m.reshape(m.shape + (1,) * (new.dim() - 1))
     return torch.where(mm, new, old)
+
+
+def _pack(x):
+    """NamedTuples of tensors (nested) as plain dicts, for weights-only checkpoints."""
+    if isinstance(x, tuple) and hasattr(x, "_fields"):
+        return {f: _pack(v) for f, v in zip(x._fields, x)}
+    return x
+
+
+def _unpack(d, like):
+    """Inverse of ``_pack``, using a live value of the same structure as the template."""
+    if isinstance(like, tuple) and hasattr(like, "_fields"):
+        missing = set(like._fields) - set(d)
+        if missing:
+            raise ValueError(f"saved env state lacks {sorted(missing)} of {type(like).__name__}")
+        return type(like)(**{f: _unpack(d[f], getattr(like, f)) for f in like._fields})
+    if isinstance(like, Tensor):
+        if tuple(d.shape) != tuple(like.shape):
+            raise ValueError(f"saved env state has shape {tuple(d.shape)}, this env {tuple(like.shape)}")
+        return d.to(device=like.device, dtype=like.dtype)
+    return d
