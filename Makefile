@@ -6,7 +6,7 @@ TORCH  ?= torch==2.13.0
 # A GPU user: make install TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 # (or install torch first by hand, then `make install`; a torch already in .venv is kept).
 
-.PHONY: install test bench evaluate compare train pretrained pretrained-formation reproduce-pf reproduce-formation tensorboard clean
+.PHONY: install install-ray test bench evaluate compare train pretrained pretrained-formation reproduce reproduce-pf reproduce-formation sweep-timing tensorboard clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,6 +16,10 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 install: $(VENV)/.installed
+
+# hydra/launcher=ray (about 400 MB more)
+install-ray: install
+	$(PY) -m pip install -q -e ".[test,sweep,ray]"
 
 test: install
 	$(PY) -m pytest -q
@@ -48,6 +52,15 @@ reproduce-pf: install
 # The letter's Figs. 4 and 5, and plug-and-play fleets of 4 and 6 followers.
 reproduce-formation: install
 	$(PY) experiments/reproduce_formation.py --out experiments/results/formation
+
+# Everything end to end over 3 seeds: the curriculum per seed (joblib, stages cached under runs/),
+# Table 1, generalisation, robustness, Figs. 3-5, into experiments/results/reproduce/report.md.
+reproduce: install
+	$(PY) experiments/reproduce.py --seeds 0 1 2 --out experiments/results/reproduce
+
+# A 2-job sweep on joblib against the same 2 jobs one after the other (docs/sweeps.md)
+sweep-timing: install
+	$(PY) experiments/sweep_timing.py
 
 tensorboard: install
 	$(PY) -m tensorboard.main --logdir runs

@@ -7,6 +7,8 @@ against batch 1). Figure names are stable; later issues add figures.
     python -m usv_marl.bench                 # everything
     python -m usv_marl.bench --only core     # one group
     python -m usv_marl.bench --quick         # fewer repetitions, no compiled variants
+    python -m usv_marl.bench --only curriculum            # opt-in: pf_source + pf_target from scratch (minutes)
+    python -m usv_marl.bench --only curriculum_formation  # opt-in: the whole formation curriculum
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import torch
 
@@ -151,7 +154,40 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     ]
 
 
+def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str = "pf_target") -> list[dict]:
+    """Wall-clock of a whole default-budget curriculum from scratch (``cache=false``, a fresh
+    runs_dir), per stage and in total, against the issue's goals (opt-in: minutes)."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    goal = {"pf_target": 300.0, "formation": 600.0}.get(experiment)
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "-m", "usv_marl.train", f"+experiment={experiment}", "cache=false", f"runs_dir={d}",
+               f"hydra.run.dir={d}/out", "progress=false", f"device={device}", f"threads={torch.get_num_threads()}"]  # fmt: skip
+        if quick:
+            cmd += ["budget.pf_frames=4000", "budget.pf_transfer_frames=2000", "budget.formation_frames=4000",
+                    "budget.eval_every_frames=4000"]  # fmt: skip
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        total = time.perf_counter() - t0
+        summary = json.loads((Path(d) / "out" / "train_summary.json").read_text())
+    out = [_emit({"name": "curriculum_stage_wall_s", "experiment": experiment, "stage": st["name"],
+                  "value": st["metrics"]["wall_s"], "unit": "s"}) for st in summary["stages"]]  # fmt: skip
+    rec = {"name": "curriculum_wall_s", "experiment": experiment, "value": total, "unit": "s", "quick": quick,
+           "threads": torch.get_num_threads()}  # fmt: skip
+    if goal and not quick:
+        rec |= {"goal_s": goal, "ratio_vs_goal": total / goal}
+    out.append(_emit(rec))
+    return out
+
+
 GROUPS = {"core": bench_core, "ddpg": bench_ddpg}
+OPT_IN = {  # minutes each: only with --only
+    "curriculum": bench_curriculum,
+    "curriculum_formation": lambda quick=False, device="cpu": bench_curriculum(quick, device, "formation"),
+}
 
 
 def _register_optional_groups() -> None:
@@ -166,7 +202,7 @@ def _register_optional_groups() -> None:
 def main(argv=None) -> None:
     _register_optional_groups()
     ap = argparse.ArgumentParser(prog="python -m usv_marl.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="", help=f"comma-separated groups ({', '.join(GROUPS)})")
+    ap.add_argument("--only", default="", help=f"comma-separated groups ({', '.join(GROUPS)}; opt-in: {', '.join(OPT_IN)})")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -174,10 +210,11 @@ def main(argv=None) -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
     names = [g for g in a.only.split(",") if g] or list(GROUPS)
+    every = GROUPS | OPT_IN
     for g in names:
-        if g not in GROUPS:
-            ap.error(f"unknown group {g!r} (known: {', '.join(GROUPS)})")
-        GROUPS[g](quick=a.quick, device=a.device)
+        if g not in every:
+            ap.error(f"unknown group {g!r} (known: {', '.join(every)})")
+        every[g](quick=a.quick, device=a.device)
 
 
 if __name__ == "__main__":

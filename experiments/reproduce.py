@@ -1,0 +1,285 @@
+"""``make reproduce``: the letter's results end to end, over seeds, with every baseline and
+robustness studies beyond the letter, as one markdown report with confidence intervals.
+
+    python experiments/reproduce.py [--seeds 0 1 2] [--jobs 2] [--out experiments/results/reproduce]
+
+1. **Train** the whole curriculum (pf_source -> pf_target -> formation, default budget)
+   for every seed: one Hydra multirun of ``usv_marl.train`` on the joblib launcher
+   (``--jobs`` parallel jobs of one thread each). Stages already trained for the same
+   config under ``--runs`` are reused (the curriculum cache), so a second call only
+   evaluates.
+2. **Evaluate** each seed's policies and every baseline law on the same scenarios, in this
+   process: one ``metrics.json`` and ``params.json`` per run under ``OUT/evals/<study>/``.
+3. **Aggregate** with ``usv_marl.report`` (mean, std and 95 % bootstrap CI over seeds;
+   baselines are deterministic, n = 1) and write ``OUT/report.md`` with Table 1 and
+   Figs. 3-5 (seed 0), stating the command, the commit and the date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import numpy as np  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+from reproduce_formation import FLEETS  # noqa: E402
+from reproduce_pf import figure3  # noqa: E402
+
+from usv_marl.evaluate import run  # noqa: E402
+from usv_marl.report import aggregate, write_report  # noqa: E402
+
+BASELINES = ["los", "plos", "ilos", "alos"]
+S = math.sqrt(0.5)
+GENERALISATION = {  # inside the documented training distribution (tests/test_pfacn.py)
+    "path 45 deg": ["scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"],
+    "path 135 deg": ["scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"],
+    "offset +15 m": ["scenario.initial_pose=[0,15,0]"],
+    "speed 0.7 m/s": ["scenario.speed=0.7"],
+    "speed 1.3 m/s": ["scenario.speed=1.3"],
+}
+ROBUSTNESS = {  # beyond the letter, on paper_pf
+    "letter (disturbance 1x, uncertainty on)": [],
+    "disturbance 0.5x": ["scenario.disturbance.scale=0.5"],
+    "disturbance 1.5x": ["scenario.disturbance.scale=1.5"],
+    "disturbance 2x": ["scenario.disturbance.scale=2.0"],
+    "uncertainty off": ["scenario.uncertainty.enabled=false"],
+    "noise y_e 0.2 m, psi 2 deg": ["scenario.measurement_noise.y_e_std=0.2", "scenario.measurement_noise.psi_std_deg=2"],
+}
+PF_METRICS = ["cross_track_rmse_after_25s", "mean_reward_target", "command_total_variation", "settling_time_s"]
+F_METRICS = ["formation_time_s", "recovery_time_s", "speed_command_total_variation", "max_alpha_error_after_formed_deg",
+             "communication_events"]  # fmt: skip
+
+
+def sh(cmd: list[str]) -> None:
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def train(seeds: list[int], jobs: int, runs: Path, sweep: Path, extra: list[str]) -> dict[int, dict]:
+    """The curriculum for every seed (one multirun); returns {seed: train_summary}."""
+    cmd = [sys.executable, "-m", "usv_marl.train", "-m", "+experiment=formation", f"seed={','.join(map(str, seeds))}",
+           f"runs_dir={runs}", f"hydra.sweep.dir={sweep}", "progress=false", *extra]  # fmt: skip
+    if jobs > 1:
+        cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}", "threads=1"]
+    t0 = time.perf_counter()
+    sh(cmd)
+    wall = time.perf_counter() - t0
+    out = {}
+    for f in sweep.glob("*/train_summary.json"):
+        seed = int(OmegaConf.load(f.parent / ".hydra" / "config.yaml").seed)
+        out[seed] = json.loads(f.read_text())
+    missing = set(seeds) - set(out)
+    if missing:
+        raise SystemExit(f"reproduce: no train_summary.json for seeds {sorted(missing)} under {sweep}")
+    for s in out.values():
+        s["sweep_wall_s"] = wall
+    return out
+
+
+def actors(summary: dict) -> dict[str, str]:
+    return {st["name"]: st["actor"] for st in summary["stages"]}
+
+
+class Evaluator:
+    """Runs ``usv_marl.evaluate.run`` and files each result under OUT/evals/<study>/."""
+
+    def __init__(self, out: Path):
+        self.out = out / "evals"
+        self.n = 0
+
+    def __call__(self, study: str, params: dict, overrides: list[str], figures: bool = False) -> dict:
+        d = self.out / study / f"{self.n:03d}"
+        self.n += 1
+        cfg = compose("evaluate", overrides=[*overrides, f"figures={str(figures).lower()}"])
+        m = run(cfg, d)
+        (d / "params.json").write_text(json.dumps({"study": study, **params}))
+        return m
+
+
+def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
+    seed0 = min(policies)
+    fig3_runs = {}
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        # Table 1 and the transfer: paper_pf
+        for seed, a in policies.items():
+            for stage, method in (("pf_target", "DDPG (target)"), ("pf_source", "DDPG (source only)")):
+                m = ev("table1", {"method": method, "seed": seed}, ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a[stage]}"])
+                if seed == seed0 and stage == "pf_target":
+                    fig3_runs["ddpg"] = m
+        for law in BASELINES:
+            fig3_runs[law] = ev("table1", {"method": law.upper(), "seed": 0}, ["scenario=paper_pf", f"guidance={law}"])
+        # generalisation inside the training distribution
+        for case, ov in GENERALISATION.items():
+            for seed, a in policies.items():
+                ev("generalisation", {"method": "DDPG", "case": case, "seed": seed},
+                   ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", *ov])  # fmt: skip
+            ev("generalisation", {"method": "ILOS", "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ilos", *ov])
+        # robustness beyond the letter
+        for cond, ov in ROBUSTNESS.items():
+            for seed, a in policies.items():
+                ev("robustness", {"method": "DDPG", "condition": cond, "seed": seed},
+                   ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", *ov])  # fmt: skip
+            for law in BASELINES:
+                ev("robustness", {"method": law.upper(), "condition": cond, "seed": 0}, ["scenario=paper_pf", f"guidance={law}", *ov])
+        # formation (Figs. 4-5) and plug-and-play with 4 followers
+        fleets = dict(list(FLEETS.items())[:2])
+        for seed, a in policies.items():
+            pol = ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", f"formation.facn_checkpoint={a['formation']}"]
+            for fleet, ov in fleets.items():
+                for potential in (False, True) if fleet.startswith("paper") else (True,):
+                    variant = "FACN + eq. (5)" if potential else "FACN alone"
+                    ev("formation", {"fleet": fleet, "variant": variant, "seed": seed},
+                       ["scenario=paper_formation", f"formation.potential={str(potential).lower()}", *pol, *ov],
+                       figures=seed == seed0 and fleet.startswith("paper"))  # fmt: skip
+    return fig3_runs
+
+
+def fig3(ev: Evaluator, out: Path) -> Path:
+    res = {}
+    for f in sorted((ev.out / "table1").glob("*/params.json")):
+        p = json.loads(f.read_text())
+        name = {"DDPG (target)": "ddpg"}.get(p["method"], p["method"].lower())
+        if name in res or name.startswith("ddpg ("):
+            continue
+        res[name] = (json.loads((f.parent / "metrics.json").read_text()), dict(np.load(f.parent / "timeseries.npz")))
+    return figure3(res, out / "fig3.png")
+
+
+def cell(row: dict | None, f: str = "{:.3f}") -> str:
+    if row is None or row["n_valid"] == 0:
+        return "never" if row is not None else ""
+    s = f.format(row["mean"])
+    if row["n_valid"] > 1:
+        s += f" ± {f.format(row['std'])} [{f.format(row['ci_low'])}, {f.format(row['ci_high'])}]"
+    if row["n_missing"]:
+        s += f" ({row['n_missing']} of {row['n_runs']} never)"
+    return s
+
+
+def table(rows: list[dict], keys: list[str], metrics: list[str], fmt: dict | None = None) -> str:
+    """A markdown table: one line per setting, one column per metric."""
+    fmt = fmt or {}
+    settings, by = [], {}
+    for r in rows:
+        k = tuple(r["setting"].get(x) for x in keys)
+        if k not in by:
+            settings.append(k)
+        by.setdefault(k, {})[r["metric"]] = r
+    head = "| " + " | ".join([*keys, *metrics, "n"]) + " |\n|" + "---|" * (len(keys) + len(metrics) + 1) + "\n"
+    lines = []
+    for k in settings:
+        rr = by[k]
+        n = max(r["n_runs"] for r in rr.values())
+        lines.append("| " + " | ".join([*map(str, k), *(cell(rr.get(m), fmt.get(m, "{:.3f}")) for m in metrics), str(n)]) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
+def study_rows(ev: Evaluator, study: str, by: list[str], metrics: list[str]) -> list[dict]:
+    rows = aggregate(ev.out / study, by=by, metrics=metrics)
+    write_report(rows, ev.out.parent / "tables" / study, plot_metric=metrics[0], tensorboard=False, title=study)
+    return rows
+
+
+def converged_rows(ev: Evaluator) -> dict:
+    """Per generalisation case: how many seeds converge (|y_e| < 0.5 m held by 40 s)."""
+    out = {}
+    for f in sorted((ev.out / "generalisation").glob("*/params.json")):
+        p = json.loads(f.read_text())
+        m = json.loads((f.parent / "metrics.json").read_text())
+        ok = m["settling_time_s"] is not None and m["settling_time_s"] <= 40.0
+        c = out.setdefault((p["method"], p["case"]), [0, 0, []])
+        c[0] += ok
+        c[1] += 1
+        c[2].append(m["settling_time_s"])
+    return out
+
+
+def main(argv=None) -> Path:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--jobs", type=int, default=2, help="parallel training jobs (joblib); 1: one after the other")
+    ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/reproduce")
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs", help="runs_dir of the training jobs (stage cache)")
+    ap.add_argument("overrides", nargs="*", help="extra overrides for every training job")
+    a = ap.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    started = datetime.datetime.now(datetime.timezone.utc)
+    summaries = train(a.seeds, a.jobs, a.runs, a.out / "train", a.overrides)
+    policies = {s: actors(v) for s, v in sorted(summaries.items())}
+    ev = Evaluator(a.out)
+    if ev.out.exists():
+        import shutil
+
+        shutil.rmtree(ev.out)
+    evaluate_all(ev, policies)
+    f3 = fig3(ev, a.out)
+
+    t1 = study_rows(ev, "table1", ["method"], PF_METRICS)
+    rob = study_rows(ev, "robustness", ["condition", "method"], ["cross_track_rmse_after_25s"])
+    fo = study_rows(ev, "formation", ["fleet", "variant"], F_METRICS)
+    gen = converged_rows(ev)
+
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "usv_marl", "conf"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    train_rows = ["| seed | pf_source (s) | pf_target (s) | formation (s) | curriculum (s) | stages reused |", "|---|---|---|---|---|---|"]
+    for s, v in sorted(summaries.items()):
+        w = {st["name"]: st["metrics"].get("wall_s", float("nan")) for st in v["stages"]}
+        skipped = [st["name"] for st in v["stages"] if st["skipped"]]
+        train_rows.append(f"| {s} | {w['pf_source']:.0f} | {w['pf_target']:.0f} | {w['formation']:.0f} | "
+                          f"{sum(w.values()):.0f} | {', '.join(skipped) or 'none'} |")  # fmt: skip
+    gen_rows = ["| case | method | converged by 40 s | settling times (s) |", "|---|---|---|---|"]
+    for (meth, case), (ok, n, ts) in gen.items():
+        gen_rows.append(f"| {case} | {meth} | {ok} of {n} | {', '.join('never' if t is None else f'{t:.1f}' for t in ts)} |")
+    seed0 = min(policies)
+    fdir = next(p.parent for p in sorted((ev.out / "formation").glob("*/params.json"))
+                if json.loads(p.read_text()) == {"study": "formation", "fleet": list(FLEETS)[0], "variant": "FACN + eq. (5)", "seed": seed0})  # fmt: skip
+    f4dir = next(p.parent for p in sorted((ev.out / "formation").glob("*/params.json"))
+                 if json.loads(p.read_text()) == {"study": "formation", "fleet": list(FLEETS)[0], "variant": "FACN alone", "seed": seed0})  # fmt: skip
+    cmd = "make reproduce (python experiments/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:]) + ")"
+    md = a.out / "report.md"
+    md.write_text(
+        "# usv_marl: the letter's results over seeds, with baselines and robustness\n\n"
+        f"Command: `{cmd.strip()}`; commit `{commit}`{' (with uncommitted changes)' if dirty else ''}; "
+        f"started {started:%Y-%m-%d %H:%M} UTC, finished {datetime.datetime.now(datetime.timezone.utc):%H:%M} UTC; "
+        f"seeds {a.seeds}; default budget (`budget=fast`).\n\n"
+        "Cells: mean ± std [95 % bootstrap CI of the mean] over seeds. With 3 seeds the percentile bootstrap CI "
+        "is the range of the three values (docs/report.md): read it as a spread, not as a 95 % guarantee. "
+        "Baselines are deterministic on a fixed scenario (n = 1).\n\n"
+        "## Training: wall-clock per stage (s)\n\n"
+        f"{len(a.seeds)} jobs on the joblib launcher, {a.jobs} at a time, one thread each, on this machine "
+        "(so each job's time is not the idle one-job time; see docs/training.md for that).\n\n"
+        + "\n".join(train_rows) + "\n\n"
+        "## Table 1 (`paper_pf`): DDPG against the baselines, and the transfer\n\n"
+        + table(t1, ["method"], PF_METRICS, {"settling_time_s": "{:.1f}", "command_total_variation": "{:.2f}"}) + "\n"
+        f"Fig. 3 (seed {seed0}): ![fig3]({f3.name})\n\n"
+        "## Generalisation inside the training distribution (|y_e| < 0.5 m by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
+        "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
+        + table(rob, ["condition", "method"], ["cross_track_rmse_after_25s"]) + "\n"
+        "## Formation (`paper_formation`, Figs. 4-5) and 4 followers (fleet worst)\n\n"
+        + table(fo, ["fleet", "variant"], F_METRICS, {m: "{:.1f}" for m in F_METRICS[:2]} | {"speed_command_total_variation": "{:.2f}",
+                "max_alpha_error_after_formed_deg": "{:.2f}", "communication_events": "{:.0f}"}) + "\n"  # fmt: skip
+        f"Fig. 4 (FACN alone, seed {seed0}): ![fig4]({f4dir.relative_to(a.out)}/fig4_facn_only.png)\n\n"
+        f"Fig. 5 (FACN + potential, seed {seed0}): ![fig5]({fdir.relative_to(a.out)}/fig5_formation.png)\n\n"
+        f"The fleet: ![gif]({fdir.relative_to(a.out)}/fleet.gif)\n\n"
+        "Per-study CSV and plots: `tables/<study>/`; every run's metrics.json and params.json: `evals/<study>/`.\n"
+    )
+    print(md)
+    return md
+
+
+if __name__ == "__main__":
+    main()
