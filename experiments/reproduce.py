@@ -60,8 +60,8 @@ ROBUSTNESS = {  # beyond the letter, on paper_pf
     "noise y_e 0.2 m, psi 2 deg": ["scenario.measurement_noise.y_e_std=0.2", "scenario.measurement_noise.psi_std_deg=2"],
 }
 PF_METRICS = ["cross_track_rmse_after_25s", "mean_reward_target", "command_total_variation", "settling_time_s"]
-F_METRICS = ["formation_time_s", "recovery_time_s", "speed_command_total_variation", "max_alpha_error_after_formed_deg",
-             "communication_events"]  # fmt: skip
+F_METRICS = ["formation_time_s", "followers.0.formation_time_s", "followers.1.formation_time_s", "recovery_time_s",
+             "speed_command_total_variation", "communication_events"]  # fmt: skip
 
 
 def sh(cmd: list[str]) -> None:
@@ -188,6 +188,29 @@ def table(rows: list[dict], keys: list[str], metrics: list[str], fmt: dict | Non
     return head + "\n".join(lines) + "\n"
 
 
+def pivot(rows: list[dict], row_key: str, col_key: str, metric: str, cols: list[str]) -> str:
+    """A markdown table of one metric: settings' ``row_key`` as rows, ``col_key`` as columns."""
+    by, order = {}, []
+    for r in rows:
+        if r["metric"] != metric:
+            continue
+        k = r["setting"][row_key]
+        if k not in by:
+            order.append(k)
+        by.setdefault(k, {})[r["setting"][col_key]] = r
+    head = f"| {row_key} | " + " | ".join(cols) + " |\n|" + "---|" * (len(cols) + 1) + "\n"
+    return head + "\n".join(f"| {k} | " + " | ".join(cell(by[k].get(c)) for c in cols) + " |" for k in order) + "\n"
+
+
+def per_seed(ev: Evaluator, study: str, match: dict, metric: str) -> dict[int, float]:
+    out = {}
+    for f in sorted((ev.out / study).glob("*/params.json")):
+        p = json.loads(f.read_text())
+        if all(p.get(k) == v for k, v in match.items()):
+            out[p["seed"]] = json.loads((f.parent / "metrics.json").read_text())[metric]
+    return out
+
+
 def study_rows(ev: Evaluator, study: str, by: list[str], metrics: list[str]) -> list[dict]:
     rows = aggregate(ev.out / study, by=by, metrics=metrics)
     write_report(rows, ev.out.parent / "tables" / study, plot_metric=metrics[0], tensorboard=False, title=study)
@@ -211,21 +234,23 @@ def converged_rows(ev: Evaluator) -> dict:
 def main(argv=None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--jobs", type=int, default=2, help="parallel training jobs (joblib); 1: one after the other")
+    ap.add_argument("--jobs", type=int, default=1, help="parallel training jobs (joblib, one thread each); 1: one after the other")
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/reproduce")
     ap.add_argument("--runs", type=Path, default=ROOT / "runs", help="runs_dir of the training jobs (stage cache)")
+    ap.add_argument("--report-only", action="store_true", help="reuse OUT/evals, only rewrite the tables and report")
     ap.add_argument("overrides", nargs="*", help="extra overrides for every training job")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
-    started = datetime.datetime.now(datetime.timezone.utc)
     summaries = train(a.seeds, a.jobs, a.runs, a.out / "train", a.overrides)
+    started = datetime.datetime.now(datetime.timezone.utc)
     policies = {s: actors(v) for s, v in sorted(summaries.items())}
     ev = Evaluator(a.out)
-    if ev.out.exists():
-        import shutil
+    if not (a.report_only and ev.out.exists()):
+        if ev.out.exists():
+            import shutil
 
-        shutil.rmtree(ev.out)
-    evaluate_all(ev, policies)
+            shutil.rmtree(ev.out)
+        evaluate_all(ev, policies)
     f3 = fig3(ev, a.out)
 
     t1 = study_rows(ev, "table1", ["method"], PF_METRICS)
@@ -235,47 +260,72 @@ def main(argv=None) -> Path:
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "usv_marl", "conf"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    train_rows = ["| seed | pf_source (s) | pf_target (s) | formation (s) | curriculum (s) | stages reused |", "|---|---|---|---|---|---|"]
-    for s, v in sorted(summaries.items()):
+    how = (f"{a.jobs} jobs at a time on the joblib launcher, one thread each" if a.jobs > 1
+           else "one job after the other (Hydra's basic launcher), every thread of the machine")  # fmt: skip
+    train_rows = ["| seed | pf_source (s) | pf_target (s) | formation (s) | curriculum (s) | stages reused from the cache |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
+    for sd, v in sorted(summaries.items()):
         w = {st["name"]: st["metrics"].get("wall_s", float("nan")) for st in v["stages"]}
         skipped = [st["name"] for st in v["stages"] if st["skipped"]]
-        train_rows.append(f"| {s} | {w['pf_source']:.0f} | {w['pf_target']:.0f} | {w['formation']:.0f} | "
+        train_rows.append(f"| {sd} | {w['pf_source']:.0f} | {w['pf_target']:.0f} | {w['formation']:.0f} | "
                           f"{sum(w.values()):.0f} | {', '.join(skipped) or 'none'} |")  # fmt: skip
-    gen_rows = ["| case | method | converged by 40 s | settling times (s) |", "|---|---|---|---|"]
+    # the must-show checks, per seed
+    rmse = per_seed(ev, "table1", {"method": "DDPG (target)"}, "cross_track_rmse_after_25s")
+    los = per_seed(ev, "table1", {"method": "LOS"}, "cross_track_rmse_after_25s")[0]
+    plos = per_seed(ev, "table1", {"method": "PLOS"}, "cross_track_rmse_after_25s")[0]
+    tv_t = per_seed(ev, "table1", {"method": "DDPG (target)"}, "command_total_variation")
+    tv_s = per_seed(ev, "table1", {"method": "DDPG (source only)"}, "command_total_variation")
+    rm_s = per_seed(ev, "table1", {"method": "DDPG (source only)"}, "cross_track_rmse_after_25s")
+    checks = ["| seed | DDPG y_e RMSE after 25 s (m) | beats LOS | beats PLOS | source: RMSE / sum abs(delta r_d) | target: RMSE / sum abs(delta r_d) |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for sd in sorted(rmse):
+        checks.append(f"| {sd} | {rmse[sd]:.3f} | {'yes' if rmse[sd] < los else 'NO'} | {'yes' if rmse[sd] < plos else 'NO'} | "
+                      f"{rm_s[sd]:.3f} / {tv_s[sd]:.2f} | {rmse[sd]:.3f} / {tv_t[sd]:.2f} |")  # fmt: skip
+    vals = np.array([rmse[k] for k in sorted(rmse)])
+    summary_line = (f"DDPG (target) over {len(vals)} seeds: mean {vals.mean():.3f} m, std {vals.std(ddof=1) if len(vals) > 1 else 0:.3f} m, "
+                    f"min {vals.min():.3f}, max {vals.max():.3f}; LOS {los:.3f}, PLOS {plos:.3f}; "
+                    f"every seed beats LOS: {'yes' if (vals < los).all() else 'no'}.")  # fmt: skip
+    gen_rows = ["| case | method | converged by 40 s | settling times (s), per seed |", "|---|---|---|---|"]
     for (meth, case), (ok, n, ts) in gen.items():
         gen_rows.append(f"| {case} | {meth} | {ok} of {n} | {', '.join('never' if t is None else f'{t:.1f}' for t in ts)} |")
     seed0 = min(policies)
-    fdir = next(p.parent for p in sorted((ev.out / "formation").glob("*/params.json"))
-                if json.loads(p.read_text()) == {"study": "formation", "fleet": list(FLEETS)[0], "variant": "FACN + eq. (5)", "seed": seed0})  # fmt: skip
-    f4dir = next(p.parent for p in sorted((ev.out / "formation").glob("*/params.json"))
-                 if json.loads(p.read_text()) == {"study": "formation", "fleet": list(FLEETS)[0], "variant": "FACN alone", "seed": seed0})  # fmt: skip
-    cmd = "make reproduce (python experiments/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:]) + ")"
+
+    def fdir(variant):
+        want = {"study": "formation", "fleet": list(FLEETS)[0], "variant": variant, "seed": seed0}
+        d = next(p.parent for p in sorted((ev.out / "formation").glob("*/params.json")) if json.loads(p.read_text()) == want)
+        return d.relative_to(a.out)
+
+    f5, f4 = fdir("FACN + eq. (5)"), fdir("FACN alone")
+    f_fmt = {m: "{:.1f}" for m in F_METRICS if m.endswith("_time_s")} | {"speed_command_total_variation": "{:.2f}",
+                                                                         "communication_events": "{:.0f}"}  # fmt: skip
+    cmd = "python experiments/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
     md = a.out / "report.md"
     md.write_text(
         "# usv_marl: the letter's results over seeds, with baselines and robustness\n\n"
-        f"Command: `{cmd.strip()}`; commit `{commit}`{' (with uncommitted changes)' if dirty else ''}; "
-        f"started {started:%Y-%m-%d %H:%M} UTC, finished {datetime.datetime.now(datetime.timezone.utc):%H:%M} UTC; "
-        f"seeds {a.seeds}; default budget (`budget=fast`).\n\n"
+        f"Command: `{cmd.strip()}` (`make reproduce`); commit `{commit}`{' (with uncommitted changes)' if dirty else ''}; "
+        f"report written {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC (evaluation started {started:%H:%M}); "
+        f"seeds {a.seeds}; default budget (`budget=fast`){'; extra overrides: ' + ' '.join(a.overrides) if a.overrides else ''}.\n\n"
         "Cells: mean ± std [95 % bootstrap CI of the mean] over seeds. With 3 seeds the percentile bootstrap CI "
         "is the range of the three values (docs/report.md): read it as a spread, not as a 95 % guarantee. "
-        "Baselines are deterministic on a fixed scenario (n = 1).\n\n"
+        "Baselines are deterministic on a fixed scenario (n = 1). 'never': the event did not happen in the run.\n\n"
         "## Training: wall-clock per stage (s)\n\n"
-        f"{len(a.seeds)} jobs on the joblib launcher, {a.jobs} at a time, one thread each, on this machine "
-        "(so each job's time is not the idle one-job time; see docs/training.md for that).\n\n"
-        + "\n".join(train_rows) + "\n\n"
+        f"The whole curriculum (`python -m usv_marl.train +experiment=formation`) per seed, {how}. Stages found in the "
+        "cache keep the wall-clock of the run that trained them.\n\n" + "\n".join(train_rows) + "\n\n"
         "## Table 1 (`paper_pf`): DDPG against the baselines, and the transfer\n\n"
         + table(t1, ["method"], PF_METRICS, {"settling_time_s": "{:.1f}", "command_total_variation": "{:.2f}"}) + "\n"
+        + summary_line + "\n\n" + "\n".join(checks) + "\n\n"
         f"Fig. 3 (seed {seed0}): ![fig3]({f3.name})\n\n"
-        "## Generalisation inside the training distribution (|y_e| < 0.5 m by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
+        "## Generalisation inside the training distribution (|y_e| < 0.5 m held by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
         "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
-        + table(rob, ["condition", "method"], ["cross_track_rmse_after_25s"]) + "\n"
-        "## Formation (`paper_formation`, Figs. 4-5) and 4 followers (fleet worst)\n\n"
-        + table(fo, ["fleet", "variant"], F_METRICS, {m: "{:.1f}" for m in F_METRICS[:2]} | {"speed_command_total_variation": "{:.2f}",
-                "max_alpha_error_after_formed_deg": "{:.2f}", "communication_events": "{:.0f}"}) + "\n"  # fmt: skip
-        f"Fig. 4 (FACN alone, seed {seed0}): ![fig4]({f4dir.relative_to(a.out)}/fig4_facn_only.png)\n\n"
-        f"Fig. 5 (FACN + potential, seed {seed0}): ![fig5]({fdir.relative_to(a.out)}/fig5_formation.png)\n\n"
-        f"The fleet: ![gif]({fdir.relative_to(a.out)}/fleet.gif)\n\n"
-        "Per-study CSV and plots: `tables/<study>/`; every run's metrics.json and params.json: `evals/<study>/`.\n"
+        + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", "LOS", "PLOS", "ILOS", "ALOS"]) + "\n"
+        "## Formation (`paper_formation`, Figs. 4-5) and 4 followers\n\n"
+        "`formation_time_s` and `recovery_time_s` are the fleet's worst; `followers.i.formation_time_s` per follower "
+        "(0: starboard, starts 10 m ahead; 1: port, starts 10 m behind).\n\n"
+        + table(fo, ["fleet", "variant"], F_METRICS, f_fmt) + "\n"
+        f"Fig. 4 (FACN alone, seed {seed0}): ![fig4]({f4}/fig4_facn_only.png)\n\n"
+        f"Fig. 5 (FACN + potential, seed {seed0}): ![fig5]({f5}/fig5_formation.png)\n\n"
+        f"The fleet: ![gif]({f5}/fleet.gif)\n\n"
+        "Per-study CSV, markdown and plots: `tables/<study>/`; every run's metrics.json and params.json: `evals/<study>/`.\n"
     )
     print(md)
     return md
