@@ -34,16 +34,18 @@ compare: install
 	$(PY) -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos hydra.sweep.dir=outputs/compare
 	$(PY) experiments/compare_baselines.py outputs/compare
 
+# The main job: the whole curriculum of the letter (pf_source -> pf_target -> formation).
 train: install
-	$(PY) -m usv_marl.train +experiment=pf_target
+	$(PY) -m usv_marl.train +experiment=formation
 
 # The shipped PFACN: the default pf_source -> pf_target curriculum, seed 0, exported with its card.
 pretrained: install
 	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=2 export=usv_marl/pretrained/pfacn.pt
 
-# The shipped FACN, trained with the shipped PFACN steering every vehicle.
+# The shipped FACN: the formation stage of the seed-0 curriculum (its PF stages are those of
+# make pretrained, reused from the stage cache when present), exported with its card.
 pretrained-formation: install
-	$(PY) -m usv_marl.train +experiment=formation_only seed=0 cache=false threads=2 export=usv_marl/pretrained/facn.pt
+	$(PY) -m usv_marl.train +experiment=formation seed=0 threads=2 export=usv_marl/pretrained/facn.pt
 
 # The letter's Table 1 and Fig. 3 (DDPG, LOS, PLOS, ILOS, ALOS on paper_pf).
 reproduce-pf: install
@@ -53,7 +55,8 @@ reproduce-pf: install
 reproduce-formation: install
 	$(PY) experiments/reproduce_formation.py --out experiments/results/formation
 
-# Everything end to end over 3 seeds: the curriculum per seed (joblib, stages cached under runs/),
+# Everything end to end over 3 seeds: the curriculum per seed (one after the other; --jobs N runs N
+# at once on joblib; stages cached under runs/),
 # Table 1, generalisation, robustness, Figs. 3-5, into experiments/results/reproduce/report.md.
 reproduce: install
 	$(PY) experiments/reproduce.py --seeds 0 1 2 --out experiments/results/reproduce

@@ -61,6 +61,8 @@ def cli(*args):
         ("scenario.followers=[{offset: 10, alpha_d_deg: 90, start_along: 0},{offset: 10, alpha_d_deg: 90, start_along: 5}]",
          "scenario.followers[1]"),  # fmt: skip
         ("formation.facn_checkpoint=/nonexistent/facn.pt", "/nonexistent/facn.pt"),
+        ("scenario.leaves=[{follower: 2, t: 10}]", "scenario.leaves[0].follower"),
+        ("scenario.leaves=[{follower: 0, t: -1}]", "scenario.leaves[0].t"),
     ],
 )
 def test_bad_formation_input_is_one_line(override, key, tmp_path):
@@ -95,8 +97,9 @@ def test_shipped_formation_forms_and_recovers(shipped):
     assert m["communication_events"] == 2 and all(f["communication_events"] == 1 for f in m["followers"])
 
 
-@pytest.mark.xfail(strict=True, reason="measured miss: Follower2 (10 m behind) enters the 1 deg band only at about 28 s, "
-                   "after the burst has started; under the 30 N thrust limit it cannot exceed about 1.6 m/s")  # fmt: skip
+@pytest.mark.xfail(strict=True, reason="measured miss: Follower2 (10 m behind) enters the 1 deg band only after the "
+                   "burst has started: the PFACN steering it weaves at the speeds it needs to catch up (see "
+                   "test_follower2_can_reach_its_slot_by_20s_at_full_thrust and docs/formation.md)")  # fmt: skip
 def test_both_followers_form_by_20s(shipped):
     assert shipped["potential"]["formation_time_s"] is not None and shipped["potential"]["formation_time_s"] <= 20.0
 
@@ -119,3 +122,46 @@ def test_plug_and_play_four_followers_recover(shipped):
 def test_plug_and_play_four_followers_all_form_by_25s(shipped):
     m = shipped["four"]
     assert m["formation_time_s"] is not None and m["formation_time_s"] <= 25.0
+
+
+def test_follower2_can_reach_its_slot_by_20s_at_full_thrust():
+    """Feasibility of the 20 s goal: Follower2 (10 m behind, from rest) commanded the FACN's
+    largest u_d = 2 m/s throughout, at the 30 N thrust limit, under LOS steering, is inside
+    its 1 deg band before 20 s (measured 17.3 s); under the shipped PFACN's steering it is
+    not (27.5 s): the remaining miss is the PFACN's, at speeds above its training range."""
+    import numpy as np
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.config import register_configs
+    from usv_marl.formation import simulate_formation
+
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("evaluate", overrides=["scenario=paper_formation", "figures=false"])
+    full = lambda obs: torch.full(obs.shape[:-1], 2.0)  # noqa: E731
+    s = simulate_formation(cfg, full, "los", potential=False)
+    inside = np.flatnonzero(np.abs(s["alpha_e"][:, 1]) * 180 / math.pi < 1.0)
+    assert inside.size and s["t"][inside[0]] < 20.0, s["t"][inside[0]] if inside.size else None
+
+
+def test_a_follower_that_leaves_leaves_the_rest_in_formation(tmp_path):
+    """Follower2 leaves at 12 s: Follower1's whole run is unchanged (no follower depends on
+    another: each observes only the leader), the metrics judge Follower2 only while it was
+    there, and the fleet's worst is over the followers that stayed."""
+    import numpy as np
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.evaluate import run
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        base = run(compose("evaluate", overrides=["scenario=paper_formation", "figures=false"]), tmp_path / "a")
+        left = run(compose("evaluate", overrides=["scenario=paper_formation", "figures=false",
+                                                  "scenario.leaves=[{follower: 1, t: 12.0}]"]), tmp_path / "b")  # fmt: skip
+    a, b = np.load(tmp_path / "a" / "timeseries.npz"), np.load(tmp_path / "b" / "timeseries.npz")
+    assert np.array_equal(a["alpha_e"][:, 0], b["alpha_e"][:, 0]) and np.array_equal(a["x"][:, :2], b["x"][:, :2])
+    assert left["followers"][0] == base["followers"][0]
+    assert left["followers"][1]["left_at_s"] == 12.0 and left["followers"][1]["recovery_time_s"] is None
+    assert left["formation_time_s"] == base["followers"][0]["formation_time_s"] is not None
+    assert left["recovery_time_s"] == base["followers"][0]["recovery_time_s"] is not None

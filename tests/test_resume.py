@@ -99,18 +99,7 @@ def test_killed_twice_and_resumed_equals_uninterrupted(uninterrupted, tmp_path):
     assert same(a, b), {k: (a[k], b.get(k)) for k in a if not same({k: a[k]}, {k: b.get(k)})}
 
 
-def test_short_training_run_is_deterministic(uninterrupted, tmp_path):
-    p = run(train_cmd(tmp_path))
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert same(stage_metrics(uninterrupted), stage_metrics(tmp_path))
-    # and the shipped actor of both runs is the same tensor for tensor
-    (a,) = list((uninterrupted / "stages").glob("pf_source-*/actor.pt"))
-    (b,) = list((tmp_path / "stages").glob("pf_source-*/actor.pt"))
-    sa, sb = safe_load(a)["actor"], safe_load(b)["actor"]
-    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-
-
-def test_resume_false_starts_over_and_old_checkpoints_are_refused(uninterrupted, tmp_path):
+def test_resume_false_starts_over_deterministically_and_old_checkpoints_are_refused(uninterrupted, tmp_path):
     cmd = train_cmd(tmp_path)
     p1 = interrupt(cmd, tmp_path, signal.SIGTERM)
     assert p1.returncode == 128 + signal.SIGTERM, p1.stderr[-2000:]
@@ -125,7 +114,12 @@ def test_resume_false_starts_over_and_old_checkpoints_are_refused(uninterrupted,
     p3 = run([*cmd, "resume=false"])
     assert p3.returncode == 0, p3.stderr[-2000:]
     assert "resumed" not in p3.stderr
+    # determinism: this run from scratch equals the uninterrupted one, metrics and actor
     assert same(stage_metrics(uninterrupted), stage_metrics(tmp_path))
+    (a,) = list((uninterrupted / "stages").glob("pf_source-*/actor.pt"))
+    (b,) = list((tmp_path / "stages").glob("pf_source-*/actor.pt"))
+    sa, sb = safe_load(a)["actor"], safe_load(b)["actor"]
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
 def test_env_state_round_trip_continues_identically():

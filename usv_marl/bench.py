@@ -147,11 +147,23 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
         return best
 
     ours, base = rate(agent.update), rate(plain)
-    return [
+    out = [
         _emit({"name": "ddpg_updates_per_s", "impl": "plain_pytorch", "value": base, "unit": "updates/s", "batch": B}),
         _emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl", "value": ours, "unit": "updates/s",
                "batch": B, "ratio_vs_plain_pytorch": ours / base}),  # fmt: skip
     ]
+    if not quick:  # agent.compile=true: TorchRL's DDPGLoss as one compiled graph
+        from dataclasses import replace
+
+        comp = DDPGAgent(replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+        t0 = time.perf_counter()
+        comp.update(batch)
+        warm = time.perf_counter() - t0
+        ours_c, base2 = rate(comp.update), rate(plain)  # the baseline again, right after
+        out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_compiled", "value": ours_c,
+                          "unit": "updates/s", "batch": B, "compile_s": warm,
+                          "ratio_vs_plain_pytorch": ours_c / base2, "plain_pytorch_rerun": base2}))  # fmt: skip
+    return out
 
 
 def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str = "pf_target") -> list[dict]:

@@ -177,6 +177,14 @@ class BurstConfig:
 
 
 @dataclass
+class FollowerLeave:
+    """Follower ``follower`` (0-based index in ``scenario.followers``) leaves at t seconds."""
+
+    follower: int = 0
+    t: float = 30.0
+
+
+@dataclass
 class FormationScenarioConfig:
     """conf/scenario/paper_formation.yaml: leader-follower formation."""
 
@@ -189,6 +197,7 @@ class FormationScenarioConfig:
         default_factory=lambda: [FollowerSlot(10.0, 90.0, 10.0), FollowerSlot(-10.0, -90.0, -10.0)]
     )
     leader_burst: Optional[BurstConfig] = field(default_factory=BurstConfig)
+    leaves: list[FollowerLeave] = field(default_factory=list)  # followers that leave mid-run
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
@@ -238,6 +247,7 @@ class AgentConfig:
     weight_decay: float = 0.0
     pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])
+    compile: bool = False  # torch.compile the DDPG loss (about 20 s of compilation per stage)
 
 
 @dataclass
@@ -414,6 +424,10 @@ def validate_formation_scenario(c) -> None:
     if b is not None:
         check(0 <= b.start < b.end, "scenario.leader_burst", f"needs 0 <= start < end, got start={b.start}, end={b.end}")
         check(b.speed >= 0, "scenario.leader_burst.speed", f"must be >= 0 m/s, got {b.speed}")
+    for i, lv in enumerate(c.get("leaves") or []):
+        check(0 <= int(lv.follower) < len(c.followers), f"scenario.leaves[{i}].follower",
+              f"must be a follower index in [0, {len(c.followers) - 1}], got {lv.follower}")  # fmt: skip
+        check(_finite(lv.t) and 0 <= lv.t <= c.duration, f"scenario.leaves[{i}].t", f"must be in [0, {c.duration}] s, got {lv.t}")
     check(c.disturbance.scale >= 0, "scenario.disturbance.scale", f"must be >= 0, got {c.disturbance.scale}")
 
 

@@ -31,6 +31,7 @@ def fleet_config(cfg, heading, potential: bool):
         path_end=tuple(sc.path.end),
         speed=float(sc.speed),
         speed_burst=None if b is None else {"start": float(b.start), "end": float(b.end), "speed": float(b.speed)},
+        faults=[{"agent": f"follower_{int(lv.follower)}", "t": float(lv.t)} for lv in (sc.get("leaves") or [])],
         corridor=1e9,
         heading_policy=heading,
         potential_field=potential,
@@ -100,24 +101,27 @@ def formation_metrics(s: dict, cfg) -> dict:
     b = sc.leader_burst
     burst_start = float(b.start) if b is not None else T
     burst_end = float(b.end) if b is not None else None
+    left = {int(lv.follower): float(lv.t) for lv in (sc.get("leaves") or [])}
     per = []
     for i in range(s["alpha_e"].shape[1]):
+        end = left.get(i, T + 1e-6)  # a follower that left is judged only while it was there
         a = np.abs(s["alpha_e"][:, i]) * DEG
         ok = a < 1.0
-        ft = _hold_from(t, ok, 0.0, burst_start)
-        rt = _hold_from(t, ok, burst_end, T + 1e-6) if burst_end is not None else None
-        after = t >= (ft if ft is not None else T)
+        ft = _hold_from(t, ok, 0.0, min(burst_start, end))
+        rt = _hold_from(t, ok, burst_end, end) if burst_end is not None and burst_end < end else None
+        after = (t >= (ft if ft is not None else T)) & (t < end)
         per.append({
             "formation_time_s": ft,
             "recovery_time_s": rt,
             "max_alpha_error_after_formed_deg": float(a[after].max()) if after.any() else None,
-            "speed_command_total_variation": float(np.abs(np.diff(s["u_d"][:, i])).sum()),
+            "speed_command_total_variation": float(np.abs(np.diff(s["u_d"][t < end, i])).sum()),
             "communication_events": int(s["communication_events"][i]),
+            **({"left_at_s": left[i]} if i in left else {}),
         })  # fmt: skip
 
-    def worst(k, fn=max):
-        v = [p[k] for p in per]
-        return None if any(x is None for x in v) else fn(v)
+    def worst(k, fn=max):  # over the followers still in the fleet at the end
+        v = [p[k] for p in per if "left_at_s" not in p]
+        return None if not v or any(x is None for x in v) else fn(v)
 
     return {
         "followers": per,

@@ -35,7 +35,9 @@ _NOT_FOR = {
     "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
                        "env": ("formation_followers", "random_start_along", "formation_speed")},
     "formation": {"budget": ("pf_frames", "pf_transfer_frames"),
-                  "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg")},
+                  "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg"),
+                  # followers leaving only changes whom the periodic evaluation judges
+                  "eval_formation": ("leaves",)},
 }  # fmt: skip
 
 
@@ -46,11 +48,14 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     parts = {
         "stage": OmegaConf.to_container(stage, resolve=True),
         "parent": parent_key,
-        **{k: {kk: v for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items() if kk not in drop.get(k, ())}
+        **{k: {kk: v for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items()
+               if kk not in drop.get(k, ()) and not (k == "agent" and kk == "compile")}
            for k in groups},
         "sim": {k: v for k, v in OmegaConf.to_container(cfg.sim, resolve=True).items() if k not in ("compile", "check_finite")},
         "seed": cfg.seed,
     }  # fmt: skip
+    if stage.init_from is not None:  # transferred stages learn after a warm-up with the given policy
+        parts["transfer_warmup"] = True
     return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
 
 

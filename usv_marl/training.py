@@ -224,7 +224,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     b = cfg.budget
     a = OmegaConf.merge(cfg.agent, {"annealing_frames": cfg.agent.annealing_frames or frames_total,
                                     "tau": b.tau if b.tau is not None else cfg.agent.tau})  # fmt: skip
-    random_frames = b.init_random_frames
+    random_frames = learn_after = b.init_random_frames
     fu = b.get("formation_updates_per_step")
     updates_per_step = int(fu) if task == "formation" and fu is not None else int(b.updates_per_step)
     if init is not None:
@@ -233,6 +233,11 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
         # source policy while the critic learns the new reward)
         a.sigma_init = a.sigma_end
         random_frames = 0
+        # and its first updates wait for init_random_frames of experience collected with the
+        # transferred policy: updating from the first 128 transitions overfits the critic
+        # to a few steps of a few episodes and can wreck the policy it was given (measured:
+        # one of three seeds went from 0.04 m to 13 m RMSE on paper_pf without this wait)
+        learn_after = b.init_random_frames
     torch.manual_seed(cfg.seed)
     pf_actor = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
@@ -312,7 +317,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                 ep_parts[done] = 0.0
                 a_prev[done] = 0.0
             # 3. learn
-            if frames >= random_frames and len(rb) >= a.batch_size:
+            if frames >= learn_after and len(rb) >= a.batch_size:
                 for _ in range(updates_per_step):
                     losses = agent.update(rb.sample())
                     updates += 1

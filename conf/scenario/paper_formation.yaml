@@ -16,6 +16,7 @@ followers:
   - {offset: 10.0, alpha_d_deg: 90.0, start_along: 10.0}
   - {offset: -10.0, alpha_d_deg: -90.0, start_along: -10.0}
 leader_burst: {start: 20.0, end: 30.0, speed: 1.3}
+leaves: []          # followers that leave mid-run, e.g. [{follower: 1, t: 35.0}] (0-based index)
 disturbance:
   enabled: true
   scale: 1.0

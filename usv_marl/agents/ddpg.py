@@ -101,6 +101,8 @@ class DDPGAgent:
         else:
             raise ValueError(f"agent.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
         self.explore = TensorDictSequential(self.actor, self.noise)
+        # the loss forward (both networks, targets, TD target) as one compiled graph, or eager
+        self._loss = torch.compile(self.loss) if getattr(cfg, "compile", False) else self.loss
 
     def exploration_scale(self) -> float:
         s = getattr(self.noise, "sigma", None)
@@ -113,7 +115,7 @@ class DDPGAgent:
 
         DDPGLoss detaches the critic in the actor loss and the actor in the value loss, so
         one backward of their sum gives each network exactly its own gradient."""
-        losses = self.loss(batch)
+        losses = self._loss(batch)
         self.opt_critic.zero_grad(set_to_none=True)
         self.opt_actor.zero_grad(set_to_none=True)
         (losses["loss_value"] + losses["loss_actor"]).backward()
