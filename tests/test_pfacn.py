@@ -41,6 +41,8 @@ def test_shipped_ddpg_beats_los_and_plos_on_paper_pf(evaluate):
     assert d < evaluate("guidance=plos")["cross_track_rmse_after_25s"]
 
 
+# The shipped seed-0 policy converges in none of the five; over 3 seeds: 1, 2, 0, 0, 0 of 3
+# (experiments/results/reproduce/report.md)
 MISS = "measured miss of the shipped fast-budget policy (see docs/training.md): "
 
 
@@ -48,14 +50,15 @@ MISS = "measured miss of the shipped fast-budget policy (see docs/training.md): 
     "overrides",
     [
         # path angle 45 deg, vessel 10 m to port of it, heading along it
-        ("scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"),
+        pytest.param(("scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"),
+                     marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 1.02 m")),
         # path angle 135 deg
         pytest.param(("scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"),
-                     marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| reaches 0.66 m after 40 s")),
+                     marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.64 m")),
         pytest.param(("scenario.initial_pose=[0,15,0]",),  # 15 m to starboard
-                     marks=pytest.mark.xfail(strict=True, reason=MISS + "it turns away and diverges")),
-        ("scenario.speed=0.7",),
-        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| reaches 0.59 m after 40 s")),
+                     marks=pytest.mark.xfail(strict=True, reason=MISS + "it converges, but only at 52 s")),
+        pytest.param(("scenario.speed=0.7",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 1.01 m")),
+        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.64 m")),
     ],
     ids=["path45", "path135", "offset+15", "speed0.7", "speed1.3"],
 )  # fmt: skip

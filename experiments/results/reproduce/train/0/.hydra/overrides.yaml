@@ -1,0 +1,4 @@
+- +experiment=formation
+- seed=0
+- runs_dir=/work/main/runs
+- progress=False

@@ -1,0 +1,4 @@
+- +experiment=formation
+- seed=1
+- runs_dir=/work/main/runs
+- progress=False

@@ -1,0 +1,4 @@
+- +experiment=formation
+- seed=2
+- runs_dir=/work/main/runs
+- progress=False
