@@ -5,6 +5,10 @@ per-agent transitions in a TorchRL replay buffer, runs ``budget.updates_per_step
 DDPG updates per batched env step, evaluates the deterministic actor on the paper
 scenario, logs to TensorBoard and writes checkpoints. ``usv_marl.train`` chains stages
 into a curriculum.
+
+Every ``budget.checkpoint_every_frames``, and when SIGINT/SIGTERM/SIGUSR2 arrives,
+``stage_last.pt`` gets everything the loop depends on (``_resume_payload``); a stage that
+finds it continues from it bit for bit (docs/reliability.md).
 """
 
 from __future__ import annotations
