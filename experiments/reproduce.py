@@ -202,13 +202,14 @@ def pivot(rows: list[dict], row_key: str, col_key: str, metric: str, cols: list[
     return head + "\n".join(f"| {k} | " + " | ".join(cell(by[k].get(c)) for c in cols) + " |" for k in order) + "\n"
 
 
-def per_seed(ev: Evaluator, study: str, match: dict, metric: str) -> dict[int, float]:
-    out = {}
+def runs_of(ev: Evaluator, study: str):
+    """(params, metrics) of every run of a study, in the order they were made."""
     for f in sorted((ev.out / study).glob("*/params.json")):
-        p = json.loads(f.read_text())
-        if all(p.get(k) == v for k, v in match.items()):
-            out[p["seed"]] = json.loads((f.parent / "metrics.json").read_text())[metric]
-    return out
+        yield json.loads(f.read_text()), json.loads((f.parent / "metrics.json").read_text())
+
+
+def per_seed(ev: Evaluator, study: str, match: dict, metric: str) -> dict[int, float]:
+    return {p["seed"]: m[metric] for p, m in runs_of(ev, study) if all(p.get(k) == v for k, v in match.items())}
 
 
 def study_rows(ev: Evaluator, study: str, by: list[str], metrics: list[str]) -> list[dict]:
@@ -220,9 +221,7 @@ def study_rows(ev: Evaluator, study: str, by: list[str], metrics: list[str]) -> 
 def converged_rows(ev: Evaluator) -> dict:
     """Per generalisation case: how many seeds converge (|y_e| < 0.5 m held by 40 s)."""
     out = {}
-    for f in sorted((ev.out / "generalisation").glob("*/params.json")):
-        p = json.loads(f.read_text())
-        m = json.loads((f.parent / "metrics.json").read_text())
+    for p, m in runs_of(ev, "generalisation"):
         ok = m["settling_time_s"] is not None and m["settling_time_s"] <= 40.0
         c = out.setdefault((p["method"], p["case"]), [0, 0, []])
         c[0] += ok

@@ -31,6 +31,8 @@ register_configs()
 
 
 # Config keys that cannot change a stage of the given task (so changing them keeps its cache)
+# Keys that change how fast a stage runs or what it checks, never its result
+_NEVER = {"agent": ("compile",), "sim": ("compile", "check_finite")}
 _NOT_FOR = {
     "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
                        "env": ("formation_followers", "random_start_along", "formation_speed")},
@@ -44,14 +46,13 @@ _NOT_FOR = {
 def stage_key(cfg, stage, parent_key: str | None) -> str:
     """A hash of everything that determines a stage's result (and nothing else)."""
     drop = _NOT_FOR.get(stage.task, {})
-    groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation"]
+    groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
     parts = {
         "stage": OmegaConf.to_container(stage, resolve=True),
         "parent": parent_key,
         **{k: {kk: v for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items()
-               if kk not in drop.get(k, ()) and not (k == "agent" and kk == "compile")}
+               if kk not in drop.get(k, ()) + _NEVER.get(k, ())}
            for k in groups},
-        "sim": {k: v for k, v in OmegaConf.to_container(cfg.sim, resolve=True).items() if k not in ("compile", "check_finite")},
         "seed": cfg.seed,
     }  # fmt: skip
     if stage.init_from is not None:  # transferred stages learn after a warm-up with the given policy
@@ -89,20 +90,12 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
         keys[stage.name] = key
         d = Path(cfg.runs_dir) / "stages" / f"{stage.name}-{key}"
         done = d / "stage.pt"
-        if cfg.cache and done.is_file():
-            ck = safe_load(done)
-            m = json.loads(ck.get("metrics", "{}"))
-            results[stage.name] = StageResult(stage.name, d, done, d / "actor.pt", m, skipped=True)
-            print(f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr)
-            if stage.task == "path_following" and not cfg.curriculum.pf_checkpoint:
-                pf_actor, pf_key = d / "actor.pt", key
-            continue
         d.mkdir(parents=True, exist_ok=True)
         with _stage_lock(d):  # two jobs of one sweep with the same stage config: one trains, one waits
             if cfg.cache and done.is_file():
                 ck = safe_load(done)
                 res = StageResult(stage.name, d, done, d / "actor.pt", json.loads(ck.get("metrics", "{}")), skipped=True)
-                print(f"[{stage.name}] trained meanwhile by another job: {done}", file=sys.stderr)
+                print(f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr)
             else:
                 logger = TensorboardLogger(exp_name=f"{stage.name}-{key}", log_dir=str(d / "tb"))
                 res = train_stage(cfg, stage, d, init, logger, pf_checkpoint=pf_actor)
