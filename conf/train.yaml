@@ -32,6 +32,7 @@ hydra:
 env:
   max_steps: 600                      # 30 s episodes (letter)
   path_length: 100.0                  # m, path (0,0) -> (L,0), rotated by a random path angle
+  random_path_length: [50.0, 150.0]   # m, path following: L per episode, so x_e(0) = -L (null: path_length)
   random_speed: [0.5, 1.5]            # constant u_d per episode, m/s (letter: "random constant speed")
   random_y_e: [-15.0, 15.0]           # initial cross-track offset, m
   random_psi_deg: [-45.0, 45.0]       # initial heading relative to the path, deg

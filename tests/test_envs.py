@@ -128,6 +128,19 @@ def test_randomisation_off_by_default():
     assert o1["leader_0"][2] == pytest.approx(-10.0)  # default initial cross-track offset
 
 
+def test_random_path_length_sets_initial_along_track_error():
+    """x_e is measured from the path's end point (Fig. 2): a path of length L starts at x_e = -L,
+    whatever the path angle, and every L lies in the drawn range."""
+
+    env = UsvFleetEnv(task="path_following", num_followers=0, num_envs=64, initial_y_e=0.0, seed=3,
+                      random_path_length=(50.0, 150.0), random_path_angle_deg=(-180.0, 180.0))  # fmt: skip
+    td = env.reset()
+    L = (env.task.scen.end - env.task.scen.start).norm(dim=-1)[:, 0]
+    assert float(L.min()) >= 50.0 and float(L.max()) <= 150.0 and float(L.max() - L.min()) > 50.0
+    x_e = td["leader", "observation"][:, 0, 4]  # X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot]
+    torch.testing.assert_close(x_e, -L.to(x_e.dtype), atol=1e-3, rtol=0)
+
+
 # ---------------------------------------------------------------- agents leaving
 def test_fault_follower_leaves_mid_episode():
     env = usv_fleet_v0.parallel_env(task="formation", num_followers=3, max_steps=60, faults=[{"agent": "follower_1", "t": 1.0}])

@@ -31,6 +31,7 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "agent.noise=brown"], "agent.noise"),
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
+        (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
         (["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"], "curriculum.stages[1].init_from"),
         ([], "curriculum.stages"),
     ],

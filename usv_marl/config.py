@@ -273,7 +273,10 @@ class TrainEnvConfig:
     """Distribution of training episodes (documented in docs/training.md)."""
 
     max_steps: int = 600  # 30 s episodes, as the letter
-    path_length: float = 100.0  # m, as paper_pf
+    path_length: float = 100.0  # m, as paper_pf (the formation stage's leader path)
+    # path following: the length of each episode's path, so that x_e (an input of the PFACN,
+    # measured from the end point) covers what a 60 s evaluation on a 100 m path sees; null: path_length
+    random_path_length: Optional[list] = field(default_factory=lambda: [50.0, 150.0])
     random_speed: list = field(default_factory=lambda: [0.5, 1.5])  # constant u_d per episode, m/s
     random_y_e: list = field(default_factory=lambda: [-15.0, 15.0])  # initial cross-track offset, m
     random_psi_deg: list = field(default_factory=lambda: [-45.0, 45.0])  # initial heading vs the path, deg
@@ -491,4 +494,7 @@ def validate_train(c) -> None:
         check(len(v) == 2 and v[0] <= v[1], f"env.{k}", f"must be [low, high] with low <= high, got {v}")
     check(c.env.random_speed[0] >= 0, "env.random_speed", "speeds must be >= 0")
     check(c.env.path_length > 0, "env.path_length", f"must be > 0 m, got {c.env.path_length}")
+    if c.env.random_path_length is not None:
+        v = list(c.env.random_path_length)
+        check(len(v) == 2 and 0 < v[0] <= v[1], "env.random_path_length", f"must be null or [low, high] with 0 < low <= high (m), got {v}")
     check(c.env.max_steps >= 1, "env.max_steps", f"must be >= 1, got {c.env.max_steps}")

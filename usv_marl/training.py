@@ -123,6 +123,7 @@ def make_train_env(cfg, stage, seed: int, pf_actor=None):
             task="path_following", num_followers=0, initial_y_e=0.0,
             random_speed=tuple(e.random_speed), random_y_e=tuple(e.random_y_e),
             random_psi_deg=tuple(e.random_psi_deg), random_path_angle_deg=tuple(e.random_path_angle_deg),
+            random_path_length=None if e.random_path_length is None else tuple(e.random_path_length),
             **common,
         )  # fmt: skip
     if stage.task == "formation":

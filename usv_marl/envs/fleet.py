@@ -108,6 +108,7 @@ class FleetConfig:
     random_path_angle_deg: Optional[tuple] = None  # (lo, hi) deg, rotates the whole scenario
     random_time_offset: Optional[tuple] = None  # (lo, hi) s, phase of omega(t)
     random_start_along: Optional[tuple] = None  # (lo, hi) m, added to each follower's start_along (formation)
+    random_path_length: Optional[tuple] = None  # (lo, hi) m, length of the path: x_e starts at -L (path following)
     sim: Any = None  # SimConfig or dict
     vessel: Any = None  # VesselConfig or dict
     controller: Any = None  # ControllerConfig or dict
@@ -291,10 +292,12 @@ class FleetTask:
         speed, dy, dpsi, rot, toff = map(cast, (speed, dy, dpsi, rot, toff))
         # leader path, rotated about its start point by the random path angle
         s0 = self._t(list(cfg.path_start)).expand(E, 2)
-        d = self._t(list(cfg.path_end)) - self._t(list(cfg.path_start))
+        d = (self._t(list(cfg.path_end)) - self._t(list(cfg.path_start))).expand(E, 2)
+        if cfg.random_path_length is not None:  # the end point slides along the path: x_e(0) = -L
+            d = d / d.norm(dim=-1, keepdim=True) * cast(self._uniform(cfg.random_path_length, 0.0, E))[:, None]
         th = torch.deg2rad(rot)
         c, s = torch.cos(th), torch.sin(th)
-        e0 = s0 + torch.stack((c * d[0] - s * d[1], s * d[0] + c * d[1]), dim=-1)
+        e0 = s0 + torch.stack((c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]), dim=-1)
         start, end = offset_path(s0[:, None, :].expand(E, A, 2), e0[:, None, :].expand(E, A, 2), self.offsets.expand(E, A))
         gamma = path_angle(start, end)
         cg, sg = torch.cos(gamma), torch.sin(gamma)
