@@ -41,8 +41,8 @@ def test_shipped_ddpg_beats_los_and_plos_on_paper_pf(evaluate):
     assert d < evaluate("guidance=plos")["cross_track_rmse_after_25s"]
 
 
-# The shipped seed-0 policy converges in none of the five; over 3 seeds: 1, 2, 0, 0, 0 of 3
-# (experiments/results/reproduce/report.md)
+# The shipped seed-0 policy converges in three of the five (20.2, 33.3 and 17.6 s); over 3
+# seeds 3, 3, 2, 2, 2 of 3 (experiments/results/reproduce/report.md; seed 2 in all five)
 MISS = "measured miss of the shipped fast-budget policy (see docs/training.md): "
 
 
@@ -50,15 +50,12 @@ MISS = "measured miss of the shipped fast-budget policy (see docs/training.md): 
     "overrides",
     [
         # path angle 45 deg, vessel 10 m to port of it, heading along it
-        pytest.param(("scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"),
-                     marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 1.02 m")),
+        ("scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"),
         # path angle 135 deg
-        pytest.param(("scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"),
-                     marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.64 m")),
-        pytest.param(("scenario.initial_pose=[0,15,0]",),  # 15 m to starboard
-                     marks=pytest.mark.xfail(strict=True, reason=MISS + "it converges, but only at 52 s")),
-        pytest.param(("scenario.speed=0.7",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 1.01 m")),
-        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.64 m")),
+        ("scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"),
+        ("scenario.initial_pose=[0,15,0]",),  # 15 m to starboard
+        pytest.param(("scenario.speed=0.7",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.75 m")),
+        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.56 m")),
     ],
     ids=["path45", "path135", "offset+15", "speed0.7", "speed1.3"],
 )  # fmt: skip

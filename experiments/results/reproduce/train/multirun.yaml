@@ -5,7 +5,18 @@ hydra:
     dir: experiments/results/reproduce/train
     subdir: ${hydra.job.num}
   launcher:
-    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: 2
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -111,16 +122,19 @@ hydra:
   overrides:
     hydra:
     - hydra.sweep.dir=experiments/results/reproduce/train
+    - hydra/launcher=joblib
+    - hydra.launcher.n_jobs=2
     - hydra.mode=MULTIRUN
     task:
     - +experiment=formation
     - seed=0,1,2
     - runs_dir=/work/main/runs
     - progress=false
+    - threads=1
   job:
     name: train
     chdir: false
-    override_dirname: +experiment=formation,progress=false,runs_dir=/work/main/runs,seed=0,1,2
+    override_dirname: +experiment=formation,progress=false,runs_dir=/work/main/runs,seed=0,1,2,threads=1
     id: ???
     num: ???
     config_name: train
@@ -161,7 +175,7 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: basic
+      hydra/launcher: joblib
       hydra/output: default
   verbose: false
 experiment: formation
@@ -309,6 +323,9 @@ scenario:
 env:
   max_steps: 600
   path_length: 100.0
+  random_path_length:
+  - 50.0
+  - 150.0
   random_speed:
   - 0.5
   - 1.5
@@ -397,7 +414,7 @@ curriculum:
   pf_checkpoint: null
 seed: 0
 device: cpu
-threads: 0
+threads: 1
 runs_dir: /work/main/runs
 cache: true
 resume: true

@@ -2,3 +2,4 @@
 - seed=0
 - runs_dir=/work/main/runs
 - progress=False
+- threads=1

@@ -143,6 +143,9 @@ scenario:
 env:
   max_steps: 600
   path_length: 100.0
+  random_path_length:
+  - 50.0
+  - 150.0
   random_speed:
   - 0.5
   - 1.5
@@ -231,7 +234,7 @@ curriculum:
   pf_checkpoint: null
 seed: 2
 device: cpu
-threads: 0
+threads: 1
 runs_dir: /work/main/runs
 cache: true
 resume: true

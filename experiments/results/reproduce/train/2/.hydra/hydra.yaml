@@ -5,7 +5,18 @@ hydra:
     dir: experiments/results/reproduce/train
     subdir: ${hydra.job.num}
   launcher:
-    _target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher
+    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
+    n_jobs: 2
+    backend: null
+    prefer: processes
+    require: null
+    verbose: 0
+    timeout: null
+    pre_dispatch: 2*n_jobs
+    batch_size: auto
+    temp_folder: null
+    max_nbytes: null
+    mmap_mode: r
   sweeper:
     _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
     max_batch_size: null
@@ -111,17 +122,20 @@ hydra:
   overrides:
     hydra:
     - hydra.sweep.dir=experiments/results/reproduce/train
+    - hydra/launcher=joblib
+    - hydra.launcher.n_jobs=2
     - hydra.mode=MULTIRUN
     task:
     - +experiment=formation
     - seed=2
     - runs_dir=/work/main/runs
     - progress=False
+    - threads=1
   job:
     name: train
     chdir: false
-    override_dirname: +experiment=formation,progress=False,runs_dir=/work/main/runs,seed=2
-    id: '2'
+    override_dirname: +experiment=formation,progress=False,runs_dir=/work/main/runs,seed=2,threads=1
+    id: train_2
     num: 2
     config_name: train
     env_set: {}
@@ -161,6 +175,6 @@ hydra:
       hydra/hydra_help: default
       hydra/help: default
       hydra/sweeper: basic
-      hydra/launcher: basic
+      hydra/launcher: joblib
       hydra/output: default
   verbose: false
