@@ -39,13 +39,15 @@ train: install
 	$(PY) -m usv_marl.train +experiment=formation
 
 # The shipped PFACN: the default pf_source -> pf_target curriculum, seed 0, exported with its card.
+# One thread, as the shipped policy was trained (make reproduce --jobs 2): the thread count
+# can change the order of float sums, so another count may train a slightly different policy.
 pretrained: install
-	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=2 export=usv_marl/pretrained/pfacn.pt
+	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=1 export=usv_marl/pretrained/pfacn.pt
 
 # The shipped FACN: the formation stage of the seed-0 curriculum (its PF stages are those of
 # make pretrained, reused from the stage cache when present), exported with its card.
 pretrained-formation: install
-	$(PY) -m usv_marl.train +experiment=formation seed=0 threads=2 export=usv_marl/pretrained/facn.pt
+	$(PY) -m usv_marl.train +experiment=formation seed=0 threads=1 export=usv_marl/pretrained/facn.pt
 
 # The letter's Table 1 and Fig. 3 (DDPG, LOS, PLOS, ILOS, ALOS on paper_pf).
 reproduce-pf: install

@@ -131,7 +131,6 @@ def test_randomisation_off_by_default():
 def test_random_path_length_sets_initial_along_track_error():
     """x_e is measured from the path's end point (Fig. 2): a path of length L starts at x_e = -L,
     whatever the path angle, and every L lies in the drawn range."""
-
     env = UsvFleetEnv(task="path_following", num_followers=0, num_envs=64, initial_y_e=0.0, seed=3,
                       random_path_length=(50.0, 150.0), random_path_angle_deg=(-180.0, 180.0))  # fmt: skip
     td = env.reset()
