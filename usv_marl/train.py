@@ -30,9 +30,9 @@ from usv_marl.training import Interrupted
 register_configs()
 
 
-# Config keys that cannot change a stage of the given task (so changing them keeps its cache)
 # Keys that change how fast a stage runs or what it checks, never its result
 _NEVER = {"agent": ("compile",), "sim": ("compile", "check_finite")}
+# Config keys that cannot change a stage of the given task (so changing them keeps its cache)
 _NOT_FOR = {
     "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
                        "env": ("formation_followers", "random_start_along", "formation_speed")},

@@ -229,6 +229,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     b = cfg.budget
     a = OmegaConf.merge(cfg.agent, {"annealing_frames": cfg.agent.annealing_frames or frames_total,
                                     "tau": b.tau if b.tau is not None else cfg.agent.tau})  # fmt: skip
+    # the first update waits for init_random_frames of experience, in a transferred stage too
     random_frames = learn_after = b.init_random_frames
     fu = b.get("formation_updates_per_step")
     updates_per_step = int(fu) if task == "formation" and fu is not None else int(b.updates_per_step)
@@ -238,11 +239,10 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
         # source policy while the critic learns the new reward)
         a.sigma_init = a.sigma_end
         random_frames = 0
-        # and its first updates wait for init_random_frames of experience collected with the
-        # transferred policy: updating from the first 128 transitions overfits the critic
-        # to a few steps of a few episodes and can wreck the policy it was given (measured:
-        # one of three seeds went from 0.04 m to 13 m RMSE on paper_pf without this wait)
-        learn_after = b.init_random_frames
+        # but learn_after stays: its experience is collected with the transferred policy, and
+        # updating from the first 128 transitions overfits the critic to a few steps of a few
+        # episodes and can wreck the policy it was given (measured: one of three seeds went
+        # from 0.04 m to 13 m RMSE on paper_pf without this wait)
     torch.manual_seed(cfg.seed)
     pf_actor = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
