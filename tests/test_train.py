@@ -33,6 +33,8 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
         (["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"], "curriculum.stages[1].init_from"),
+        (["+experiment=pf_target", "curriculum.stages.0.select=worst"], "curriculum.stages[0].select"),
+        (["+experiment=pf_source", "budget.validation_episodes=0"], "budget.validation_episodes"),
         ([], "curriculum.stages"),
     ],
 )
@@ -48,6 +50,20 @@ def test_experiments_compose_as_curricula():
     assert c.curriculum.stages[1].init_from == "pf_source"
     assert (c.curriculum.stages[1].reward.lambda_y, c.curriculum.stages[1].reward.c) == (1.5, 0.02)
     validate_train(c)
+
+
+def test_stage_hash_covers_validation_only_when_it_selects():
+    from usv_marl.train import stage_key
+
+    def key(*ov):
+        c = train_cfg("+experiment=pf_source", *ov)
+        return stage_key(c, c.curriculum.stages[0], None)
+
+    last = key()
+    # select: last runs no validation: its keys cannot change the stage (and old caches stay valid)
+    assert key("budget.validation_episodes=8") == last and key("budget.validation_seed=7") == last
+    best = key("curriculum.stages.0.select=best")
+    assert best != last and key("curriculum.stages.0.select=best", "budget.validation_seed=7") != best
 
 
 def test_checkpoint_errors_name_the_file(tmp_path):
@@ -87,6 +103,7 @@ def short_run(tmp_path_factory):
     cfg = train_cfg(
         "+experiment=pf_source", "budget.pf_frames=16000", "budget.num_envs=16", "budget.init_random_frames=2000",
         "budget.updates_per_step=4", "budget.eval_every_frames=16000", "budget.checkpoint_every_frames=8000",
+        "curriculum.stages.0.select=best", "budget.validation_every_frames=4000", "budget.validation_episodes=16",
         "agent.tau=0.005", "agent.annealing_frames=16000", f"runs_dir={d}/runs", "progress=false",
     )  # fmt: skip
     from usv_marl.agents.ddpg import DDPGAgent
@@ -107,6 +124,31 @@ def test_short_training_run_learns(short_run):
     # at least halve it and raise the letter's target reward
     assert after["cross_track_rmse_after_25s"] < 0.5 * before["cross_track_rmse_after_25s"], (before, after)
     assert after["mean_reward_target"] > before["mean_reward_target"]
+
+
+def test_select_best_hands_on_the_best_validated_policy(short_run):
+    """With select: best the stage scores its actor on held-out episodes every 4000 frames
+    and exports (and would transfer) the best one, not the last."""
+    from usv_marl.training import validate_actor
+
+    cfg, d, _, summary = short_run
+    st, stage = summary["stages"][0], cfg.curriculum.stages[0]
+    m = st["metrics"]
+    vals = m["validations"]
+    assert [v["frames"] for v in vals] == [4000, 8000, 12000, 16000]
+    best = max(vals, key=lambda v: v["return"])
+    assert m["selected_frames"] == best["frames"] and m["validation_selected"] == best
+    # the exported actor is that policy: validating it again gives the same return
+    actor, _ = load_actor(st["actor"], "path_following", 6)
+    again = validate_actor(cfg, stage, actor)
+    assert again["return"] == pytest.approx(best["return"], rel=1e-6)
+    # and the stage checkpoint, from which a transferred stage starts, holds the same actor
+    from usv_marl.agents.ddpg import DDPGAgent
+
+    ag = DDPGAgent(cfg.agent, 6, [-0.5], [0.5], cfg.agent.pf_obs_scale)
+    ag.loss.load_state_dict(torch.load(st["checkpoint"], weights_only=True)["agent"]["loss"])
+    exported = torch.load(st["actor"], weights_only=True)["actor"]
+    assert all(torch.equal(v, exported[k]) for k, v in ag.actor.state_dict().items())
 
 
 def test_stage_artifacts_and_cache(short_run, capsys):

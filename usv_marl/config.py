@@ -266,6 +266,11 @@ class BudgetConfig:
     tau: Optional[float] = None  # soft-update rate for this budget; None: agent.tau
     eval_every_frames: int = 30_000
     checkpoint_every_frames: int = 10_000
+    # stages with select: best score the deterministic actor on these held-out episodes of the
+    # training distribution (cfg.env), the same episodes every time (their own seed)
+    validation_every_frames: int = 7_500
+    validation_episodes: int = 32
+    validation_seed: int = 1_000_003
 
 
 @dataclass
@@ -310,6 +315,10 @@ class StageConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     init_from: Optional[str] = None  # name of an earlier stage, or a checkpoint path
     frames: int = 0  # 0: the budget's frames for the task
+    # which of the stage's policies it hands on (and exports): "last", or "best", the one with the
+    # highest return on the budget's held-out validation episodes (drawn from cfg.env, never the
+    # evaluation scenario); the test scenarios play no part in the choice
+    select: str = "last"
 
 
 @dataclass
@@ -473,7 +482,8 @@ def validate_train(c) -> None:
     fu = b.get("formation_updates_per_step")
     check(fu is None or fu >= 0, "budget.formation_updates_per_step", f"must be >= 0 or null, got {fu}")
     check(b.tau is None or 0 < b.tau <= 1, "budget.tau", f"must be null or in (0, 1], got {b.tau}")
-    for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "eval_every_frames", "checkpoint_every_frames"):
+    for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "eval_every_frames", "checkpoint_every_frames",
+              "validation_every_frames", "validation_episodes"):
         check(getattr(b, k) > 0, f"budget.{k}", f"must be > 0, got {getattr(b, k)}")
     check(len(c.curriculum.stages) > 0, "curriculum.stages", "is empty: choose an experiment, e.g. +experiment=pf_target")
     seen, pf_seen = [], False
@@ -481,6 +491,7 @@ def validate_train(c) -> None:
         key = f"curriculum.stages[{i}]"
         check(st.task in KNOWN_TASKS, f"{key}.task", f"must be one of {KNOWN_TASKS}, got {st.task!r}")
         check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
+        check(st.select in ("last", "best"), f"{key}.select", f"must be 'last' or 'best', got {st.select!r}")
         if st.init_from is not None and not str(st.init_from).endswith(".pt"):
             check(st.init_from in seen, f"{key}.init_from", f"{st.init_from!r} is not an earlier stage ({seen}) nor a .pt file")
         if st.task == "formation":

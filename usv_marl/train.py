@@ -43,12 +43,20 @@ _NOT_FOR = {
 }  # fmt: skip
 
 
+# budget keys that only matter to a stage with select: best
+_VALIDATION = ("validation_every_frames", "validation_episodes", "validation_seed")
+
+
 def stage_key(cfg, stage, parent_key: str | None) -> str:
     """A hash of everything that determines a stage's result (and nothing else)."""
-    drop = _NOT_FOR.get(stage.task, {})
+    drop = dict(_NOT_FOR.get(stage.task, {}))
+    st = OmegaConf.to_container(stage, resolve=True)
+    if st.get("select", "last") == "last":  # no validation runs: neither its keys nor select can change the stage
+        st.pop("select", None)
+        drop["budget"] = drop.get("budget", ()) + _VALIDATION
     groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
     parts = {
-        "stage": OmegaConf.to_container(stage, resolve=True),
+        "stage": st,
         "parent": parent_key,
         **{k: {kk: v for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items()
                if kk not in drop.get(k, ()) + _NEVER.get(k, ())}

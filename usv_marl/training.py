@@ -9,10 +9,15 @@ into a curriculum.
 Every ``budget.checkpoint_every_frames``, and when SIGINT/SIGTERM/SIGUSR2 arrives,
 ``stage_last.pt`` gets everything the loop depends on (``_resume_payload``); a stage that
 finds it continues from it bit for bit (docs/reliability.md).
+
+A stage with ``select: best`` scores its deterministic actor every
+``budget.validation_every_frames`` on held-out episodes of the training distribution
+(``validate_actor``) and hands on the best-scoring policy instead of the last one.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import signal
@@ -62,6 +67,11 @@ class LoopState:
     history: list = field(default_factory=list)
     last_eval: dict | None = None
     wall_s: float = 0.0
+    # select: best: the next validation, every validation so far, the best and the agent state that made it
+    next_val: int = 0
+    validations: list = field(default_factory=list)
+    best_val: dict | None = None
+    best_state: dict | None = None
 
 
 class Interrupted(RuntimeError):
@@ -104,13 +114,13 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
-def make_train_env(cfg, stage, seed: int, pf_actor=None):
+def make_train_env(cfg, stage, seed: int, pf_actor=None, num_envs: int | None = None):
     """The batched env of a stage, with the training distribution of cfg.env."""
     from usv_marl.envs import UsvFleetEnv
 
     e = cfg.env
     common = dict(
-        num_envs=cfg.budget.num_envs, device=cfg.device, seed=seed, max_steps=e.max_steps,
+        num_envs=int(num_envs or cfg.budget.num_envs), device=cfg.device, seed=seed, max_steps=e.max_steps,
         path_start=(0.0, 0.0), path_end=(float(e.path_length), 0.0),
         lambda_x=stage.reward.lambda_x, lambda_y=stage.reward.lambda_y, c=stage.reward.c,
         sim=OmegaConf.to_object(cfg.sim), vessel=OmegaConf.to_object(cfg.vessel),
@@ -163,6 +173,45 @@ def evaluate_pf_actor(cfg, actor) -> dict:
     )  # fmt: skip
     one = take(s, 0)
     return {**pf_metrics(one, cfg.sim.dt), "_series": one}
+
+
+def validate_actor(cfg, stage, actor, pf_actor=None) -> dict:
+    """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
+
+    The episodes are drawn from the training distribution (cfg.env) with their own seed,
+    ``budget.validation_seed``, so every call sees the same ones and none is a training
+    episode or an evaluation scenario. Returns the mean episode return under the stage's
+    reward (what ``select: best`` maximises) and, for path following, the RMS of y_e after
+    25 s over those episodes (logged, not used to choose).
+    """
+    g, b = GROUP[stage.task], cfg.budget
+    E = int(b.validation_episodes)
+    env = make_train_env(cfg, stage, int(b.validation_seed), pf_actor, num_envs=E)
+    td = env.reset()
+    ret = torch.zeros(E, device=env.device)
+    alive = torch.ones(E, dtype=torch.bool, device=env.device)
+    sq, n = torch.zeros(E, device=env.device), torch.zeros(E, device=env.device)
+    t_late = int(round(25.0 / cfg.sim.dt))
+    with torch.no_grad():
+        for k in range(int(cfg.env.max_steps)):
+            td[g] = actor(td[g].exclude("action"))
+            for other in env.groups:
+                if other != g:
+                    td[other, "action"] = env.full_action_spec[other, "action"].zero()
+            td, td_next = env.step_and_maybe_reset(td)  # finished episodes restart: masked out by alive
+            ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
+            if stage.task == "path_following" and k + 1 >= t_late:
+                y_e = td["next", g, "observation"][:, 0, 2]
+                sq += alive * y_e**2
+                n += alive
+            alive &= ~td["next", "done"].reshape(E)
+            if not alive.any():
+                break
+            td = td_next
+    out = {"return": float(ret.mean())}
+    if stage.task == "path_following":
+        out["cross_track_rms_after_25s"] = float((sq.sum() / n.sum().clamp(min=1)).sqrt())
+    return out
 
 
 def _transitions(td: TensorDict, g: str) -> TensorDict:
@@ -270,7 +319,8 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     td = env.reset()
     E = cfg.budget.num_envs
     loop = LoopState(next_eval=b.eval_every_frames, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E),
-                     ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E))  # fmt: skip
+                     ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E), next_val=b.validation_every_frames)  # fmt: skip
+    select_best = stage.select == "best"
     resume_ck = stage_dir / "stage_last.pt"
     if getattr(cfg, "resume", True) and resume_ck.is_file():
         td = _restore(resume_ck, agent, env, rb, nstep, loop)
@@ -348,20 +398,44 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                         for k in ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target"):
                             logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
                         _log_trajectory(logger, stage.name, last_eval["_series"], cfg, frames)
+            # 4b. select: best: score the actor on the held-out validation episodes, keep the best
+            if select_best and (frames >= loop.next_val or frames >= frames_total):
+                loop.next_val += b.validation_every_frames
+                v = {**validate_actor(cfg, stage, agent.actor, pf_actor), "frames": frames}
+                loop.validations.append(v)
+                if logger is not None:
+                    for k, x in v.items():
+                        if k != "frames":
+                            logger.log_scalar(f"{stage.name}/validation_{k}", x, step=frames)
+                if loop.best_val is None or v["return"] > loop.best_val["return"]:
+                    loop.best_val, loop.best_state = v, copy.deepcopy(agent.state_dict())
             # 5. periodic checkpoint, and the one a signal asks for: everything to continue exactly
             interrupted = stop.received is not None
             if (frames >= next_ckpt or interrupted) and frames < frames_total:
                 if frames >= next_ckpt:
                     next_ckpt += b.checkpoint_every_frames
                 state = LoopState(frames, updates, next_eval, next_ckpt, ep_ret, ep_parts, a_prev, history,
-                                  _public(last_eval), time.perf_counter() - t0)  # fmt: skip
+                                  _public(last_eval), time.perf_counter() - t0, loop.next_val, loop.validations,
+                                  loop.best_val, loop.best_state)  # fmt: skip
                 _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=False,
                             resume=_resume_payload(state, td, env, rb, nstep))  # fmt: skip
                 if interrupted:
                     raise Interrupted(stop.received, resume_ck, frames)
     bar.close()
     wall = time.perf_counter() - t0
+    selection = {}
+    if select_best:
+        # hand on the best-validated policy (all of the agent: the next stage transfers its networks)
+        selection = {"selected_frames": loop.best_val["frames"], "validation_selected": loop.best_val,
+                     "validations": loop.validations}  # fmt: skip
+        if loop.best_val["frames"] != frames:
+            agent.load_state_dict(loop.best_state)
+            last_eval = (evaluate_formation_actor(cfg, agent.actor, pf_actor) if task == "formation"
+                         else evaluate_pf_actor(cfg, agent.actor))  # fmt: skip
+        print(f"[{stage.name}] selected the policy of {loop.best_val['frames']} frames "
+              f"(validation return {loop.best_val['return']:.2f})", file=sys.stderr)  # fmt: skip
     metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
+    metrics.update(selection)
     if task == "formation":
         metrics["pf_checkpoint"] = str(pf_checkpoint)
     metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(history[-20:]))
@@ -383,7 +457,9 @@ def _resume_payload(st: LoopState, td: TensorDict, env, rb, nstep: NStep) -> dic
         "loop": {"frames": st.frames, "updates": st.updates, "next_eval": st.next_eval, "next_ckpt": st.next_ckpt,
                  "ep_ret": st.ep_ret, "ep_parts": st.ep_parts, "a_prev": st.a_prev,
                  "history": torch.tensor(st.history, dtype=torch.float64), "last_eval": json.dumps(st.last_eval),
-                 "wall_s": st.wall_s},
+                 "wall_s": st.wall_s, "next_val": st.next_val,
+                 "validations": json.dumps(st.validations), "best_val": json.dumps(st.best_val)},
+        "best_state": st.best_state,
         "td": td.state_dict(),
         "nstep_window": [w.state_dict() for w in nstep.window],
         "replay_buffer": rb.state_dict(),
@@ -417,6 +493,9 @@ def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorD
     st.frames, st.updates, st.next_eval, st.next_ckpt = (int(lp[k]) for k in ("frames", "updates", "next_eval", "next_ckpt"))
     st.ep_ret, st.ep_parts, st.a_prev = lp["ep_ret"], lp["ep_parts"], lp["a_prev"]
     st.history, st.last_eval, st.wall_s = lp["history"].tolist(), json.loads(lp["last_eval"]), float(lp["wall_s"])
+    st.next_val, st.best_val = int(lp.get("next_val", st.next_val)), json.loads(lp.get("best_val", "null"))
+    st.validations = json.loads(lp.get("validations", "[]"))
+    st.best_state = r.get("best_state")
     torch.set_rng_state(r["rng_torch"])
     return td_of(r["td"])
 

@@ -1,4 +1,4 @@
-# About 11 minutes for pf_source + pf_target on a 2-core laptop-class CPU (measured).
+# About 10 minutes for pf_source + pf_target on a 2-core laptop-class CPU (597 s measured: bench --only curriculum).
 # Two departures from the letter's one-step DDPG make that possible (docs/training.md):
 # 10-step returns, which carry the narrow r_ye = exp(-0.5 y_e^2) back to the approach
 # from 15 m away within a few thousand updates, and a faster target update.
@@ -18,3 +18,5 @@ n_step: 10
 tau: 0.005                 # the letter's 0.001 is for its 1.8M-frame budget
 eval_every_frames: 30000
 checkpoint_every_frames: 10000
+validation_every_frames: 7500   # stages with select: best: held-out validation episodes (docs/training.md)
+validation_episodes: 32

@@ -15,3 +15,5 @@ n_step: 1
 tau: null                    # agent.tau = 0.001
 eval_every_frames: 100000
 checkpoint_every_frames: 100000
+validation_every_frames: 100000
+validation_episodes: 32
