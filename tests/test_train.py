@@ -151,6 +151,33 @@ def test_select_best_hands_on_the_best_validated_policy(short_run):
     assert all(torch.equal(v, exported[k]) for k, v in ag.actor.state_dict().items())
 
 
+def test_select_best_exports_an_earlier_policy_when_it_validates_best(tmp_path, monkeypatch):
+    """The hand-on path where the best policy is not the last: validation is stubbed to rank
+    the first of three validations best, and the exported actor must be that snapshot."""
+    import usv_marl.training as tr
+    from usv_marl.train import run_curriculum
+
+    seen = []
+
+    def fake_validate(cfg, stage, actor, pf_actor=None):
+        seen.append({k: v.clone() for k, v in actor.state_dict().items()})
+        return {"return": -float(len(seen))}  # 1st best, then worse
+
+    monkeypatch.setattr(tr, "validate_actor", fake_validate)
+    cfg = train_cfg(
+        "+experiment=pf_source", "curriculum.stages.0.select=best", "budget.pf_frames=1200", "budget.num_envs=4",
+        "budget.init_random_frames=200", "budget.updates_per_step=2", "budget.eval_every_frames=1200",
+        "budget.validation_every_frames=400", "agent.hidden=[32,32]", "scenario.duration=10",
+        f"runs_dir={tmp_path}/runs", "progress=false",
+    )  # fmt: skip
+    st = run_curriculum(cfg, tmp_path / "out")["stages"][0]
+    assert len(seen) == 3 and st["metrics"]["selected_frames"] == 400
+    assert any(not torch.equal(seen[0][k], seen[-1][k]) for k in seen[0])  # the policy did change
+    exported = torch.load(st["actor"], weights_only=True)
+    assert exported["frames"] == 400
+    assert all(torch.equal(v, seen[0][k]) for k, v in exported["actor"].items())
+
+
 def test_stage_artifacts_and_cache(short_run, capsys):
     cfg, d, _, summary = short_run
     st = summary["stages"][0]

@@ -179,8 +179,8 @@ def validate_actor(cfg, stage, actor, pf_actor=None) -> dict:
     """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
 
     The episodes are drawn from the training distribution (cfg.env) with their own seed,
-    ``budget.validation_seed``, so every call sees the same ones and none is a training
-    episode or an evaluation scenario. Returns the mean episode return under the stage's
+    ``budget.validation_seed``, so every call sees the same ones: not the training episodes
+    (unless ``seed`` equals that seed) and never an evaluation scenario. Returns the mean episode return under the stage's
     reward (what ``select: best`` maximises) and, for path following, the RMS of y_e after
     25 s over those episodes (logged, not used to choose).
     """
@@ -439,7 +439,8 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     if task == "formation":
         metrics["pf_checkpoint"] = str(pf_checkpoint)
     metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(history[-20:]))
-    ck, actor_ck = _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=True, metrics=metrics)
+    ck, actor_ck = _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=True,
+                               metrics=metrics, actor_frames=selection.get("selected_frames"))  # fmt: skip
     (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
     return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
@@ -504,8 +505,11 @@ def _mean(x) -> float:
     return float(sum(x) / len(x)) if x else math.nan
 
 
-def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None, resume=None):
-    actor = actor_payload(agent, task, obs_dim, obs_scale, {"stage": stage.name, "frames": frames})
+def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None,
+                resume=None, actor_frames=None):
+    """stage.pt (or stage_last.pt) and, when final, actor.pt; ``actor_frames``: the frames of the
+    policy handed on when it is not the last (select: best), recorded in the actor checkpoint."""
+    actor = actor_payload(agent, task, obs_dim, obs_scale, {"stage": stage.name, "frames": actor_frames or frames})
     payload = {
         "format": 1,
         "kind": "stage",
