@@ -109,6 +109,13 @@ def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
         with torch.no_grad():
             torch._foreach_lerp_(targets, params, tau)
 
+    def forward(b):  # the same loss forward without backward or steps (for the breakdown)
+        o, a, o2 = b["observation"], b["action"], b["next", "observation"]
+        with torch.no_grad():
+            y = b["next", "reward"] + gamma * (1 - b["next", "terminated"].float()) * critic_t(o2, squash(actor_t(o2)))
+        return ((critic(o, a) - y) ** 2).mean(), -critic(o, squash(actor(o))).mean()
+
+    update.forward = forward
     return update
 
 
@@ -152,6 +159,14 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
         _emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl", "value": ours, "unit": "updates/s",
                "batch": B, "ratio_vs_plain_pytorch": ours / base}),  # fmt: skip
     ]
+    # where the difference goes: the loss forward (TorchRL's DDPGLoss swaps functional parameters
+    # into the modules and moves TensorDicts; both compute the same 15 matmuls) and the soft update
+    fwd_ours, fwd_plain = rate(agent.loss), rate(plain.forward)
+    soft = rate(lambda b: agent.target.step())
+    out.append(_emit({"name": "ddpg_update_breakdown_ms", "batch": B, "unit": "ms",
+                      "update_torchrl": 1e3 / ours, "update_plain": 1e3 / base,
+                      "loss_forward_torchrl": 1e3 / fwd_ours, "loss_forward_plain": 1e3 / fwd_plain,
+                      "soft_update_torchrl": 1e3 / soft}))  # fmt: skip
     if not quick:  # agent.compile=true: TorchRL's DDPGLoss as one compiled graph
         from dataclasses import replace
 
