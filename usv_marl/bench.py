@@ -93,12 +93,14 @@ def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
     params = list(actor.parameters()) + list(critic.parameters())
     targets = list(actor_t.parameters()) + list(critic_t.parameters())
 
-    def update(b):
-        o, a, o2 = b["observation"], b["action"], b["next", "observation"]
-        r, term = b["next", "reward"], b["next", "terminated"].float()
+    def td_target(b):
+        o2, r, term = b["next", "observation"], b["next", "reward"], b["next", "terminated"].float()
         with torch.no_grad():
-            y = r + gamma * (1 - term) * critic_t(o2, squash(actor_t(o2)))
-        lc = ((critic(o, a) - y) ** 2).mean()
+            return r + gamma * (1 - term) * critic_t(o2, squash(actor_t(o2)))
+
+    def update(b):
+        o, a = b["observation"], b["action"]
+        lc = ((critic(o, a) - td_target(b)) ** 2).mean()
         oc.zero_grad()
         lc.backward()
         oc.step()
@@ -110,10 +112,8 @@ def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
             torch._foreach_lerp_(targets, params, tau)
 
     def forward(b):  # the same loss forward without backward or steps (for the breakdown)
-        o, a, o2 = b["observation"], b["action"], b["next", "observation"]
-        with torch.no_grad():
-            y = b["next", "reward"] + gamma * (1 - b["next", "terminated"].float()) * critic_t(o2, squash(actor_t(o2)))
-        return ((critic(o, a) - y) ** 2).mean(), -critic(o, squash(actor(o))).mean()
+        o, a = b["observation"], b["action"]
+        return ((critic(o, a) - td_target(b)) ** 2).mean(), -critic(o, squash(actor(o))).mean()
 
     update.forward = forward
     return update

@@ -24,7 +24,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -67,11 +67,14 @@ class LoopState:
     history: list = field(default_factory=list)
     last_eval: dict | None = None
     wall_s: float = 0.0
-    # select: best: the next validation, every validation so far, the best and the agent state that made it
+    # select: best: the next validation, every validation so far, and the agent state of the best
     next_val: int = 0
     validations: list = field(default_factory=list)
-    best_val: dict | None = None
     best_state: dict | None = None
+
+    def best_validation(self) -> dict | None:
+        """The first validation with the highest return (ties keep the earlier policy)."""
+        return max(self.validations, key=lambda v: v["return"], default=None)
 
 
 class Interrupted(RuntimeError):
@@ -175,14 +178,21 @@ def evaluate_pf_actor(cfg, actor) -> dict:
     return {**pf_metrics(one, cfg.sim.dt), "_series": one}
 
 
+def _zero_other_groups(env, td: TensorDict, g: str) -> None:
+    """Zero actions for the groups a stage does not learn (the scripted formation leader)."""
+    for other in env.groups:
+        if other != g:
+            td[other, "action"] = env.full_action_spec[other, "action"].zero()
+
+
 def validate_actor(cfg, stage, actor, pf_actor=None) -> dict:
     """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
 
     The episodes are drawn from the training distribution (cfg.env) with their own seed,
     ``budget.validation_seed``, so every call sees the same ones: not the training episodes
-    (unless ``seed`` equals that seed) and never an evaluation scenario. Returns the mean episode return under the stage's
-    reward (what ``select: best`` maximises) and, for path following, the RMS of y_e after
-    25 s over those episodes (logged, not used to choose).
+    (unless ``seed`` equals that seed) and never an evaluation scenario. Returns the mean
+    episode return under the stage's reward (what ``select: best`` maximises) and, for path
+    following, the RMS of y_e after 25 s over those episodes (logged, not used to choose).
     """
     g, b = GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
@@ -195,9 +205,7 @@ def validate_actor(cfg, stage, actor, pf_actor=None) -> dict:
     with torch.no_grad():
         for k in range(int(cfg.env.max_steps)):
             td[g] = actor(td[g].exclude("action"))
-            for other in env.groups:
-                if other != g:
-                    td[other, "action"] = env.full_action_spec[other, "action"].zero()
+            _zero_other_groups(env, td, g)
             td, td_next = env.step_and_maybe_reset(td)  # finished episodes restart: masked out by alive
             ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
             if stage.task == "path_following" and k + 1 >= t_late:
@@ -339,9 +347,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                     td[g, "action"] = spec.rand()
                 else:
                     td[g] = agent.explore(td[g].exclude("action"))
-                for other in env.groups:  # groups this stage does not learn (the scripted formation leader)
-                    if other != g:
-                        td[other, "action"] = env.full_action_spec[other, "action"].zero()
+                _zero_other_groups(env, td, g)
             # 2. step every env; finished episodes are reset in td_next
             td, td_next = env.step_and_maybe_reset(td)
             tr = nstep.push(_transitions(td, g))
@@ -403,20 +409,20 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                 loop.next_val += b.validation_every_frames
                 v = {**validate_actor(cfg, stage, agent.actor, pf_actor), "frames": frames}
                 loop.validations.append(v)
+                if loop.best_validation() is v:
+                    loop.best_state = copy.deepcopy(agent.state_dict())
                 if logger is not None:
                     for k, x in v.items():
                         if k != "frames":
                             logger.log_scalar(f"{stage.name}/validation_{k}", x, step=frames)
-                if loop.best_val is None or v["return"] > loop.best_val["return"]:
-                    loop.best_val, loop.best_state = v, copy.deepcopy(agent.state_dict())
             # 5. periodic checkpoint, and the one a signal asks for: everything to continue exactly
             interrupted = stop.received is not None
             if (frames >= next_ckpt or interrupted) and frames < frames_total:
                 if frames >= next_ckpt:
                     next_ckpt += b.checkpoint_every_frames
-                state = LoopState(frames, updates, next_eval, next_ckpt, ep_ret, ep_parts, a_prev, history,
-                                  _public(last_eval), time.perf_counter() - t0, loop.next_val, loop.validations,
-                                  loop.best_val, loop.best_state)  # fmt: skip
+                state = replace(loop, frames=frames, updates=updates, next_eval=next_eval, next_ckpt=next_ckpt,
+                                ep_ret=ep_ret, ep_parts=ep_parts, a_prev=a_prev, history=history,
+                                last_eval=_public(last_eval), wall_s=time.perf_counter() - t0)  # fmt: skip
                 _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=False,
                             resume=_resume_payload(state, td, env, rb, nstep))  # fmt: skip
                 if interrupted:
@@ -426,14 +432,14 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     selection = {}
     if select_best:
         # hand on the best-validated policy (all of the agent: the next stage transfers its networks)
-        selection = {"selected_frames": loop.best_val["frames"], "validation_selected": loop.best_val,
-                     "validations": loop.validations}  # fmt: skip
-        if loop.best_val["frames"] != frames:
+        best = loop.best_validation()
+        selection = {"selected_frames": best["frames"], "validation_selected": best, "validations": loop.validations}
+        if best["frames"] != frames:
             agent.load_state_dict(loop.best_state)
             last_eval = (evaluate_formation_actor(cfg, agent.actor, pf_actor) if task == "formation"
                          else evaluate_pf_actor(cfg, agent.actor))  # fmt: skip
-        print(f"[{stage.name}] selected the policy of {loop.best_val['frames']} frames "
-              f"(validation return {loop.best_val['return']:.2f})", file=sys.stderr)  # fmt: skip
+        print(f"[{stage.name}] selected the policy of {best['frames']} frames "
+              f"(validation return {best['return']:.2f})", file=sys.stderr)  # fmt: skip
     metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
     metrics.update(selection)
     if task == "formation":
@@ -459,7 +465,7 @@ def _resume_payload(st: LoopState, td: TensorDict, env, rb, nstep: NStep) -> dic
                  "ep_ret": st.ep_ret, "ep_parts": st.ep_parts, "a_prev": st.a_prev,
                  "history": torch.tensor(st.history, dtype=torch.float64), "last_eval": json.dumps(st.last_eval),
                  "wall_s": st.wall_s, "next_val": st.next_val,
-                 "validations": json.dumps(st.validations), "best_val": json.dumps(st.best_val)},
+                 "validations": json.dumps(st.validations)},
         "best_state": st.best_state,
         "td": td.state_dict(),
         "nstep_window": [w.state_dict() for w in nstep.window],
@@ -494,8 +500,7 @@ def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorD
     st.frames, st.updates, st.next_eval, st.next_ckpt = (int(lp[k]) for k in ("frames", "updates", "next_eval", "next_ckpt"))
     st.ep_ret, st.ep_parts, st.a_prev = lp["ep_ret"], lp["ep_parts"], lp["a_prev"]
     st.history, st.last_eval, st.wall_s = lp["history"].tolist(), json.loads(lp["last_eval"]), float(lp["wall_s"])
-    st.next_val, st.best_val = int(lp.get("next_val", st.next_val)), json.loads(lp.get("best_val", "null"))
-    st.validations = json.loads(lp.get("validations", "[]"))
+    st.next_val, st.validations = int(lp.get("next_val", st.next_val)), json.loads(lp.get("validations", "[]"))
     st.best_state = r.get("best_state")
     torch.set_rng_state(r["rng_torch"])
     return td_of(r["td"])
