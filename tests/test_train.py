@@ -199,3 +199,80 @@ def test_train_cli_bad_value_is_one_line(tmp_path):
     )  # fmt: skip
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "agent.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+
+def _agent_pair(cfg_a, cfg_b):
+    """Two DDPG agents with the same networks and targets."""
+    from usv_marl.agents.ddpg import DDPGAgent
+
+    a = DDPGAgent(cfg_a, 6, [-0.5], [0.5], cfg_a.pf_obs_scale)
+    b = DDPGAgent(cfg_b, 6, [-0.5], [0.5], cfg_b.pf_obs_scale)
+    b.loss.load_state_dict(a.loss.state_dict())
+    return a, b
+
+
+def test_soft_update_matches_torchrl_after_a_load():
+    """ForeachSoftUpdate moves the loss's own target tensors exactly as TorchRL's SoftUpdate,
+    also after load_state_dict (a transferred stage loads its source's networks after the
+    updater was built)."""
+    from dataclasses import replace
+
+    from torchrl.objectives import SoftUpdate
+
+    from usv_marl.config import AgentConfig
+
+    cfg = replace(AgentConfig(), tau=0.1)
+    torch.manual_seed(0)
+    ours, ref = _agent_pair(cfg, cfg)
+    reference = SoftUpdate(ref.loss, tau=0.1)  # its init_ copies sources onto targets, as ours did
+    donor, _ = _agent_pair(cfg, cfg)  # other sources and targets, loaded into both afterwards
+    with torch.no_grad():  # sources away from their targets, in both networks
+        donor.loss.actor_network_params.apply_(lambda p: p.add_(1.0))
+        donor.loss.value_network_params.apply_(lambda p: p.sub_(0.5))
+    for ag in (ours, ref):
+        ag.loss.load_state_dict(donor.loss.state_dict())
+    for net in ("actor", "value"):
+        t0 = getattr(ours.loss, f"target_{net}_network_params").flatten_keys().clone()
+        for _ in range(3):
+            ours.target.step()
+            reference.step()
+        mine = getattr(ours.loss, f"target_{net}_network_params").flatten_keys()
+        theirs = getattr(ref.loss, f"target_{net}_network_params").flatten_keys()
+        moved = [k for k in mine.keys() if not torch.equal(mine[k], t0[k])]
+        assert len(moved) == 6, f"{net}: the targets of 3 weights and 3 biases move, not {moved}"
+        for k in mine.keys():
+            assert torch.equal(mine[k], theirs[k]), (net, k)
+
+
+def test_fused_adam_takes_the_same_steps():
+    from dataclasses import replace
+
+    from tensordict import TensorDict
+
+    from usv_marl.config import AgentConfig
+
+    torch.manual_seed(1)
+    cfg = replace(AgentConfig(), weight_decay=0.01)
+    assert not cfg.fused_adam  # the default: the unfused Adam the shipped policies were trained with
+    f, u = _agent_pair(replace(cfg, fused_adam=True), cfg)
+    assert f.opt_critic.defaults["fused"] and not u.opt_critic.defaults["fused"]
+    B = 64
+    batch = TensorDict({"observation": torch.randn(B, 6), "action": torch.rand(B, 1) - 0.5,
+                        "next": {"observation": torch.randn(B, 6), "reward": torch.randn(B, 1),
+                                 "done": torch.zeros(B, 1, dtype=torch.bool),
+                                 "terminated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])  # fmt: skip
+    before = {n: getattr(f.loss, f"{n}_network_params").flatten_keys().clone() for n in ("actor", "value")}
+    for ag in (f, u):
+        for _ in range(3):
+            ag.update(batch)
+    for n, b0 in before.items():  # the change of every parameter agrees to rounding
+        x = getattr(f.loss, f"{n}_network_params").flatten_keys()
+        y = getattr(u.loss, f"{n}_network_params").flatten_keys()
+        for k in x.keys():
+            dx, dy = x[k] - b0[k], y[k] - b0[k]
+            if "weight" in k or "bias" in k:
+                assert dx.abs().max() > 0, (n, k)
+            torch.testing.assert_close(dx, dy, rtol=1e-3, atol=1e-7)
+    f.load_state_dict(u.state_dict())  # an unfused run's optimiser state keeps this config's kernel
+    assert all(g["fused"] for o in (f.opt_actor, f.opt_critic) for g in o.param_groups)

@@ -80,16 +80,19 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
 
 
 def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
-    """The same networks (deep copies of the agent's) updated with plain PyTorch: the baseline."""
+    """The same networks (deep copies of the agent's) updated with plain PyTorch: the baseline
+    (with the agent's optimiser, so that the ratio measures TorchRL's loss and soft update)."""
     import copy
+
+    from usv_marl.agents.ddpg import make_adam
 
     actor = copy.deepcopy(agent.actor.module[0].module)  # obs scale + MLP -> pre-tanh
     critic = copy.deepcopy(agent.critic.module)
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     lo, hi = agent.low, agent.high
     squash = lambda x: lo + (hi - lo) * (torch.tanh(x) + 1) / 2  # noqa: E731
-    oa = torch.optim.Adam(actor.parameters(), lr=lr_a)
-    oc = torch.optim.Adam(critic.parameters(), lr=lr_c)
+    oa = make_adam(actor.parameters(), lr_a, agent.cfg, agent.device)
+    oc = make_adam(critic.parameters(), lr_c, agent.cfg, agent.device)
     params = list(actor.parameters()) + list(critic.parameters())
     targets = list(actor_t.parameters()) + list(critic_t.parameters())
 
@@ -122,6 +125,8 @@ def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
 def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     """DDPG updates/s of the training loop's agent (TorchRL DDPGLoss + SoftUpdate) against
     a plain-PyTorch update of the same 400-300 networks, batch 128, in the same run."""
+    from dataclasses import replace
+
     from tensordict import TensorDict
 
     from usv_marl.agents.ddpg import DDPGAgent
@@ -162,14 +167,23 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     # where the difference goes: the loss forward (TorchRL's DDPGLoss swaps functional parameters
     # into the modules and moves TensorDicts; both compute the same 15 matmuls) and the soft update
     fwd_ours, fwd_plain = rate(agent.loss), rate(plain.forward)
-    soft = rate(lambda b: agent.target.step())
+    soft = rate(lambda b: agent.target.step())  # ForeachSoftUpdate
+    from torchrl.objectives import SoftUpdate
+
+    stock = SoftUpdate(DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau)
+    soft_stock = rate(lambda b: stock.step())  # TorchRL's own step, on another agent's networks
     out.append(_emit({"name": "ddpg_update_breakdown_ms", "batch": B, "unit": "ms",
                       "update_torchrl": 1e3 / ours, "update_plain": 1e3 / base,
                       "loss_forward_torchrl": 1e3 / fwd_ours, "loss_forward_plain": 1e3 / fwd_plain,
-                      "soft_update_torchrl": 1e3 / soft}))  # fmt: skip
+                      "soft_update_foreach": 1e3 / soft, "soft_update_torchrl_stock": 1e3 / soft_stock}))  # fmt: skip
+    # agent.fused_adam=true: the fused Adam kernel, in the agent and in its plain baseline
+    fa = DDPGAgent(replace(cfg, fused_adam=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    plain_f = _plain_ddpg(fa, cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr)
+    ours_f, base_f = rate(fa.update), rate(plain_f)
+    out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_fused_adam", "value": ours_f,
+                      "unit": "updates/s", "batch": B, "ratio_vs_plain_pytorch": ours_f / base_f,
+                      "plain_pytorch_fused_adam": base_f, "ratio_vs_default": ours_f / ours}))  # fmt: skip
     if not quick:  # agent.compile=true: TorchRL's DDPGLoss as one compiled graph
-        from dataclasses import replace
-
         comp = DDPGAgent(replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
         t0 = time.perf_counter()
         comp.update(batch)

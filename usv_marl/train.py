@@ -63,6 +63,8 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
            for k in groups},
         "seed": cfg.seed,
     }  # fmt: skip
+    if not parts["agent"].get("fused_adam", False):  # the unfused Adam every stage before the key had
+        parts["agent"].pop("fused_adam", None)
     if stage.init_from is not None:  # transferred stages learn after a warm-up with the given policy
         parts["transfer_warmup"] = True
     return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
