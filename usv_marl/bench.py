@@ -128,6 +128,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     from dataclasses import replace
 
     from tensordict import TensorDict
+    from torchrl.objectives import SoftUpdate
 
     from usv_marl.agents.ddpg import DDPGAgent
     from usv_marl.config import AgentConfig
@@ -168,8 +169,6 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     # into the modules and moves TensorDicts; both compute the same 15 matmuls) and the soft update
     fwd_ours, fwd_plain = rate(agent.loss), rate(plain.forward)
     soft = rate(lambda b: agent.target.step())  # ForeachSoftUpdate
-    from torchrl.objectives import SoftUpdate
-
     stock = SoftUpdate(DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau)
     soft_stock = rate(lambda b: stock.step())  # TorchRL's own step, on another agent's networks
     out.append(_emit({"name": "ddpg_update_breakdown_ms", "batch": B, "unit": "ms",
