@@ -79,7 +79,7 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
     return out
 
 
-def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
+def _plain_ddpg(agent):
     """The same networks (deep copies of the agent's) updated with plain PyTorch: the baseline
     (with the agent's optimiser, so that the ratio measures TorchRL's loss and soft update)."""
     import copy
@@ -91,8 +91,10 @@ def _plain_ddpg(agent, gamma: float, tau: float, lr_a: float, lr_c: float):
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     lo, hi = agent.low, agent.high
     squash = lambda x: lo + (hi - lo) * (torch.tanh(x) + 1) / 2  # noqa: E731
-    oa = make_adam(actor.parameters(), lr_a, agent.cfg, agent.device)
-    oc = make_adam(critic.parameters(), lr_c, agent.cfg, agent.device)
+    c = agent.cfg
+    gamma, tau = c.gamma, c.tau
+    oa = make_adam(actor.parameters(), c.actor_lr, c, agent.device)
+    oc = make_adam(critic.parameters(), c.critic_lr, c, agent.device)
     params = list(actor.parameters()) + list(critic.parameters())
     targets = list(actor_t.parameters()) + list(critic_t.parameters())
 
@@ -145,7 +147,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                              "terminated": torch.zeros(B, 1, dtype=torch.bool, device=device)}, [B])},
         [B], device=device,
     )  # fmt: skip
-    plain = _plain_ddpg(agent, cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr)
+    plain = _plain_ddpg(agent)
     n = 50 if quick else 300
 
     def rate(fn):
@@ -177,7 +179,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                       "soft_update_foreach": 1e3 / soft, "soft_update_torchrl_stock": 1e3 / soft_stock}))  # fmt: skip
     # agent.fused_adam=true: the fused Adam kernel, in the agent and in its plain baseline
     fa = DDPGAgent(replace(cfg, fused_adam=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
-    plain_f = _plain_ddpg(fa, cfg.gamma, cfg.tau, cfg.actor_lr, cfg.critic_lr)
+    plain_f = _plain_ddpg(fa)
     ours_f, base_f = rate(fa.update), rate(plain_f)
     out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_fused_adam", "value": ours_f,
                       "unit": "updates/s", "batch": B, "ratio_vs_plain_pytorch": ours_f / base_f,

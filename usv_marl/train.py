@@ -54,6 +54,8 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     if st.get("select", "last") == "last":  # no validation runs: neither its keys nor select can change the stage
         st.pop("select", None)
         drop["budget"] = drop.get("budget", ()) + _VALIDATION
+    if not cfg.agent.get("fused_adam", False):  # the unfused Adam every stage before the key was trained with
+        drop["agent"] = drop.get("agent", ()) + ("fused_adam",)
     groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
     parts = {
         "stage": st,
@@ -63,8 +65,6 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
            for k in groups},
         "seed": cfg.seed,
     }  # fmt: skip
-    if not parts["agent"].get("fused_adam", False):  # the unfused Adam every stage before the key had
-        parts["agent"].pop("fused_adam", None)
     if stage.init_from is not None:  # transferred stages learn after a warm-up with the given policy
         parts["transfer_warmup"] = True
     return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
