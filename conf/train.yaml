@@ -40,6 +40,7 @@ env:
   random_time_offset: [0.0, 600.0]    # phase of omega(t), s
   disturbance: true
   uncertainty: true
+  pf_integral: false                  # X_PF + y_int, a banded leaky integral of y_e (not in the letter; worse at budget=fast, docs/training.md)
   # formation stage: leader + 2 followers (+-10 m, alpha_d = +-90 deg) starting at random
   # along-track offsets from their slots; the leader holds formation_speed = u_c
   formation_followers:

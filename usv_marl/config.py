@@ -246,6 +246,7 @@ class AgentConfig:
     ou_theta: float = 0.15
     weight_decay: float = 0.0
     pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
+    pf_int_scale: float = 5.0  # y_int is divided by this (with env.pf_integral)
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])
     fused_adam: bool = False  # Adam's fused kernel on cpu/cuda: the same rule, other rounding, ~0.9 ms less per update
     compile: bool = False  # torch.compile the DDPG loss (measured: about 10 % more updates/s, 10 s to compile)
@@ -290,6 +291,8 @@ class TrainEnvConfig:
     random_time_offset: list = field(default_factory=lambda: [0.0, 600.0])  # phase of omega(t), s
     disturbance: bool = True
     uncertainty: bool = True
+    # path following: X_PF gets y_int, a banded leaky integral of y_e, as a seventh input (not in the letter; measured worse at budget=fast)
+    pf_integral: bool = False
     # formation stage: leader + followers on offset paths, starting at random along-track
     # offsets from their slots; the leader holds formation_speed (u_c)
     formation_followers: list = field(
@@ -477,6 +480,7 @@ def validate_train(c) -> None:
     check(a.batch_size >= 1, "agent.batch_size", f"must be >= 1, got {a.batch_size}")
     check(a.buffer_size >= a.batch_size, "agent.buffer_size", f"must be >= agent.batch_size, got {a.buffer_size}")
     check(len(a.pf_obs_scale) == 6 and all(x > 0 for x in a.pf_obs_scale), "agent.pf_obs_scale", "must be 6 numbers > 0")
+    check(a.pf_int_scale > 0, "agent.pf_int_scale", f"must be > 0, got {a.pf_int_scale}")
     check(b.num_envs >= 1, "budget.num_envs", f"must be >= 1, got {b.num_envs}")
     check(b.n_step >= 1, "budget.n_step", f"must be >= 1, got {b.n_step}")
     check(b.updates_per_step >= 0, "budget.updates_per_step", f"must be >= 0, got {b.updates_per_step}")

@@ -78,7 +78,8 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
         torch.set_num_threads(cfg.threads)
     f = cfg.formation
     if f.heading == "ddpg":
-        heading = ActorHeading(load_pf_guidance(cfg.guidance.checkpoint if cfg.guidance.name == "ddpg" else None).actor)
+        g = load_pf_guidance(cfg.guidance.checkpoint if cfg.guidance.name == "ddpg" else None)
+        heading = ActorHeading(g.actor, g.integral)
     elif f.heading in GUIDANCE_LAWS:
         heading = f.heading
     else:

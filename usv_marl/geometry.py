@@ -86,8 +86,30 @@ def bearing_errors(leader: VesselState, follower: VesselState, alpha_d: Tensor, 
 
 
 PF_OBSERVATION = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")
+PF_OBSERVATION_INTEGRAL = PF_OBSERVATION + ("y_int",)
+
+# The PFACN's optional seventh input (env.pf_integral; not in the letter, docs/training.md):
+# a banded, leaky integral of y_e. Only the last metre or so is integrated, so the state
+# carries the steady offset a disturbance leaves and not the approach from far off
+# (ILOS's conditional integrator, tried first, carries the approach and did worse still);
+# the leak bounds it when the policy does not use it.
+PF_INTEGRAL_BAND = 1.0  # b, m
+PF_INTEGRAL_LEAK = 20.0  # T, s
 
 
-def pf_observation(e: PathErrors) -> Tensor:
-    """The PFACN state X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot] (SI), shape (..., 6)."""
-    return torch.stack((e.psi_e, e.psi_e_dot, e.y_e, e.y_e_dot, e.x_e, e.x_e_dot), dim=-1)
+def pf_integral_rate(y_e: Tensor, y_int: Tensor) -> Tensor:
+    """y_int_dot = y_e exp(-(y_e / b)^2 / 2) - y_int / T (m/s)."""
+    b = PF_INTEGRAL_BAND
+    return y_e * torch.exp(-0.5 * (y_e / b) ** 2) - y_int / PF_INTEGRAL_LEAK
+
+
+def pf_integral_step(y_int: Tensor, y_e: Tensor, dt: float) -> Tensor:
+    """y_int after one period of dt (explicit Euler)."""
+    return y_int + dt * pf_integral_rate(y_e, y_int)
+
+
+def pf_observation(e: PathErrors, y_int: Tensor | None = None) -> Tensor:
+    """The PFACN state X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot] (SI), shape (..., 6),
+    with the integral y_int appended as a seventh input when it is given."""
+    parts = (e.psi_e, e.psi_e_dot, e.y_e, e.y_e_dot, e.x_e, e.x_e_dot)
+    return torch.stack(parts if y_int is None else parts + (y_int,), dim=-1)

@@ -56,6 +56,9 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
         drop["budget"] = drop.get("budget", ()) + _VALIDATION
     if not cfg.agent.get("fused_adam", False):  # the unfused Adam every stage before the key was trained with
         drop["agent"] = drop.get("agent", ()) + ("fused_adam",)
+    if not cfg.env.get("pf_integral", False):  # the letter's X_PF, as every stage before the key: y_int's scale is unused
+        drop["env"] = drop.get("env", ()) + ("pf_integral",)
+        drop["agent"] = drop.get("agent", ()) + ("pf_int_scale",)
     groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
     parts = {
         "stage": st,

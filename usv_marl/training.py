@@ -117,7 +117,7 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
-def make_train_env(cfg, stage, seed: int, pf_actor=None, num_envs: int | None = None):
+def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None = None):
     """The batched env of a stage, with the training distribution of cfg.env."""
     from usv_marl.envs import UsvFleetEnv
 
@@ -137,29 +137,28 @@ def make_train_env(cfg, stage, seed: int, pf_actor=None, num_envs: int | None = 
             random_speed=tuple(e.random_speed), random_y_e=tuple(e.random_y_e),
             random_psi_deg=tuple(e.random_psi_deg), random_path_angle_deg=tuple(e.random_path_angle_deg),
             random_path_length=None if e.random_path_length is None else tuple(e.random_path_length),
+            pf_integral=bool(e.get("pf_integral", False)),
             **common,
         )  # fmt: skip
     if stage.task == "formation":
-        from usv_marl.agents.guidance import ActorHeading
-
         return UsvFleetEnv(
             task="formation", num_followers=len(e.formation_followers),
             followers=[dict(f) for f in e.formation_followers],
             random_start_along=tuple(e.random_start_along), speed=float(e.formation_speed),
-            heading_policy=ActorHeading(pf_actor), potential_field=False, corridor=1e9,
+            heading_policy=pf_heading, potential_field=False, corridor=1e9,
             **common,
         )  # fmt: skip
     raise ValueError(f"unknown task {stage.task!r}")
 
 
-def evaluate_formation_actor(cfg, actor, pf_actor) -> dict:
+def evaluate_formation_actor(cfg, actor, pf_heading) -> dict:
     """FACN alone (no potential) on the evaluation formation scenario."""
-    from usv_marl.agents.guidance import ActorHeading, FACNSpeed
+    from usv_marl.agents.guidance import FACNSpeed
     from usv_marl.formation import formation_metrics, simulate_formation
 
     ecfg = OmegaConf.create({"scenario": OmegaConf.to_container(cfg.eval_formation), "sim": cfg.sim,
                              "vessel": cfg.vessel, "controller": cfg.controller})  # fmt: skip
-    s = simulate_formation(ecfg, FACNSpeed(actor), ActorHeading(pf_actor), potential=False)
+    s = simulate_formation(ecfg, FACNSpeed(actor), pf_heading, potential=False)
     m = formation_metrics(s, ecfg)
     a = abs(s["alpha_e"][s["t"] >= 15.0]) * 57.29577951308232
     return {**m, "alpha_error_mean_after_15s_deg": float(a.mean())}
@@ -171,7 +170,7 @@ def evaluate_pf_actor(cfg, actor) -> dict:
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
     core.forces.time_offset = float(sc.disturbance.time_offset)
     s = simulate_pf(
-        core, ActorGuidance(actor), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
+        core, ActorGuidance(actor, bool(cfg.env.get("pf_integral", False))), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
         pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
     )  # fmt: skip
     one = take(s, 0)
@@ -185,7 +184,7 @@ def _zero_other_groups(env, td: TensorDict, g: str) -> None:
             td[other, "action"] = env.full_action_spec[other, "action"].zero()
 
 
-def validate_actor(cfg, stage, actor, pf_actor=None) -> dict:
+def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
 
     The episodes are drawn from the training distribution (cfg.env) with their own seed,
@@ -196,7 +195,7 @@ def validate_actor(cfg, stage, actor, pf_actor=None) -> dict:
     """
     g, b = GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
-    env = make_train_env(cfg, stage, int(b.validation_seed), pf_actor, num_envs=E)
+    env = make_train_env(cfg, stage, int(b.validation_seed), pf_heading, num_envs=E)
     td = env.reset()
     ret = torch.zeros(E, device=env.device)
     alive = torch.ones(E, dtype=torch.bool, device=env.device)
@@ -301,18 +300,23 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
         # episodes and can wreck the policy it was given (measured: one of three seeds went
         # from 0.04 m to 13 m RMSE on paper_pf without this wait)
     torch.manual_seed(cfg.seed)
-    pf_actor = None
+    pf_heading = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
         from usv_marl.agents.checkpoint import load_actor
 
-        pf_actor, _ = load_actor(pf_checkpoint, "path_following", 6, "python -m usv_marl.train +experiment=pf_target")
-        for p_ in pf_actor.parameters():
+        from usv_marl.agents.guidance import PF_OBS_DIMS, ActorHeading, reads_integral
+
+        actor_, ck_ = load_actor(pf_checkpoint, "path_following", PF_OBS_DIMS, "python -m usv_marl.train +experiment=pf_target")
+        for p_ in actor_.parameters():
             p_.requires_grad_(False)
-    env = make_train_env(cfg, stage, cfg.seed, pf_actor)
+        pf_heading = ActorHeading(actor_, reads_integral(ck_["obs_dim"]))
+    env = make_train_env(cfg, stage, cfg.seed, pf_heading)
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
     obs_dim = env.full_observation_spec[g, "observation"].shape[-1]
     obs_scale = list(a.pf_obs_scale if task == "path_following" else a.formation_obs_scale)
+    if task == "path_following" and cfg.env.get("pf_integral", False):
+        obs_scale.append(float(a.pf_int_scale))
     agent = DDPGAgent(a, obs_dim, low, high, obs_scale, cfg.device)
     nstep = NStep(int(b.n_step), a.gamma)
     agent.loss.make_value_estimator(gamma=a.gamma ** int(b.n_step))
@@ -392,7 +396,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
             if frames >= next_eval or frames >= frames_total:
                 next_eval += b.eval_every_frames
                 if task == "formation":
-                    last_eval = evaluate_formation_actor(cfg, agent.actor, pf_actor)
+                    last_eval = evaluate_formation_actor(cfg, agent.actor, pf_heading)
                     bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=f"{_mean(history[-20:]):.1f}")
                     if logger is not None:
                         logger.log_scalar(f"{stage.name}/eval_alpha_error_mean_after_15s_deg",
@@ -407,7 +411,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
             # 4b. select: best: score the actor on the held-out validation episodes, keep the best
             if select_best and (frames >= loop.next_val or frames >= frames_total):
                 loop.next_val += b.validation_every_frames
-                v = {**validate_actor(cfg, stage, agent.actor, pf_actor), "frames": frames}
+                v = {**validate_actor(cfg, stage, agent.actor, pf_heading), "frames": frames}
                 loop.validations.append(v)
                 if loop.best_validation() is v:
                     loop.best_state = copy.deepcopy(agent.state_dict())
@@ -436,7 +440,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
         selection = {"selected_frames": best["frames"], "validation_selected": best, "validations": loop.validations}
         if best["frames"] != frames:
             agent.load_state_dict(loop.best_state)
-            last_eval = (evaluate_formation_actor(cfg, agent.actor, pf_actor) if task == "formation"
+            last_eval = (evaluate_formation_actor(cfg, agent.actor, pf_heading) if task == "formation"
                          else evaluate_pf_actor(cfg, agent.actor))  # fmt: skip
         print(f"[{stage.name}] selected the policy of {best['frames']} frames "
               f"(validation return {best['return']:.2f})", file=sys.stderr)  # fmt: skip

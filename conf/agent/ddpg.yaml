@@ -17,6 +17,7 @@ annealing_frames: 0      # 0: anneal over the whole stage
 ou_theta: 0.15
 weight_decay: 0.0
 pf_obs_scale: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0]   # X_PF is divided by this (not in the letter)
+pf_int_scale: 5.0                                    # y_int is divided by this (with env.pf_integral)
 formation_obs_scale: [0.1, 0.05]                     # X_F (rad, rad/s)
 fused_adam: false        # PyTorch's fused Adam kernel (cpu, cuda): the same rule, other rounding, ~0.9 ms less per update (docs/training.md)
 compile: false           # torch.compile TorchRL's DDPGLoss: ~10 % more updates/s on CPU, ~10 s to compile per stage

@@ -78,8 +78,9 @@ def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None 
     }
 
 
-def load_actor(path: str | Path, task: str, obs_dim: int, make_hint: str = "", device="cpu"):
-    """Rebuild the deterministic actor of an actor (or stage) checkpoint; checks the task."""
+def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu"):
+    """Rebuild the deterministic actor of an actor (or stage) checkpoint; checks the task and
+    that its input size is ``obs_dim`` (or one of them)."""
     from usv_marl.agents.ddpg import make_actor
 
     ck = safe_load(path, make_hint)
@@ -87,8 +88,10 @@ def load_actor(path: str | Path, task: str, obs_dim: int, make_hint: str = "", d
         ck = ck["actor_checkpoint"]
     if ck.get("task") != task:
         raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
-    if int(ck["obs_dim"]) != obs_dim:
-        raise CheckpointError(f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {obs_dim}")
+    dims = (obs_dim,) if isinstance(obs_dim, int) else tuple(obs_dim)
+    if int(ck["obs_dim"]) not in dims:
+        gives = " or ".join(str(d) for d in dims)
+        raise CheckpointError(f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {gives}")
     actor = make_actor(ck["obs_dim"], ck["low"], ck["high"], ck["hidden"], ck["obs_scale"], device)
     try:
         actor.load_state_dict(ck["actor"])

@@ -2,53 +2,79 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-from usv_marl.geometry import pf_observation
+from usv_marl.geometry import PF_OBSERVATION, PF_OBSERVATION_INTEGRAL, pf_integral_step, pf_observation
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 PFACN_PATH = PRETRAINED / "pfacn.pt"
 MAKE_PFACN = "make pretrained"
+# the sizes a PFACN checkpoint's input can have: the letter's X_PF, or X_PF with y_int
+PF_OBS_DIMS = (len(PF_OBSERVATION), len(PF_OBSERVATION_INTEGRAL))
+
+
+def reads_integral(obs_dim: int) -> bool:
+    """Whether a PFACN with inputs of size obs_dim takes y_int as its seventh input."""
+    return int(obs_dim) == len(PF_OBSERVATION_INTEGRAL)
 
 
 @dataclass
 class ActorGuidance:
-    """r_d = actor(X_PF): the deterministic PFACN, applied to a batch of vessels."""
+    """r_d = actor(X_PF): the deterministic PFACN, applied to a batch of vessels.
+
+    With ``integral`` the guidance keeps y_int itself, as the training env does
+    (``FleetTask``): 0 at the first call after ``reset``, then advanced with each call's y_e."""
 
     actor: torch.nn.Module
+    integral: bool = False
+    y_int: torch.Tensor | None = field(default=None, repr=False)
 
     def reset(self, batch_shape, device, dtype) -> None:
         self.actor.to(device)
         self.dtype = dtype
+        self.y_int = None
 
     @torch.no_grad()
     def __call__(self, e, s, gamma_p, end, dt):
-        obs = pf_observation(e).float()
+        y_int = None
+        if self.integral:
+            prev = self.y_int
+            self.y_int = y_int = torch.zeros_like(e.y_e) if prev is None else pf_integral_step(prev, e.y_e, dt)
+        obs = pf_observation(e, y_int).float()
         td = self.actor(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))
         return td["action"][..., 0].to(self.dtype)
 
 
-def load_pf_guidance(checkpoint: str | Path | None = None) -> ActorGuidance:
+def load_pf_actor(checkpoint: str | Path | None = None, device="cpu"):
+    """(actor, its checkpoint) of the shipped PFACN, or of the checkpoint given."""
     from usv_marl.agents.checkpoint import load_actor
 
     path = Path(checkpoint) if checkpoint else PFACN_PATH
-    actor, _ = load_actor(path, "path_following", 6, MAKE_PFACN if not checkpoint else "python -m usv_marl.train +experiment=pf_target")
-    return ActorGuidance(actor)
+    hint = MAKE_PFACN if not checkpoint else "python -m usv_marl.train +experiment=pf_target"
+    return load_actor(path, "path_following", PF_OBS_DIMS, hint, device)
+
+
+def load_pf_guidance(checkpoint: str | Path | None = None) -> ActorGuidance:
+    actor, ck = load_pf_actor(checkpoint)
+    return ActorGuidance(actor, reads_integral(ck["obs_dim"]))
 
 
 @dataclass
 class ActorHeading:
-    """The PFACN as the heading policy of the formation task: r_d = actor(X_PF(errors))."""
+    """The PFACN as the heading policy of the formation task: r_d = actor(X_PF(errors)).
+
+    With ``integral`` the task passes each vehicle's y_int as well (``FleetTask`` keeps it)."""
 
     actor: torch.nn.Module
+    integral: bool = False
 
     @torch.no_grad()
-    def __call__(self, e):
-        obs = pf_observation(e).float()
+    def __call__(self, e, y_int=None):
+        obs = pf_observation(e, y_int if self.integral else None).float()
         return self.actor(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["action"][..., 0]
 
 

@@ -15,7 +15,8 @@ Tasks (see docs/envs.md):
 
 - ``path_following``: every agent (leader and followers) commands its own yaw rate
   r_d (rad/s) and follows its own straight path at the scenario speed;
-  observation X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot], reward r_PF.
+  observation X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot], reward r_PF
+  (``pf_integral=True`` appends y_int, a banded leaky integral of y_e: not in the letter).
 - ``formation``: followers command their surge speed u_d (m/s); observation
   X_F = [alpha_e, alpha_e_dot], reward r_F. Every vehicle's heading comes from a
   path-following ``heading_policy``. The leader is scripted (speed profile u_c(t));
@@ -42,7 +43,16 @@ from usv_marl.config import (
     VesselConfig,
 )
 from usv_marl.core import make_core
-from usv_marl.geometry import bearing_errors, offset_path, path_angle, path_errors, PF_OBSERVATION, pf_observation
+from usv_marl.geometry import (
+    PF_OBSERVATION,
+    PF_OBSERVATION_INTEGRAL,
+    bearing_errors,
+    offset_path,
+    path_angle,
+    path_errors,
+    pf_integral_step,
+    pf_observation,
+)
 from usv_marl.guidance import GUIDANCE_LAWS, init_guidance_state, make_guidance, reset_guidance_state
 from usv_marl.rewards import DEG, PFRewardParams, formation_reward, formation_speed_command, pf_reward
 from usv_marl.vessel import VesselState
@@ -56,6 +66,9 @@ INF = math.inf
 # Observation bounds (documented in docs/envs.md): angles are wrapped, the rest unbounded.
 PF_OBS_LOW = (-math.pi, -INF, -INF, -INF, -INF, -INF)
 PF_OBS_HIGH = (math.pi, INF, INF, INF, INF, INF)
+# with pf_integral, y_int (unbounded) is the seventh input
+PF_INT_OBS_LOW = PF_OBS_LOW + (-INF,)
+PF_INT_OBS_HIGH = PF_OBS_HIGH + (INF,)
 F_OBS_LOW = (-math.pi, -INF)
 F_OBS_HIGH = (math.pi, INF)
 
@@ -95,7 +108,8 @@ class FleetConfig:
     lambda_x: float = 1.0  # r_PF parameters (source task: 1, 1, 0)
     lambda_y: float = 1.0
     c: float = 0.0
-    heading_policy: Any = "los"  # formation headings: a guidance law name or callable(PathErrors) -> r_d
+    pf_integral: bool = False  # X_PF gets a seventh input, y_int, a banded leaky integral of y_e (not in the letter)
+    heading_policy: Any = "los"  # formation headings: a guidance law name, or callable(PathErrors[, y_int]) -> r_d
     guidance: Any = None  # GuidanceConfig (or dict) of the named heading law
     leader_controlled: bool = False  # formation: the leader's action sets its u_d
     potential_field: bool = False  # formation: u_d = u_c + zeta_u(alpha_e) where |alpha_e| < 1 deg
@@ -200,10 +214,11 @@ class Carry(NamedTuple):
     steps: Tensor  # (E,) steps since reset
     active: Tensor  # (E, A) bool: agent still in the episode
     leave: Tensor  # (E, A) bool: asked to leave at the next step
+    y_int: Tensor  # (E, A) banded leaky integral of y_e (geometry.pf_integral_step), 0 at reset
 
 
 class Out(NamedTuple):
-    obs_pf: Tensor  # (E, A, 6)
+    obs_pf: Tensor  # (E, A, 6), (E, A, 7) with pf_integral
     obs_f: Tensor  # (E, A, 2)
     reward: Tensor  # (E, A)
     terminated: Tensor  # (E, A) bool
@@ -230,6 +245,9 @@ class FleetTask:
         self.formation = cfg.task == "formation"
         self.law = make_guidance(dataclasses.replace(cfg.guidance, name=cfg.heading_policy)) if isinstance(cfg.heading_policy, str) else None
         self.heading_fn: Callable | None = None if isinstance(cfg.heading_policy, str) else cfg.heading_policy
+        # a heading policy that reads y_int (a PFACN trained with it) says so
+        self.heading_integral = bool(getattr(self.heading_fn, "integral", False))
+        self.integral = bool(cfg.pf_integral) or self.heading_integral  # y_int is advanced each step
         self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c)
         (ll, lh), (fl, fh) = cfg.action_bounds
         self.act_low = self._t([ll] + [fl] * self.N)
@@ -329,6 +347,7 @@ class FleetTask:
             torch.zeros((E,), device=self.device, dtype=torch.long),
             torch.ones((E, A), device=self.device, dtype=torch.bool),
             torch.zeros((E, A), device=self.device, dtype=torch.bool),
+            torch.zeros((E, A), device=self.device, dtype=self.dtype),
         )
         if mask is None or self.scen is None:
             self.core.reset(x, y, psi, u, 0.0, 0.0, time_offset=toff[:, None])
@@ -344,8 +363,9 @@ class FleetTask:
                 torch.where(m, carry0.steps, self.carry.steps),
                 self.carry.active | ma,
                 self.carry.leave & ~ma,
+                torch.where(ma, carry0.y_int, self.carry.y_int),
             )
-        out, _ = self._observe(self.core.state, self.scen, self.carry.active, None, self.core.t)
+        out, _, _ = self._observe(self.core.state, self.scen, self.carry.active, None, self.core.t, self.carry.y_int)
         zero_b = torch.zeros((E, A), device=self.device, dtype=torch.bool)
         out = out._replace(
             reward=torch.zeros((E, A), device=self.device, dtype=self.dtype), terminated=zero_b, truncated=zero_b
@@ -440,7 +460,7 @@ class FleetTask:
             if self.law is not None:
                 r_d, gs = self.law.step(gs, errs, st, scen.gamma_p, scen.end, self.dt)
             else:
-                r_d = self.heading_fn(errs).to(action.dtype)
+                r_d = (self.heading_fn(errs, carry.y_int) if self.heading_integral else self.heading_fn(errs)).to(action.dtype)
             tl = t[:, 0]
             u_c = scen.speed
             if cfg.speed_burst:
@@ -468,22 +488,27 @@ class FleetTask:
         cfg = self.cfg
         steps = carry.steps + 1
         r_d_dot = (r_d - carry.r_d_prev) / self.dt
-        out, e = self._observe(st, scen, still, (info, r_d_dot), t)
+        out, e, y_int = self._observe(st, scen, still, (info, r_d_dot), t, carry.y_int)
         term_v = (e.y_e.abs() > cfg.corridor) | (e.x_e > 0)
         ep_term = (term_v & still).any(dim=1, keepdim=True)
         terminated = ep_term | leaving | ~carry.active
         truncated = (steps >= cfg.max_steps)[:, None] & ~terminated
-        new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving)
+        new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving, y_int)
         return new_carry, out._replace(terminated=terminated, truncated=truncated)
 
-    def _observe(self, st: VesselState, scen: Scenario, active: Tensor, stepped, t: Tensor):
+    def _observe(self, st: VesselState, scen: Scenario, active: Tensor, stepped, t: Tensor, y_int: Tensor):
+        """Observations, rewards and info of state ``st``; after a step (``stepped`` is
+        (info, r_d_dot)) y_int also advances: y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k).
+        Returns (out, path errors, y_int)."""
         e = path_errors(st, scen.end, scen.gamma_p)
+        if stepped is not None and self.integral:
+            y_int = pf_integral_step(y_int, e.y_e, self.dt)
         be = bearing_errors(_agent(st, 0), st, scen.alpha_d, scen.gamma_p[:, :1])
         is_f = torch.zeros_like(active)
         is_f[:, 1:] = True
         alpha_e = torch.where(is_f, be.alpha_e, torch.zeros_like(be.alpha_e))
         alpha_e_dot = torch.where(is_f, be.alpha_e_dot, torch.zeros_like(be.alpha_e_dot))
-        obs_pf = pf_observation(e)
+        obs_pf = pf_observation(e, y_int if self.cfg.pf_integral else None)
         obs_f = torch.stack((alpha_e, alpha_e_dot), dim=-1)
         obs_pf = torch.where(active[..., None], obs_pf, torch.zeros_like(obs_pf))
         obs_f = torch.where(active[..., None], obs_f, torch.zeros_like(obs_f))
@@ -501,7 +526,7 @@ class FleetTask:
                 reward = r_pf
             reward = torch.where(active, reward, z)
         info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t), dim=-1)
-        return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t), e
+        return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t), e, y_int
 
     # ------------------------------------------------------------ save and restore
     def state_dict(self) -> dict:
@@ -536,14 +561,23 @@ class FleetTask:
 
     # ----------------------------------------------------------------- group views
     def group_obs(self, out: Out) -> tuple[Tensor, Tensor]:
-        """(leader obs (E, 1, 6), follower obs (E, N, d_f)) in float32."""
+        """(leader obs (E, 1, d_pf), follower obs (E, N, d_f)) in float32."""
         lead = out.obs_pf[:, :1]
         fol = out.obs_f[:, 1:] if self.formation else out.obs_pf[:, 1:]
         return lead.float(), fol.float()
 
     @property
     def obs_dims(self) -> tuple[int, int]:
-        return 6, OBS_DIM[self.cfg.task]
+        d_pf = len(self.pf_obs_names)
+        return d_pf, (d_pf if self.cfg.task == "path_following" else OBS_DIM["formation"])
+
+    @property
+    def pf_obs_names(self) -> tuple[str, ...]:
+        return PF_OBSERVATION_INTEGRAL if self.cfg.pf_integral else PF_OBSERVATION
+
+    @property
+    def pf_obs_bounds(self) -> tuple[tuple, tuple]:
+        return (PF_INT_OBS_LOW, PF_INT_OBS_HIGH) if self.cfg.pf_integral else (PF_OBS_LOW, PF_OBS_HIGH)
 
     @property
     def time(self) -> Tensor:
@@ -569,9 +603,14 @@ def _pack(x):
     return x
 
 
+# fields added after env states were first saved: a state saved without them keeps the live value
+_ADDED_FIELDS = {"y_int"}
+
+
 def _unpack(d, like):
     """Inverse of ``_pack``, using a live value of the same structure as the template."""
     if isinstance(like, tuple) and hasattr(like, "_fields"):
+        d = {**{f: getattr(like, f) for f in _ADDED_FIELDS & set(like._fields) - set(d)}, **d}
         missing = set(like._fields) - set(d)
         if missing:
             raise ValueError(f"saved env state lacks {sorted(missing)} of {type(like).__name__}")

@@ -22,7 +22,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, PF_OBS_HIGH, PF_OBS_LOW, FleetConfig, FleetTask
+from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, FleetConfig, FleetTask
 
 
 class UsvFleetEnv(EnvBase):
@@ -64,7 +64,7 @@ class UsvFleetEnv(EnvBase):
         (ll, lh), (fl, fh) = self.cfg.action_bounds
         obs, act, rew, done = {}, {}, {}, {}
         for g, n in self.groups.items():
-            lo, hi = (F_OBS_LOW, F_OBS_HIGH) if (formation and g == "follower") else (PF_OBS_LOW, PF_OBS_HIGH)
+            lo, hi = (F_OBS_LOW, F_OBS_HIGH) if (formation and g == "follower") else self.task.pf_obs_bounds
             d = len(lo)
             low = torch.tensor(lo, dtype=torch.float32, device=dev).expand(E, n, d).clone()
             high = torch.tensor(hi, dtype=torch.float32, device=dev).expand(E, n, d).clone()

@@ -15,7 +15,7 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, PF_OBS_HIGH, PF_OBS_LOW, FleetConfig, FleetTask
+from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, FleetConfig, FleetTask
 
 
 def parallel_env(task: str = "path_following", num_followers: int = 2, render_mode: str | None = None, **overrides):
@@ -44,7 +44,8 @@ class UsvFleetParallelEnv(ParallelEnv):
         self.possible_agents = self.cfg.agents
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         (ll, lh), (fl, fh) = self.cfg.action_bounds
-        pf_box = spaces.Box(np.array(PF_OBS_LOW, np.float32), np.array(PF_OBS_HIGH, np.float32), dtype=np.float32)
+        pf_lo, pf_hi = self.task.pf_obs_bounds
+        pf_box = spaces.Box(np.array(pf_lo, np.float32), np.array(pf_hi, np.float32), dtype=np.float32)
         f_box = spaces.Box(np.array(F_OBS_LOW, np.float32), np.array(F_OBS_HIGH, np.float32), dtype=np.float32)
         formation = self.cfg.task == "formation"
         self.observation_spaces = {
