@@ -28,8 +28,9 @@ def test_integral_of_a_constant_offset_is_the_analytic_one():
 
 
 def _pf_task(integral: bool, E=4):
+    """Episodes that start within 1.5 m of the path, where the band integrates."""
     cfg = FleetConfig(task="path_following", num_followers=0, pf_integral=integral, initial_y_e=0.0,
-                      random_y_e=(-15.0, 15.0), random_psi_deg=(-45.0, 45.0), random_speed=(0.5, 1.5), max_steps=50)  # fmt: skip
+                      random_y_e=(-1.5, 1.5), random_psi_deg=(-45.0, 45.0), random_speed=(0.5, 1.5), max_steps=50)  # fmt: skip
     return FleetTask(cfg, num_envs=E)
 
 
@@ -47,7 +48,7 @@ def test_env_appends_y_int_and_advances_it_from_the_observed_y_e():
         torch.testing.assert_close(oa.obs_pf[..., :6], ob.obs_pf)
         y_int = pf_integral_step(y_int, oa.obs_pf[..., 2], a.dt)  # y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k)
         torch.testing.assert_close(oa.obs_pf[..., 6], y_int)
-    assert y_int.abs().min() > 0
+    assert y_int.abs().min() > 1e-2  # every episode integrated something
     # a masked reset zeroes y_int of those episodes only
     m = torch.tensor([True, False, False, True])
     o = a.reset(mask=m)
@@ -83,6 +84,7 @@ def test_guidance_keeps_y_int_as_the_env_does():
         gd(PathErrors(z, y_e, z, z, z, z), None, z, None, task.dt)
     got = torch.stack([o[..., 6] for o in rec.seen])
     torch.testing.assert_close(got, torch.stack([o[..., 6] for o in obs_env]).float())
+    assert got[-1].abs().min() > 1e-2
     # without integral: the letter's six inputs
     rec6 = _Recorder()
     g6 = ActorGuidance(rec6)
@@ -156,6 +158,13 @@ def test_integral_stage_key_and_config():
     with pytest.raises(ConfigError, match="agent.pf_int_scale"):
         validate_train(cfg("agent.pf_int_scale=0"))
 
+    def formation_key(*ov):  # the formation stage, from a given parent: its frozen PFACN's inputs follow the checkpoint
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            c = compose("train", overrides=["+experiment=formation", *ov])
+        return stage_key(c, c.curriculum.stages[2], "parent")
+
+    assert formation_key("env.pf_integral=true", "agent.pf_int_scale=2.0") == formation_key()
+
 
 def test_integral_actor_in_training_env_shapes():
     """A 7-input actor drives the TorchRL env made by the training helpers."""
@@ -175,7 +184,35 @@ def test_integral_actor_in_training_env_shapes():
     td["leader"] = ag.actor(td["leader"])
     td = env.step(td)
     obs = td["next", "leader", "observation"]
-    assert obs.shape == (3, 1, 7) and torch.all(obs[..., 6] != 0)
+    assert obs.shape == (3, 1, 7)
+    torch.testing.assert_close(obs[..., 6], pf_integral_step(torch.zeros(3, 1), obs[..., 2], env.task.dt))
+
+
+def test_integral_actor_evaluates_and_steers_the_formation():
+    """A 7-input PFACN runs through the evaluation (ActorGuidance) and, as ActorHeading,
+    as the formation task's heading policy; a wrong input size would raise."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.training import evaluate_pf_actor
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        c = compose("train", overrides=["+experiment=pf_source", "env.pf_integral=true", "scenario.duration=5"])
+    ag = DDPGAgent(c.agent, 7, [-0.5], [0.5], list(c.agent.pf_obs_scale) + [c.agent.pf_int_scale])
+    m = evaluate_pf_actor(c, ag.actor)
+    assert math.isfinite(m["cross_track_rmse"]) and len(m["_series"]["t"]) == 100
+    rec = _Recorder()
+    heading = ActorHeading(rec, integral=True)
+    cfg = FleetConfig(task="formation", num_followers=2, heading_policy=heading, max_steps=30, initial_y_e=0.5)
+    task = FleetTask(cfg, num_envs=1)
+    task.reset(seed=0)
+    for _ in range(10):
+        task.step(torch.ones(1, 3))
+    assert rec.seen[0].shape == (1, 3, 7) and torch.all(rec.seen[0][..., 6] == 0)
+    for prev, cur in zip(rec.seen, rec.seen[1:]):  # each vehicle's y_int follows its own y_e
+        torch.testing.assert_close(cur[..., 6], pf_integral_step(prev[..., 6], cur[..., 2], task.dt))
+    assert rec.seen[-1][..., 6].abs().min() > 1e-3
 
 
 def test_env_state_saved_before_y_int_still_loads():

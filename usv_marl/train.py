@@ -37,7 +37,9 @@ _NOT_FOR = {
     "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
                        "env": ("formation_followers", "random_start_along", "formation_speed")},
     "formation": {"budget": ("pf_frames", "pf_transfer_frames"),
-                  "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg", "random_path_length"),
+                  "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg", "random_path_length",
+                          "pf_integral"),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
+                  "agent": ("pf_int_scale",),
                   # followers leaving only changes whom the periodic evaluation judges
                   "eval_formation": ("leaves",)},
 }  # fmt: skip

@@ -58,8 +58,6 @@ from usv_marl.rewards import DEG, PFRewardParams, formation_reward, formation_sp
 from usv_marl.vessel import VesselState
 
 TASKS = ("path_following", "formation")
-OBS_DIM = {"path_following": 6, "formation": 2}
-PF_OBS_NAMES = PF_OBSERVATION
 F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
 INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t")  # alpha_e in degrees
 INF = math.inf
@@ -569,7 +567,7 @@ class FleetTask:
     @property
     def obs_dims(self) -> tuple[int, int]:
         d_pf = len(self.pf_obs_names)
-        return d_pf, (d_pf if self.cfg.task == "path_following" else OBS_DIM["formation"])
+        return d_pf, (d_pf if self.cfg.task == "path_following" else len(F_OBS_NAMES))
 
     @property
     def pf_obs_names(self) -> tuple[str, ...]:

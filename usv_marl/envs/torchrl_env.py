@@ -3,7 +3,8 @@
 Keys and shapes are exactly those ``PettingZooWrapper(usv_fleet_v0.parallel_env(...))``
 produces (groups "leader" and "follower", see docs/envs.md):
 
-    ("leader", "observation")      [E, 1, 6]          ("follower", "observation")  [E, N, 6 or 2]
+    ("leader", "observation")      [E, 1, d]          ("follower", "observation")  [E, N, d or 2]
+    (d = 6, X_PF; 7 with pf_integral)
     ("leader", "info", k)          [E, 1]             ("follower", "info", k)      [E, N]
     ("leader", "action")           [E, 1, 1]          ("follower", "action")       [E, N, 1]
     ("leader", "reward")           [E, 1, 1]          ("follower", "reward")       [E, N, 1]
