@@ -302,14 +302,12 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     torch.manual_seed(cfg.seed)
     pf_heading = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
-        from usv_marl.agents.checkpoint import load_actor
+        from usv_marl.agents.guidance import ActorHeading, load_pf_actor, reads_integral
 
-        from usv_marl.agents.guidance import PF_OBS_DIMS, ActorHeading, reads_integral
-
-        actor_, ck_ = load_actor(pf_checkpoint, "path_following", PF_OBS_DIMS, "python -m usv_marl.train +experiment=pf_target")
-        for p_ in actor_.parameters():
+        pf_actor, pf_ck = load_pf_actor(pf_checkpoint)
+        for p_ in pf_actor.parameters():
             p_.requires_grad_(False)
-        pf_heading = ActorHeading(actor_, reads_integral(ck_["obs_dim"]))
+        pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
     env = make_train_env(cfg, stage, cfg.seed, pf_heading)
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
