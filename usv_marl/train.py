@@ -45,6 +45,11 @@ _NOT_FOR = {
 }  # fmt: skip
 
 
+# Switches added after stages were cached: while a switch is off (as every earlier stage was
+# trained), neither it nor the keys that only matter with it enter the hash
+_ONLY_WHEN_ON = {("agent", "fused_adam"): {"agent": ("fused_adam",)},
+                 ("env", "pf_integral"): {"env": ("pf_integral",), "agent": ("pf_int_scale",)}}  # fmt: skip
+
 # budget keys that only matter to a stage with select: best
 _VALIDATION = ("validation_every_frames", "validation_episodes", "validation_seed")
 
@@ -56,11 +61,10 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     if st.get("select", "last") == "last":  # no validation runs: neither its keys nor select can change the stage
         st.pop("select", None)
         drop["budget"] = drop.get("budget", ()) + _VALIDATION
-    if not cfg.agent.get("fused_adam", False):  # the unfused Adam every stage before the key was trained with
-        drop["agent"] = drop.get("agent", ()) + ("fused_adam",)
-    if not cfg.env.get("pf_integral", False):  # the letter's X_PF, as every stage before the key: y_int's scale is unused
-        drop["env"] = drop.get("env", ()) + ("pf_integral",)
-        drop["agent"] = drop.get("agent", ()) + ("pf_int_scale",)
+    for (group, switch), keys in _ONLY_WHEN_ON.items():
+        if not cfg[group].get(switch, False):
+            for k, v in keys.items():
+                drop[k] = drop.get(k, ()) + v
     groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
     parts = {
         "stage": st,

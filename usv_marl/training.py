@@ -117,6 +117,11 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
+def _pf_integral(cfg) -> bool:
+    """Whether the path-following stages' X_PF carries y_int (env.pf_integral)."""
+    return bool(cfg.env.get("pf_integral", False))
+
+
 def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None = None):
     """The batched env of a stage, with the training distribution of cfg.env."""
     from usv_marl.envs import UsvFleetEnv
@@ -137,7 +142,7 @@ def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None 
             random_speed=tuple(e.random_speed), random_y_e=tuple(e.random_y_e),
             random_psi_deg=tuple(e.random_psi_deg), random_path_angle_deg=tuple(e.random_path_angle_deg),
             random_path_length=None if e.random_path_length is None else tuple(e.random_path_length),
-            pf_integral=bool(e.get("pf_integral", False)),
+            pf_integral=_pf_integral(cfg),
             **common,
         )  # fmt: skip
     if stage.task == "formation":
@@ -170,7 +175,7 @@ def evaluate_pf_actor(cfg, actor) -> dict:
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
     core.forces.time_offset = float(sc.disturbance.time_offset)
     s = simulate_pf(
-        core, ActorGuidance(actor, bool(cfg.env.get("pf_integral", False))), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
+        core, ActorGuidance(actor, _pf_integral(cfg)), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
         pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
     )  # fmt: skip
     one = take(s, 0)
@@ -313,7 +318,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
     obs_dim = env.full_observation_spec[g, "observation"].shape[-1]
     obs_scale = list(a.pf_obs_scale if task == "path_following" else a.formation_obs_scale)
-    if task == "path_following" and cfg.env.get("pf_integral", False):
+    if task == "path_following" and _pf_integral(cfg):
         obs_scale.append(float(a.pf_int_scale))
     agent = DDPGAgent(a, obs_dim, low, high, obs_scale, cfg.device)
     nstep = NStep(int(b.n_step), a.gamma)
