@@ -111,6 +111,8 @@ class GuidanceConfig:
     k1: float = 0.9  # PLOS
     k2: float = 0.18  # PLOS
     checkpoint: Optional[str] = None  # ddpg
+    # ddpg: PFACN checkpoints whose r_d are averaged (a seed ensemble; not in the letter), instead of checkpoint
+    ensemble: list = field(default_factory=list)
 
 
 @dataclass
@@ -412,6 +414,11 @@ def validate_guidance(c) -> None:
     check(c.k_psi > 0, "guidance.k_psi", f"must be > 0 1/s, got {c.k_psi}")
     check(c.delta > 0, "guidance.delta", f"must be > 0 m, got {c.delta}")
     check(c.k1 > 0, "guidance.k1", f"must be > 0, got {c.k1}")
+    ens = list(c.get("ensemble") or [])
+    if ens:
+        check(c.name == "ddpg", "guidance.ensemble", f"averages PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
+        check(len(ens) >= 2, "guidance.ensemble", f"needs two or more checkpoints, got {len(ens)}")
+        check(c.checkpoint is None, "guidance.ensemble", "set either guidance.checkpoint or guidance.ensemble, not both")
 
 
 def _point(v, key: str, n: int = 2) -> list[float]:

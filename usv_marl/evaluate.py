@@ -42,7 +42,7 @@ def make_pf_guidance(cfg):
     if name == "ddpg":
         from usv_marl.agents.guidance import load_pf_guidance
 
-        return load_pf_guidance(cfg.guidance.checkpoint)
+        return load_pf_guidance(cfg.guidance.checkpoint, cfg.guidance.ensemble)
     raise ConfigError(f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})")
 
 
@@ -72,13 +72,15 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     validate_vessel(cfg.vessel)
     validate_sim(cfg.sim)
     validate_controller(cfg.controller)
+    validate_guidance(cfg.guidance)
     validate_formation_scenario(cfg.scenario)
     torch.manual_seed(cfg.seed)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     f = cfg.formation
     if f.heading == "ddpg":
-        g = load_pf_guidance(cfg.guidance.checkpoint if cfg.guidance.name == "ddpg" else None)
+        ddpg = cfg.guidance.name == "ddpg"
+        g = load_pf_guidance(cfg.guidance.checkpoint if ddpg else None, cfg.guidance.ensemble if ddpg else ())
         heading = ActorHeading(g.actor, g.integral)
     elif f.heading in GUIDANCE_LAWS:
         heading = f.heading

@@ -6,4 +6,5 @@ defaults:
   - _self_
 name: ddpg
 checkpoint: null
+ensemble: []      # [A.pt, B.pt, ...]: r_d is the mean of these PFACNs' commands (a seed ensemble; beyond the letter)
 r_max: 0.5

@@ -1,12 +1,14 @@
 """Checkpoints: atomic writes, ``weights_only=True`` loads, and clear errors.
 
-Two kinds:
+Three kinds:
 
 * a *stage checkpoint* (``stage.pt``): everything needed to continue or transfer a
   training stage: actor, critic, their targets, optimisers, exploration state, counters
   and the resolved config (as YAML text);
 * an *actor checkpoint* (``pfacn.pt``, ``facn.pt``): the deterministic policy and what is
-  needed to rebuild it (observation size, action bounds, hidden sizes, input scale, task).
+  needed to rebuild it (observation size, action bounds, hidden sizes, input scale, task);
+* an *ensemble checkpoint* (the shipped ``pfacn.pt``): several actor checkpoints of one
+  task, input size and action bound, whose actions are averaged (``EnsembleActor``).
 
 Both hold only tensors, numbers, strings, lists and dicts, so they load with
 ``torch.load(weights_only=True)``: a checkpoint never executes code.
@@ -78,24 +80,55 @@ def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None 
     }
 
 
-def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu"):
-    """Rebuild the deterministic actor of an actor (or stage) checkpoint; checks the task and
-    that its input size is ``obs_dim`` (or one of them)."""
+MATCH = ("task", "obs_dim", "low", "high")  # what the members of an ensemble share
+
+
+def actor_of(path: str | Path, make_hint: str = "") -> dict:
+    """The actor (or ensemble) checkpoint in a file, which may be a stage checkpoint."""
+    ck = safe_load(path, make_hint)
+    return ck["actor_checkpoint"] if ck.get("kind") == "stage" else ck
+
+
+def ensemble_payload(members: list[dict], names: list[str], extra: dict | None = None) -> dict:
+    """The ensemble checkpoint of actor checkpoints ``members`` (read from files ``names``),
+    which must share task, input size and action bounds."""
+    for name, m in zip(names, members):
+        if m.get("kind") != "actor":
+            raise CheckpointError(f"checkpoint {name} is a {m.get('kind')!r} checkpoint: ensemble members must be actors")
+        for k in MATCH:
+            if m[k] != members[0][k]:
+                raise CheckpointError(f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match")
+    return {"format": FORMAT, "kind": "ensemble", **{k: members[0][k] for k in MATCH},
+            "members": [{k: v for k, v in m.items() if k != "card"} for m in members], **(extra or {})}  # fmt: skip
+
+
+def rebuild_actor(ck: dict, path, device="cpu"):
+    """The deterministic actor an actor checkpoint describes (``path`` names it in errors)."""
     from usv_marl.agents.ddpg import make_actor
 
-    ck = safe_load(path, make_hint)
-    if ck.get("kind") == "stage":
-        ck = ck["actor_checkpoint"]
+    actor = make_actor(ck["obs_dim"], ck["low"], ck["high"], ck["hidden"], ck["obs_scale"], device)
+    try:
+        actor.load_state_dict(ck["actor"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {path} does not match the actor it describes: {str(e).splitlines()[0][:200]}") from None
+    return actor
+
+
+def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu"):
+    """Rebuild the deterministic actor of an actor, stage or ensemble checkpoint; checks the
+    task and that its input size is ``obs_dim`` (or one of them)."""
+    from usv_marl.agents.ddpg import EnsembleActor
+
+    ck = actor_of(path, make_hint)
     if ck.get("task") != task:
         raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
     dims = (obs_dim,) if isinstance(obs_dim, int) else tuple(obs_dim)
     if int(ck["obs_dim"]) not in dims:
         gives = " or ".join(str(d) for d in dims)
         raise CheckpointError(f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {gives}")
-    actor = make_actor(ck["obs_dim"], ck["low"], ck["high"], ck["hidden"], ck["obs_scale"], device)
-    try:
-        actor.load_state_dict(ck["actor"])
-    except RuntimeError as e:
-        raise CheckpointError(f"checkpoint {path} does not match the actor it describes: {str(e).splitlines()[0][:200]}") from None
+    if ck.get("kind") == "ensemble":
+        actor = EnsembleActor([rebuild_actor(m, path, device) for m in ck["members"]])
+    else:
+        actor = rebuild_actor(ck, path, device)
     actor.eval()
     return actor, ck

@@ -83,6 +83,21 @@ def make_actor(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, devic
     return TensorDictSequential(body, squash).to(device)
 
 
+class EnsembleActor(nn.Module):
+    """action = (1/K) sum_k actor_k(observation): the mean action of K deterministic actors of one
+    task (a seed ensemble; beyond the letter). Each member's tanh output lies in [low, high], so
+    the mean does too."""
+
+    def __init__(self, actors):
+        super().__init__()
+        self.members = nn.ModuleList(actors)
+
+    def forward(self, td: TensorDict) -> TensorDict:
+        obs = td.select("observation")
+        td["action"] = torch.stack([m(obs.clone())["action"] for m in self.members]).mean(0)
+        return td
+
+
 class _Critic(nn.Module):
     def __init__(self, obs_dim, act_dim, hidden, obs_scale, act_scale):
         super().__init__()

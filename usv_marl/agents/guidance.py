@@ -58,8 +58,28 @@ def load_pf_actor(checkpoint: str | Path | None = None, device="cpu"):
     return load_actor(path, "path_following", PF_OBS_DIMS, hint, device)
 
 
-def load_pf_guidance(checkpoint: str | Path | None = None) -> ActorGuidance:
-    actor, ck = load_pf_actor(checkpoint)
+def pf_ensemble_payload(checkpoints, extra: dict | None = None) -> dict:
+    """The ensemble checkpoint of several PFACN actor (or stage) checkpoint files."""
+    from usv_marl.agents.checkpoint import actor_of, ensemble_payload
+
+    names = [str(p) for p in checkpoints]
+    return ensemble_payload([actor_of(p, "python -m usv_marl.train +experiment=pf_target") for p in names], names, extra)
+
+
+def load_pf_ensemble(checkpoints, device="cpu"):
+    """(EnsembleActor, its checkpoint) of several PFACN checkpoint files (``guidance.ensemble``)."""
+    from usv_marl.agents.checkpoint import CheckpointError, rebuild_actor
+    from usv_marl.agents.ddpg import EnsembleActor
+
+    ck = pf_ensemble_payload(checkpoints)
+    if ck["task"] != "path_following":
+        raise CheckpointError(f"checkpoint {checkpoints[0]} is for task {ck['task']!r}, not 'path_following'")
+    return EnsembleActor([rebuild_actor(m, p, device) for m, p in zip(ck["members"], checkpoints)]).eval(), ck
+
+
+def load_pf_guidance(checkpoint: str | Path | None = None, ensemble=()) -> ActorGuidance:
+    """The PFACN guidance law: the shipped policy, ``checkpoint``, or the mean of ``ensemble``."""
+    actor, ck = load_pf_ensemble(list(ensemble)) if ensemble else load_pf_actor(checkpoint)
     return ActorGuidance(actor, reads_integral(ck["obs_dim"]))
 
 
