@@ -38,14 +38,17 @@ compare: install
 train: install
 	$(PY) -m usv_marl.train +experiment=formation
 
-# The shipped PFACN: the default pf_source -> pf_target curriculum, seed 0, exported with its card.
-# One thread, as the shipped policy was trained (make reproduce --jobs 2): the thread count
-# can change the order of float sums, so another count may train a slightly different policy.
+# The shipped PFACN: a seed ensemble (r_d = the mean of the members' r_d) of the default
+# pf_source -> pf_target curriculum for seeds 0, 1 and 2, trained from scratch, 2 jobs of one
+# thread at a time, exported with its card (experiments/pretrained.py; --reuse keeps cached stages).
+# One thread per job, as the shipped members were trained: the thread count can change the
+# order of float sums, so another count may train slightly different members.
 pretrained: install
-	$(PY) -m usv_marl.train +experiment=pf_target seed=0 cache=false threads=1 export=usv_marl/pretrained/pfacn.pt
+	$(PY) experiments/pretrained.py --seeds 0 1 2 --jobs 2 --out usv_marl/pretrained/pfacn.pt
 
-# The shipped FACN: the formation stage of the seed-0 curriculum (its PF stages are those of
-# make pretrained, reused from the stage cache when present), exported with its card.
+# The shipped FACN: the formation stage of the seed-0 curriculum, trained with the seed-0 PFACN (a
+# member of the shipped ensemble) steering every vehicle; its PF stages are those of make
+# pretrained, reused from the stage cache when present. Exported with its card.
 pretrained-formation: install
 	$(PY) -m usv_marl.train +experiment=formation seed=0 threads=1 export=usv_marl/pretrained/facn.pt
 

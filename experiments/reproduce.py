@@ -8,7 +8,8 @@ robustness studies beyond the letter, as one markdown report with confidence int
    (``--jobs`` parallel jobs of one thread each). Stages already trained for the same
    config under ``--runs`` are reused (the curriculum cache), so a second call only
    evaluates.
-2. **Evaluate** each seed's policies and every baseline law on the same scenarios, in this
+2. **Evaluate** each seed's policies, their seed ensemble (the mean r_d of the seeds' target
+   policies, as ``make pretrained`` ships it) and every baseline law on the same scenarios, in this
    process: one ``metrics.json`` and ``params.json`` per run under ``OUT/evals/<study>/``.
 3. **Aggregate** with ``usv_marl.report`` (mean, std and 95 % bootstrap CI over seeds;
    baselines are deterministic, n = 1) and write ``OUT/report.md`` with Table 1 and
@@ -43,6 +44,7 @@ from usv_marl.evaluate import run  # noqa: E402
 from usv_marl.report import aggregate, write_report  # noqa: E402
 
 BASELINES = ["los", "plos", "ilos", "alos"]
+ENSEMBLE = "DDPG (seed ensemble)"
 S = math.sqrt(0.5)
 GENERALISATION = {  # inside the documented training distribution (tests/test_pfacn.py)
     "path 45 deg": ["scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"],
@@ -113,6 +115,8 @@ class Evaluator:
 def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
     seed0 = min(policies)
     fig3_runs = {}
+    # the seeds' target policies as one seed ensemble (what make pretrained ships), n = 1
+    ens = [f"guidance.ensemble=[{','.join(a['pf_target'] for a in policies.values())}]"] if len(policies) > 1 else None
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         # Table 1 and the transfer: paper_pf
         for seed, a in policies.items():
@@ -120,6 +124,8 @@ def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
                 m = ev("table1", {"method": method, "seed": seed}, ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a[stage]}"])
                 if seed == seed0 and stage == "pf_target":
                     fig3_runs["ddpg"] = m
+        if ens:
+            ev("table1", {"method": ENSEMBLE, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens])
         for law in BASELINES:
             fig3_runs[law] = ev("table1", {"method": law.upper(), "seed": 0}, ["scenario=paper_pf", f"guidance={law}"])
         # generalisation inside the training distribution
@@ -127,12 +133,16 @@ def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
             for seed, a in policies.items():
                 ev("generalisation", {"method": "DDPG", "case": case, "seed": seed},
                    ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", *ov])  # fmt: skip
+            if ens:
+                ev("generalisation", {"method": ENSEMBLE, "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens, *ov])
             ev("generalisation", {"method": "ILOS", "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ilos", *ov])
         # robustness beyond the letter
         for cond, ov in ROBUSTNESS.items():
             for seed, a in policies.items():
                 ev("robustness", {"method": "DDPG", "condition": cond, "seed": seed},
                    ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", *ov])  # fmt: skip
+            if ens:
+                ev("robustness", {"method": ENSEMBLE, "condition": cond, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens, *ov])
             for law in BASELINES:
                 ev("robustness", {"method": law.upper(), "condition": cond, "seed": 0}, ["scenario=paper_pf", f"guidance={law}", *ov])
         # formation (Figs. 4-5) and plug-and-play with 4 followers
@@ -316,7 +326,7 @@ def main(argv=None) -> Path:
         f"Fig. 3 (seed {seed0}): ![fig3]({f3.name})\n\n"
         "## Generalisation inside the training distribution (|y_e| < 0.5 m held by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
         "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
-        + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", "LOS", "PLOS", "ILOS", "ALOS"]) + "\n"
+        + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS"]) + "\n"
         "## Formation (`paper_formation`, Figs. 4-5) and 4 followers\n\n"
         "`formation_time_s` and `recovery_time_s` are the fleet's worst; `followers.i.formation_time_s` per follower "
         "(0: starboard, starts 10 m ahead; 1: port, starts 10 m behind).\n\n"

@@ -1,5 +1,6 @@
-"""The shipped PFACN (usv_marl/pretrained/pfacn.pt, made by `make pretrained`) on the
-paper scenario and inside its training distribution."""
+"""The shipped PFACN (usv_marl/pretrained/pfacn.pt, made by `make pretrained`: the seed
+ensemble of seeds 0, 1 and 2 of the default curriculum) on the paper scenario and inside its
+training distribution."""
 
 import math
 from pathlib import Path
@@ -30,9 +31,28 @@ def evaluate(tmp_path_factory):
 
 
 def test_policy_is_shipped_with_its_card():
+    import json
+
+    from usv_marl.agents.checkpoint import safe_load
+
     assert PFACN_PATH.is_file(), "run `make pretrained`"
-    card = PFACN_PATH.with_suffix(".json")
-    assert card.is_file() and '"command"' in card.read_text()
+    card = json.loads(PFACN_PATH.with_suffix(".json").read_text())
+    ck = safe_load(PFACN_PATH)  # torch.load(weights_only=True)
+    assert ck["kind"] == "ensemble" and len(ck["members"]) == len(card["members"]) == 3
+    assert card["command"].startswith("python experiments/pretrained.py") and json.loads(ck["card"])["seeds"] == [0, 1, 2]
+    # every member is a different policy, and the card's ensemble metrics are those of this file
+    w = [next(v for k, v in m["actor"].items() if k.endswith("weight")) for m in ck["members"]]
+    assert not any(w[i].equal(w[j]) for i in range(3) for j in range(i))
+    assert {m["seed"] for m in card["members"]} == {0, 1, 2} and "cross_track_rmse_after_25s" in card["metrics_paper_pf"]
+
+
+def test_card_metrics_are_the_shipped_ensembles(evaluate):
+    import json
+
+    card = json.loads(PFACN_PATH.with_suffix(".json").read_text())
+    m = evaluate("guidance=ddpg")
+    for k in ("cross_track_rmse_after_25s", "command_total_variation"):
+        assert m[k] == pytest.approx(card["metrics_paper_pf"][k], rel=1e-6), k
 
 
 def test_shipped_ddpg_beats_los_and_plos_on_paper_pf(evaluate):
@@ -41,9 +61,9 @@ def test_shipped_ddpg_beats_los_and_plos_on_paper_pf(evaluate):
     assert d < evaluate("guidance=plos")["cross_track_rmse_after_25s"]
 
 
-# The shipped seed-0 policy converges in three of the five (20.2, 33.3 and 17.6 s); over 3
-# seeds 3, 3, 2, 2, 2 of 3 (experiments/results/reproduce/report.md; seed 2 in all five)
-MISS = "measured miss of the shipped fast-budget policy (see docs/training.md): "
+# The shipped ensemble converges in four of the five (12.9, 20.4, 19.7, 17.5 s); its seed-0
+# member alone in three; single seeds 3, 3, 2, 2, 2 of 3 (experiments/results/reproduce/report.md)
+MISS = "measured miss of the shipped fast-budget ensemble (see docs/training.md): "
 
 
 @pytest.mark.parametrize(
@@ -54,8 +74,8 @@ MISS = "measured miss of the shipped fast-budget policy (see docs/training.md): 
         # path angle 135 deg
         ("scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"),
         ("scenario.initial_pose=[0,15,0]",),  # 15 m to starboard
-        pytest.param(("scenario.speed=0.7",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.75 m")),
-        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.56 m")),
+        ("scenario.speed=0.7",),
+        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.54 m")),
     ],
     ids=["path45", "path135", "offset+15", "speed0.7", "speed1.3"],
 )  # fmt: skip
