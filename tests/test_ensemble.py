@@ -44,13 +44,14 @@ def _eval(*ov):
 
 def test_ensemble_of_one_policy_twice_is_that_policy(tmp_path):
     """End to end through evaluate: [P, P] steers exactly as P does, [P, Q] does not."""
-    cfg, run = _eval(f"guidance.ensemble=[{PFACN_PATH},{PFACN_PATH}]")
+    P = _actor_file(tmp_path, "p.pt", 5)
+    cfg, run = _eval(f"guidance.ensemble=[{P},{P}]")
     twice = run(cfg, tmp_path / "2")
-    cfg, run = _eval()
+    cfg, run = _eval(f"guidance.checkpoint={P}")
     once = run(cfg, tmp_path / "1")
     for k in ("cross_track_rmse_after_25s", "command_total_variation", "final_cross_track_m"):
         assert twice[k] == pytest.approx(once[k], rel=1e-6, abs=1e-9), k
-    cfg, run = _eval(f"guidance.ensemble=[{PFACN_PATH},{_actor_file(tmp_path, 'q.pt', 0)}]")
+    cfg, run = _eval(f"guidance.ensemble=[{P},{_actor_file(tmp_path, 'q.pt', 0)}]")
     mixed = run(cfg, tmp_path / "3")
     assert abs(mixed["final_cross_track_m"] - once["final_cross_track_m"]) > 1e-3
 
@@ -73,3 +74,5 @@ def test_ensemble_config_and_checkpoint_errors(tmp_path):
         load_pf_ensemble([a, wide])
     with pytest.raises(CheckpointError, match="none.pt"):
         load_pf_ensemble([a, tmp_path / "none.pt"])
+    with pytest.raises(CheckpointError, match="pfacn.pt is of kind 'ensemble': ensemble members must be actor checkpoints"):
+        load_pf_ensemble([a, PFACN_PATH])  # the shipped ensemble is not a member; list its members' files instead

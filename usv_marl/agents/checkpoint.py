@@ -94,7 +94,7 @@ def ensemble_payload(members: list[dict], names: list[str], extra: dict | None =
     which must share task, input size and action bounds."""
     for name, m in zip(names, members):
         if m.get("kind") != "actor":
-            raise CheckpointError(f"checkpoint {name} is a {m.get('kind')!r} checkpoint: ensemble members must be actors")
+            raise CheckpointError(f"checkpoint {name} is of kind {m.get('kind')!r}: ensemble members must be actor checkpoints")
         for k in MATCH:
             if m[k] != members[0][k]:
                 raise CheckpointError(f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match")

@@ -272,9 +272,11 @@ agent:
   - 1.0
   - 100.0
   - 1.0
+  pf_int_scale: 5.0
   formation_obs_scale:
   - 0.1
   - 0.05
+  fused_adam: false
   compile: false
 budget:
   name: fast
@@ -289,6 +291,9 @@ budget:
   tau: 0.005
   eval_every_frames: 30000
   checkpoint_every_frames: 10000
+  validation_every_frames: 7500
+  validation_episodes: 32
+  validation_seed: 1000003
 scenario:
   name: paper_pf
   task: path_following
@@ -343,6 +348,7 @@ env:
   - 600.0
   disturbance: true
   uncertainty: true
+  pf_integral: false
   formation_followers:
   - offset: 10.0
     alpha_d_deg: 90.0
@@ -395,6 +401,7 @@ curriculum:
       c: 0.0
     init_from: null
     frames: 0
+    select: last
   - name: pf_target
     task: path_following
     reward:
@@ -403,6 +410,7 @@ curriculum:
       c: 0.02
     init_from: pf_source
     frames: ${budget.pf_transfer_frames}
+    select: last
   - name: formation
     task: formation
     reward:
@@ -411,6 +419,7 @@ curriculum:
       c: 0.0
     init_from: null
     frames: 0
+    select: last
   pf_checkpoint: null
 seed: 0
 device: cpu
