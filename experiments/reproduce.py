@@ -71,12 +71,13 @@ def sh(cmd: list[str]) -> None:
     subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
-def train(seeds: list[int], jobs: int, runs: Path, sweep: Path, extra: list[str]) -> dict[int, dict]:
-    """The curriculum for every seed (one multirun); returns {seed: train_summary}."""
-    cmd = [sys.executable, "-m", "usv_marl.train", "-m", "+experiment=formation", f"seed={','.join(map(str, seeds))}",
+def train(seeds: list[int], jobs: int, runs: Path, sweep: Path, extra: list[str], experiment: str = "formation") -> dict[int, dict]:
+    """The curriculum ``experiment`` for every seed (one multirun); returns {seed: train_summary}."""
+    cmd = [sys.executable, "-m", "usv_marl.train", "-m", f"+experiment={experiment}", f"seed={','.join(map(str, seeds))}",
            f"runs_dir={runs}", f"hydra.sweep.dir={sweep}", "progress=false", *extra]  # fmt: skip
     if jobs > 1:
-        cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}", "threads=1"]
+        cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}"]
+        cmd += [] if any(x.startswith("threads=") for x in extra) else ["threads=1"]
     t0 = time.perf_counter()
     sh(cmd)
     wall = time.perf_counter() - t0

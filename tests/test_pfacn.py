@@ -3,7 +3,6 @@ ensemble of seeds 0, 1 and 2 of the default curriculum) on the paper scenario an
 training distribution."""
 
 import math
-from pathlib import Path
 
 import pytest
 
@@ -44,6 +43,7 @@ def test_policy_is_shipped_with_its_card():
     w = [next(v for k, v in m["actor"].items() if k.endswith("weight")) for m in ck["members"]]
     assert not any(w[i].equal(w[j]) for i in range(3) for j in range(i))
     assert {m["seed"] for m in card["members"]} == {0, 1, 2} and "cross_track_rmse_after_25s" in card["metrics_paper_pf"]
+    assert json.loads(ck["card"]) == card  # the card inside the checkpoint is the one beside it
 
 
 def test_card_metrics_are_the_shipped_ensembles(evaluate):

@@ -309,7 +309,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     if task == "formation":  # every vehicle steers with the frozen PFACN
         from usv_marl.agents.guidance import ActorHeading, load_pf_actor, reads_integral
 
-        pf_actor, pf_ck = load_pf_actor(pf_checkpoint)
+        pf_actor, pf_ck = load_pf_actor(pf_checkpoint, cfg.device)
         for p_ in pf_actor.parameters():
             p_.requires_grad_(False)
         pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))

@@ -10,7 +10,7 @@ Three kinds:
 * an *ensemble checkpoint* (the shipped ``pfacn.pt``): several actor checkpoints of one
   task, input size and action bound, whose actions are averaged (``EnsembleActor``).
 
-Both hold only tensors, numbers, strings, lists and dicts, so they load with
+All three hold only tensors, numbers, strings, lists and dicts, so they load with
 ``torch.load(weights_only=True)``: a checkpoint never executes code.
 """
 
@@ -117,9 +117,14 @@ def rebuild_actor(ck: dict, path, device="cpu"):
 def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu"):
     """Rebuild the deterministic actor of an actor, stage or ensemble checkpoint; checks the
     task and that its input size is ``obs_dim`` (or one of them)."""
+    return actor_from(actor_of(path, make_hint), path, task, obs_dim, device)
+
+
+def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device="cpu"):
+    """(actor, ck) of an actor or ensemble checkpoint ``ck`` read from ``path``, checked as in
+    ``load_actor``."""
     from usv_marl.agents.ddpg import EnsembleActor
 
-    ck = actor_of(path, make_hint)
     if ck.get("task") != task:
         raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
     dims = (obs_dim,) if isinstance(obs_dim, int) else tuple(obs_dim)

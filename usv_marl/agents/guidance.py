@@ -68,13 +68,9 @@ def pf_ensemble_payload(checkpoints, extra: dict | None = None) -> dict:
 
 def load_pf_ensemble(checkpoints, device="cpu"):
     """(EnsembleActor, its checkpoint) of several PFACN checkpoint files (``guidance.ensemble``)."""
-    from usv_marl.agents.checkpoint import CheckpointError, rebuild_actor
-    from usv_marl.agents.ddpg import EnsembleActor
+    from usv_marl.agents.checkpoint import actor_from
 
-    ck = pf_ensemble_payload(checkpoints)
-    if ck["task"] != "path_following":
-        raise CheckpointError(f"checkpoint {checkpoints[0]} is for task {ck['task']!r}, not 'path_following'")
-    return EnsembleActor([rebuild_actor(m, p, device) for m, p in zip(ck["members"], checkpoints)]).eval(), ck
+    return actor_from(pf_ensemble_payload(checkpoints), checkpoints[0], "path_following", PF_OBS_DIMS, device)
 
 
 def load_pf_guidance(checkpoint: str | Path | None = None, ensemble=()) -> ActorGuidance:
