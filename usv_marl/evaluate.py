@@ -79,8 +79,7 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
         torch.set_num_threads(cfg.threads)
     f = cfg.formation
     if f.heading == "ddpg":
-        ddpg = cfg.guidance.name == "ddpg"
-        g = load_pf_guidance(cfg.guidance.checkpoint if ddpg else None, cfg.guidance.ensemble if ddpg else ())
+        g = make_pf_guidance(cfg) if cfg.guidance.name == "ddpg" else load_pf_guidance()  # else the shipped PFACN
         heading = ActorHeading(g.actor, g.integral)
     elif f.heading in GUIDANCE_LAWS:
         heading = f.heading
