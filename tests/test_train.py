@@ -276,3 +276,40 @@ def test_fused_adam_takes_the_same_steps():
             torch.testing.assert_close(dx, dy, rtol=1e-3, atol=1e-7)
     f.load_state_dict(u.state_dict())  # an unfused run's optimiser state keeps this config's kernel
     assert all(g["fused"] for o in (f.opt_actor, f.opt_critic) for g in o.param_groups)
+
+
+def test_foreach_adam_takes_bit_for_bit_the_steps_of_the_loop_adam():
+    """The agent's Adam runs PyTorch's multi-tensor implementation (faster on CPU, where PyTorch
+    defaults to a loop over tensors) and moves every parameter exactly as the loop does, so the
+    shipped policies, trained before the switch, are reproduced bit for bit."""
+    from dataclasses import replace
+
+    from tensordict import TensorDict
+
+    from usv_marl.config import AgentConfig
+
+    torch.manual_seed(2)
+    cfg = replace(AgentConfig(), weight_decay=0.01)
+    fe, loop = _agent_pair(cfg, cfg)
+    assert all(o.defaults["foreach"] for o in (fe.opt_actor, fe.opt_critic))
+    for o in (loop.opt_actor, loop.opt_critic):
+        for g in o.param_groups:
+            g["foreach"] = False
+    B = 64
+    batch = TensorDict({"observation": torch.randn(B, 6), "action": torch.rand(B, 1) - 0.5,
+                        "next": {"observation": torch.randn(B, 6), "reward": torch.randn(B, 1),
+                                 "done": torch.zeros(B, 1, dtype=torch.bool),
+                                 "terminated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])  # fmt: skip
+    before = fe.loss.actor_network_params.flatten_keys().clone()
+    for ag in (fe, loop):
+        for _ in range(3):
+            ag.update(batch)
+    for n in ("actor", "value", "target_actor", "target_value"):
+        x = getattr(fe.loss, f"{n}_network_params").flatten_keys()
+        y = getattr(loop.loss, f"{n}_network_params").flatten_keys()
+        assert all(torch.equal(x[k], y[k]) for k in x.keys()), n
+    moved = fe.loss.actor_network_params.flatten_keys()
+    weights = [k for k in moved.keys() if k.endswith(("weight", "bias"))]
+    assert len(weights) == 6 and all(not torch.equal(moved[k], before[k]) for k in weights)  # the steps moved them
+    fe.load_state_dict(loop.state_dict())  # a checkpoint saved with the loop: this config's kernel flags stay
+    assert all(g["foreach"] is True for o in (fe.opt_actor, fe.opt_critic) for g in o.param_groups)

@@ -184,6 +184,15 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_fused_adam", "value": ours_f,
                       "unit": "updates/s", "batch": B, "ratio_vs_plain_pytorch": ours_f / base_f,
                       "plain_pytorch_fused_adam": base_f, "ratio_vs_default": ours_f / ours}))  # fmt: skip
+    # the default's multi-tensor Adam against PyTorch's CPU default, a loop over the tensors
+    # (the same steps bit for bit: tests/test_train.py)
+    la = DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    for o in (la.opt_actor, la.opt_critic):
+        for group in o.param_groups:
+            group["foreach"] = False
+    ours_l = rate(la.update)
+    out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_loop_adam", "value": ours_l,
+                      "unit": "updates/s", "batch": B, "ratio_default_vs_this": ours / ours_l}))  # fmt: skip
     if not quick:  # agent.compile=true: TorchRL's DDPGLoss as one compiled graph
         comp = DDPGAgent(replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
         t0 = time.perf_counter()

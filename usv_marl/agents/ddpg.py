@@ -25,12 +25,14 @@ from usv_marl.config import AgentConfig
 
 
 def make_adam(params, lr: float, cfg: AgentConfig, device, weight_decay: float = 0.0) -> torch.optim.Adam:
-    """Adam for one network; with ``cfg.fused_adam`` (opt-in) PyTorch's fused kernel where it
-    exists (cpu, cuda): the same update rule in one kernel instead of about ten small ops per
-    parameter tensor (0.45 against 1.64 ms per actor + critic step here), rounded differently,
-    so a run with it is not bit-identical to one without (docs/training.md)."""
+    """Adam for one network, with PyTorch's multi-tensor (``foreach``) implementation: on CPU
+    PyTorch defaults to a loop over the parameter tensors, and ``foreach`` takes bit for bit the
+    same steps in fewer, larger ops (tests/test_train.py; 0.58 against 0.73 ms per critic step
+    here). With ``cfg.fused_adam`` (opt-in) PyTorch's fused kernel where it exists (cpu, cuda):
+    the same update rule in one kernel (0.25 ms), rounded differently, so a run with it is not
+    bit-identical to one without (docs/training.md)."""
     fused = bool(cfg.fused_adam) and torch.device(device).type in ("cpu", "cuda")
-    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=fused or None)
+    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=fused or None, foreach=None if fused else True)
 
 
 class ForeachSoftUpdate(SoftUpdate):
@@ -184,8 +186,8 @@ class DDPGAgent:
     def load_state_dict(self, sd: dict) -> None:
         self.loss.load_state_dict(sd["loss"])
         for opt, key in ((self.opt_actor, "opt_actor"), (self.opt_critic, "opt_critic")):
-            fused = opt.defaults["fused"]
+            kernel = {k: opt.defaults[k] for k in ("fused", "foreach")}
             opt.load_state_dict(sd[key])
-            for group in opt.param_groups:  # the saved groups carry their run's kernel flag: keep this config's
-                group["fused"] = fused
+            for group in opt.param_groups:  # the saved groups carry their run's kernel flags: keep this config's
+                group.update(kernel)
         self.noise.load_state_dict(sd["noise"])
