@@ -1,4 +1,4 @@
-# About 9.5 minutes for pf_source + pf_target on a 2-core laptop-class CPU (569 s measured: bench --only curriculum).
+# About 9.4 minutes for pf_source + pf_target on a 2-core laptop-class CPU (565 s measured: bench --only curriculum).
 # Two departures from the letter's one-step DDPG make that possible (docs/training.md):
 # 10-step returns, which carry the narrow r_ye = exp(-0.5 y_e^2) back to the approach
 # from 15 m away within a few thousand updates, and a faster target update.
