@@ -130,3 +130,20 @@ def test_measurement_noise_reaches_the_guidance_only(compose_eval, tmp_path):
     assert noisy[0]["command_total_variation"] > 3 * clean["command_total_variation"]
     s = np.load(tmp_path / "n0" / "timeseries.npz")
     assert np.allclose(s["y_e"], s["y"], atol=1e-5)  # path (0,0) -> (100,0): the true y_e is y
+
+
+def test_disturbance_phase_reaches_the_vessels(compose_eval, tmp_path):
+    """scenario.disturbance.time_offset t0 shifts omega(t) to omega(t + t0): with the disturbance
+    on it changes the run, with it off it changes nothing (it acts through omega only)."""
+    from usv_marl.evaluate import run
+
+    ov = ["scenario=paper_pf", "guidance=los", "scenario.duration=30"]
+    strip = lambda m: {k: v for k, v in m.items() if k != "config"}  # noqa: E731
+    on0 = run(compose_eval(*ov), tmp_path / "a")
+    on100 = run(compose_eval(*ov, "scenario.disturbance.time_offset=100"), tmp_path / "b")
+    # omega(100 s) - omega(0) is about 0.8 N south and 1.2 N west: LOS's steady offset moves with it
+    assert abs(on100["final_cross_track_m"] - on0["final_cross_track_m"]) > 0.05
+    off = ["scenario.disturbance.enabled=false"]
+    assert strip(run(compose_eval(*ov, *off), tmp_path / "c")) == strip(
+        run(compose_eval(*ov, *off, "scenario.disturbance.time_offset=100"), tmp_path / "d")
+    )

@@ -117,12 +117,11 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         torch.set_num_threads(cfg.threads)
     sc = cfg.scenario
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
-    core.forces.time_offset = float(sc.disturbance.time_offset)
     guidance = make_pf_guidance(cfg)
     series = simulate_pf(
         core, guidance, torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
         pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
-        noise=measurement_noise(sc),
+        noise=measurement_noise(sc), time_offset=float(sc.disturbance.time_offset),
     )  # fmt: skip
     s = take(series, 0)
     metrics = pf_metrics(s, cfg.sim.dt)

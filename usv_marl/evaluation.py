@@ -63,6 +63,7 @@ def simulate_pf(
     velocity: tuple = (0.0, 0.0, 0.0),
     reward: PFRewardParams = TARGET_REWARD,
     noise: tuple[float, float, int] | None = None,
+    time_offset: Tensor | float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Run the closed loop for ``duration`` seconds; returns arrays of shape (T, *batch).
 
@@ -70,13 +71,15 @@ def simulate_pf(
     Row k holds the state at t_k, the commands issued at t_k and the inputs applied over
     [t_k, t_k + dt). ``noise = (y_e_std [m], psi_std [rad], seed)``: the guidance law sees
     y_e and psi with white Gaussian errors (its measured pose is moved across the path and
-    turned); the recorded errors, rewards and metrics are the true ones.
+    turned); the recorded errors, rewards and metrics are the true ones. ``time_offset`` t0
+    (s; a float or a batch-shaped tensor) is the phase of the disturbance: the vessels feel
+    omega(t + t0).
     """
     dev, dt_ = core.device, core.dtype
     start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     end = torch.as_tensor(end, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     gamma_p = path_angle(start, end)
-    core.reset(*pose, *velocity)
+    core.reset(*pose, *velocity, time_offset=time_offset)
     guidance.reset(core.batch_shape, dev, dt_)
     n = int(round(duration / core.dt))
     rec = {k: [] for k in SERIES}

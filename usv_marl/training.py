@@ -173,10 +173,10 @@ def evaluate_pf_actor(cfg, actor) -> dict:
     """Deterministic run of the actor on the evaluation scenario (cfg.scenario)."""
     sc = cfg.scenario
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
-    core.forces.time_offset = float(sc.disturbance.time_offset)
     s = simulate_pf(
         core, ActorGuidance(actor, _pf_integral(cfg)), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
         pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
+        time_offset=float(sc.disturbance.time_offset),
     )  # fmt: skip
     one = take(s, 0)
     return {**pf_metrics(one, cfg.sim.dt), "_series": one}
