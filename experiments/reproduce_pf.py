@@ -2,6 +2,12 @@
 against LOS and PLOS (and ILOS, ALOS), written as a markdown report with figures.
 
     python experiments/reproduce_pf.py [--out experiments/results/pf] [--checkpoint PATH]
+                                       [--episodes 64] [--episode-seed 2026]
+
+Beyond the letter, every law also runs ``--episodes`` episodes of 60 s drawn from the PFACN's
+training distribution (``draw_pf_episodes``: the training env's own draws, with a seed of their
+own, on a 150 m path), and the report says how many converge, as the generalisation tests judge
+it (|y_e| < 0.5 m held from 40 s at the latest), with the spread of their RMSE after 25 s.
 """
 
 from __future__ import annotations
@@ -19,8 +25,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 
-from usv_marl.evaluate import run  # noqa: E402
+from usv_marl.core import make_core  # noqa: E402
+from usv_marl.evaluate import make_pf_guidance, run  # noqa: E402
+from usv_marl.evaluation import pf_episodes_summary, simulate_pf  # noqa: E402
 from usv_marl.rewards import DEG  # noqa: E402
+from usv_marl.training import draw_pf_episodes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LAWS = ["ddpg", "los", "plos", "ilos", "alos"]
@@ -37,6 +46,41 @@ def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:
             m = run(compose("evaluate", overrides=ov), d)
             res[g] = (m, dict(np.load(d / "timeseries.npz")))
     return res
+
+
+def distribution_sweep(checkpoint: str | None, extra: list[str], n: int, seed: int, duration: float = 60.0,
+                       path_length: float = 150.0) -> dict:
+    """Every law on the same ``n`` episodes of the training distribution (batched: one run each)."""
+    res = {}
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        ep = draw_pf_episodes(compose("train", overrides=["+experiment=pf_target"]), n, seed, path_length)
+        for g in LAWS:
+            ov = [f"guidance={g}", "scenario=paper_pf", "figures=false", *extra]
+            if g == "ddpg" and checkpoint:
+                ov.append(f"guidance.checkpoint={checkpoint}")
+            cfg = compose("evaluate", overrides=ov)
+            sc = cfg.scenario
+            core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
+            s = simulate_pf(core, make_pf_guidance(cfg), ep["start"], ep["end"], ep["pose"], ep["speed"], duration,
+                            time_offset=ep["time_offset"])  # fmt: skip
+            res[g] = pf_episodes_summary(s, cfg.sim.dt)
+    return res
+
+
+def distribution_figure(dist: dict, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for g, d in dist.items():
+        r = np.sort([e["cross_track_rmse_after_25s"] for e in d["per_episode"]])
+        ax.step(r, np.arange(1, len(r) + 1) / len(r), where="post", label=g)
+    ax.set_xscale("log")
+    ax.axvline(0.5, color="k", lw=0.8, ls=":")
+    ax.set(xlabel="y_e RMSE after 25 s (m)", ylabel="fraction of episodes",
+           title=f"{next(iter(dist.values()))['episodes']} episodes of the training distribution")  # fmt: skip
+    ax.legend(fontsize=8), ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def figure3(res: dict, path: Path) -> Path:
@@ -68,11 +112,21 @@ def main(argv=None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/pf")
     ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--episodes", type=int, default=64, help="episodes of the training distribution per law")
+    ap.add_argument("--episode-seed", type=int, default=2026, help="their seed (not a training or validation seed)")
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     res = evaluate_all(a.out, a.checkpoint, a.overrides)
     fig = figure3(res, a.out / "fig3.png")
+    dist = distribution_sweep(a.checkpoint, a.overrides, a.episodes, a.episode_seed)
+    dfig = distribution_figure(dist, a.out / "fig_distribution.png")
+    drows = ["| guidance | converged by 40 s | median settling time (s) | RMSE after 25 s, median / 90th percentile (m) | ended > 5 m off |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    for g, d in dist.items():
+        st = "-" if d["settling_time_median_s"] is None else f"{d['settling_time_median_s']:.1f}"
+        drows.append(f"| {g} | {d['converged']} of {d['episodes']} | {st} | {d['rmse_after_25s_median']:.3f} / "
+                     f"{d['rmse_after_25s_p90']:.3f} | {d['runaway']} |")  # fmt: skip
     rows = ["| guidance | y_e RMSE after 25 s (m) | mean target reward | settling time (s) | overshoot (m) | sum abs(delta r_d) (rad/s) |",
             "|---|---|---|---|---|---|"]  # fmt: skip
     for g, (m, _) in res.items():
@@ -90,9 +144,17 @@ def main(argv=None) -> Path:
         f"Command: `make reproduce-pf` (`python experiments/reproduce_pf.py`), commit `{commit}`, "
         f"{datetime.date.today().isoformat()}. DDPG policy: `{ck}`.\n\n"
         "## Table 1: cross-track RMSE after 25 s and mean target reward\n\n" + "\n".join(rows) + "\n\n"
-        f"## Fig. 3\n\n![fig3]({fig.name})\n"
+        f"## Fig. 3\n\n![fig3]({fig.name})\n\n"
+        "## Beyond the letter: the training distribution\n\n"
+        f"{a.episodes} episodes of 60 s drawn from the PFACN's training distribution (docs/training.md: speed, "
+        "initial offset and heading, path angle, phase of omega(t); a 150 m path, so that no vessel reaches its "
+        f"end), seed {a.episode_seed}, the same episodes for every law. Converged: |y_e| < 0.5 m held from 40 s "
+        "at the latest to the end, as in the generalisation tests.\n\n" + "\n".join(drows) + "\n\n"
+        f"![distribution]({dfig.name})\n"
     )
     (a.out / "table1.json").write_text(json.dumps({g: m for g, (m, _) in res.items()}, indent=2, default=str))
+    (a.out / "distribution.json").write_text(json.dumps({"episodes": a.episodes, "seed": a.episode_seed, "laws": dist},
+                                                        indent=2, default=str))  # fmt: skip
     print(md)
     return md
 

@@ -147,3 +147,71 @@ def test_disturbance_phase_reaches_the_vessels(compose_eval, tmp_path):
     assert strip(run(compose_eval(*ov, *off), tmp_path / "c")) == strip(
         run(compose_eval(*ov, *off, "scenario.disturbance.time_offset=100"), tmp_path / "d")
     )
+
+
+def _train_cfg():
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("train", overrides=["+experiment=pf_target"])
+
+
+def test_episodes_of_the_training_distribution_lie_in_its_ranges():
+    """draw_pf_episodes draws what conf/train.yaml documents (by the training env's reset), the
+    same episodes for the same seed, other ones for another."""
+    from usv_marl.geometry import path_angle, path_errors
+    from usv_marl.training import draw_pf_episodes
+    from usv_marl.vessel import VesselState
+
+    import torch
+
+    cfg = _train_cfg()
+    ep = draw_pf_episodes(cfg, 256, 5, path_length=150.0)
+    x, y, psi = ep["pose"]
+    gamma = path_angle(ep["start"], ep["end"])
+    z = torch.zeros_like(x)
+    e = path_errors(VesselState(x, y, psi, z, z, z), ep["end"], gamma)
+    assert torch.allclose((ep["end"] - ep["start"]).norm(dim=-1), torch.tensor(150.0))
+    assert torch.allclose(e.x_e, torch.tensor(-150.0), atol=1e-3)  # every vessel starts at the start of its path
+    for v, (lo, hi) in ((ep["speed"], cfg.env.random_speed), (e.y_e, cfg.env.random_y_e),
+                        (torch.rad2deg(-e.psi_e), cfg.env.random_psi_deg), (ep["time_offset"], cfg.env.random_time_offset),
+                        (torch.rad2deg(gamma), cfg.env.random_path_angle_deg)):  # fmt: skip
+        assert lo - 1e-3 <= float(v.min()) and float(v.max()) <= hi + 1e-3
+        assert float(v.max() - v.min()) > 0.8 * (hi - lo)  # spread over the range, not one value
+    again, other = draw_pf_episodes(cfg, 256, 5, path_length=150.0), draw_pf_episodes(cfg, 256, 6, path_length=150.0)
+    assert torch.equal(again["speed"], ep["speed"]) and not torch.equal(other["speed"], ep["speed"])
+
+
+def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
+    """The distribution sweep runs every episode in one batched simulate_pf: each vessel's run is
+    the one it has alone (same start, pose, speed and phase of omega), and the summary counts
+    convergence with the generalisation tests' criterion (pf_metrics' settling time <= 40 s)."""
+    from usv_marl.config import GuidanceConfig
+    from usv_marl.core import make_core
+    from usv_marl.evaluation import BaselineGuidance, pf_episodes_summary, pf_metrics, simulate_pf, take
+    from usv_marl.guidance import make_guidance
+    from usv_marl.training import draw_pf_episodes
+
+    cfg = _train_cfg()
+    sc = compose_eval("scenario=paper_pf").scenario
+    ep = draw_pf_episodes(cfg, 3, 11, path_length=150.0)
+
+    def sim(idx):
+        core = make_core(cfg.vessel, cfg.controller, cfg.sim, (len(idx),), sc.disturbance, sc.uncertainty)
+        law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
+        return simulate_pf(core, law, ep["start"][idx], ep["end"][idx], tuple(p[idx] for p in ep["pose"]),
+                           ep["speed"][idx], 45.0, time_offset=ep["time_offset"][idx])  # fmt: skip
+
+    batch = sim([0, 1, 2])
+    for i in range(3):
+        np.testing.assert_allclose(take(batch, i)["y_e"], take(sim([i]), 0)["y_e"], atol=1e-4)
+    summ = pf_episodes_summary(batch, cfg.sim.dt)
+    per = [pf_metrics(take(batch, i), cfg.sim.dt) for i in range(3)]
+    assert summ["episodes"] == 3 and summ["per_episode"][1]["settling_time_s"] == per[1]["settling_time_s"]
+    assert summ["converged"] == sum(m["settling_time_s"] is not None and m["settling_time_s"] <= 40 for m in per)
+    assert summ["rmse_after_25s_median"] == np.median([m["cross_track_rmse_after_25s"] for m in per])
+    assert summ["converged"] == 2  # (seed 11: ILOS settles at 22.3 and 31.5 s and ends 0.97 m off in the third)

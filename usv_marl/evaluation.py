@@ -169,6 +169,31 @@ def pf_metrics(s: dict[str, np.ndarray], dt: float) -> dict:
     }
 
 
+def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = 40.0, band: float = 0.5,
+                        runaway: float = 5.0) -> dict:
+    """Per-episode metrics (``pf_metrics`` of every vessel of a batched ``simulate_pf``) and
+    their summary: how many converge (|y_e| < ``band`` held from ``by`` seconds or earlier to
+    the end, the generalisation tests' criterion), the median and 90th percentile of the y_e
+    RMSE after 25 s, and how many end more than ``runaway`` metres off the path."""
+    n = series["y_e"].shape[1]
+    per = [pf_metrics(take(series, i), dt) for i in range(n)]
+    settle = [m["settling_time_s"] for m in per]
+    rmse = np.array([m["cross_track_rmse_after_25s"] for m in per])
+    converged = [t is not None and t <= by for t in settle]
+    times = [t for t, c in zip(settle, converged) if c]
+    return {
+        "episodes": n,
+        "converged": int(sum(converged)),
+        "converged_fraction": float(np.mean(converged)),
+        "settling_time_median_s": float(np.median(times)) if times else None,
+        "rmse_after_25s_median": float(np.median(rmse)),
+        "rmse_after_25s_p90": float(np.percentile(rmse, 90)),
+        "runaway": int(sum(abs(m["final_cross_track_m"]) > runaway for m in per)),
+        "per_episode": [{k: m[k] for k in ("cross_track_rmse_after_25s", "settling_time_s", "final_cross_track_m")}
+                        for m in per],
+    }  # fmt: skip
+
+
 def pose_from_config(initial_pose) -> tuple[float, float, float]:
     x, y, psi_deg = (float(a) for a in initial_pose)
     return x, y, math.radians(psi_deg)

@@ -226,6 +226,22 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     return out
 
 
+def draw_pf_episodes(cfg, n: int, seed: int, path_length: float | None = None) -> dict:
+    """``n`` path-following episodes of the training distribution (``cfg.env``), drawn by the
+    training env's own reset with their own ``seed``: path ``start`` and ``end`` (n, 2), initial
+    ``pose`` (x, y, psi) and ``speed`` u_d (n,), and ``time_offset``, the phase of omega(t) (n,);
+    every vessel starts at rest. ``path_length`` (m) fixes the length instead of drawing it (a
+    60 s run at 1.5 m/s passes the end of the shortest training path, 50 m)."""
+    if path_length is not None:
+        cfg = OmegaConf.merge(cfg, {"env": {"random_path_length": None, "path_length": float(path_length)}})
+    stage = OmegaConf.create({"task": "path_following", "reward": {"lambda_x": 1.0, "lambda_y": 1.0, "c": 0.0}})
+    env = make_train_env(cfg, stage, seed, num_envs=n)
+    env.reset()
+    sc, st = env.task.scen, env.task.core.state
+    return {"start": sc.start[:, 0], "end": sc.end[:, 0], "pose": (st.x[:, 0], st.y[:, 0], st.psi[:, 0]),
+            "speed": sc.speed, "time_offset": env.task.core.time_offset[:, 0]}  # fmt: skip
+
+
 def _transitions(td: TensorDict, g: str) -> TensorDict:
     """Per-agent transitions of group g, flattened over (envs, agents)."""
     nxt = td["next", g]
