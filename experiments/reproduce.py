@@ -38,12 +38,14 @@ from omegaconf import OmegaConf  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from reproduce_formation import FLEETS  # noqa: E402
-from reproduce_pf import figure3  # noqa: E402
+from reproduce_pf import distribution_run, figure3, training_episodes  # noqa: E402
 
 from usv_marl.evaluate import run  # noqa: E402
 from usv_marl.report import aggregate, write_report  # noqa: E402
 
 BASELINES = ["los", "plos", "ilos", "alos"]
+DISTRIBUTION_EPISODES = (64, 2026)  # episodes of the training distribution, their seed (as make reproduce-pf)
+DIST_METRICS = ["converged_fraction", "rmse_after_25s_median", "rmse_after_25s_p90", "runaway"]
 ENSEMBLE = "DDPG (seed ensemble)"
 S = math.sqrt(0.5)
 GENERALISATION = {  # inside the documented training distribution (tests/test_pfacn.py)
@@ -112,6 +114,18 @@ class Evaluator:
         (d / "params.json").write_text(json.dumps({"study": study, **params}))
         return m
 
+    def distribution(self, params: dict, overrides: list[str], ep: dict) -> dict:
+        """One policy on the episodes ``ep`` of the training distribution: its summary as the
+        run's metrics.json, each episode's metrics beside it."""
+        d = self.out / "distribution" / f"{self.n:03d}"
+        self.n += 1
+        m = distribution_run(overrides, ep)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "episodes.json").write_text(json.dumps(m.pop("per_episode")))
+        (d / "metrics.json").write_text(json.dumps(m, indent=2))
+        (d / "params.json").write_text(json.dumps({"study": "distribution", **params}))
+        return m
+
 
 def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
     seed0 = min(policies)
@@ -137,6 +151,14 @@ def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
             if ens:
                 ev("generalisation", {"method": ENSEMBLE, "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens, *ov])
             ev("generalisation", {"method": "ILOS", "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ilos", *ov])
+        # beyond the letter: the same DISTRIBUTION_EPISODES episodes of the training distribution
+        ep = training_episodes(*DISTRIBUTION_EPISODES)
+        for seed, a in policies.items():
+            ev.distribution({"method": "DDPG", "seed": seed}, ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}"], ep)
+        if ens:
+            ev.distribution({"method": ENSEMBLE, "seed": 0}, ["guidance=ddpg", *ens], ep)
+        for law in BASELINES:
+            ev.distribution({"method": law.upper(), "seed": 0}, [f"guidance={law}"], ep)
         # robustness beyond the letter
         for cond, ov in ROBUSTNESS.items():
             for seed, a in policies.items():
@@ -267,6 +289,7 @@ def main(argv=None) -> Path:
     rob = study_rows(ev, "robustness", ["condition", "method"], ["cross_track_rmse_after_25s"])
     fo = study_rows(ev, "formation", ["fleet", "variant"], F_METRICS)
     gen = converged_rows(ev)
+    dist = study_rows(ev, "distribution", ["method"], DIST_METRICS)
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "usv_marl", "conf"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
@@ -326,6 +349,12 @@ def main(argv=None) -> Path:
         + summary_line + "\n\n" + "\n".join(checks) + "\n\n"
         f"Fig. 3 (seed {seed0}): ![fig3]({f3.name})\n\n"
         "## Generalisation inside the training distribution (|y_e| < 0.5 m held by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
+        "## Beyond the letter: the whole training distribution\n\n"
+        f"{DISTRIBUTION_EPISODES[0]} episodes of 60 s drawn from the PFACN's training distribution (seed "
+        f"{DISTRIBUTION_EPISODES[1]}, a 150 m path; `experiments/reproduce_pf.py`), the same for every policy: the "
+        "fraction that converges (|y_e| < 0.5 m held from 40 s at the latest), the median and 90th percentile of "
+        "the RMSE after 25 s over the episodes, and how many end more than 5 m off.\n\n"
+        + table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"}) + "\n"
         "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
         + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS"]) + "\n"
         "## Formation (`paper_formation`, Figs. 4-5) and 4 followers\n\n"

@@ -48,23 +48,27 @@ def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:
     return res
 
 
-def distribution_sweep(checkpoint: str | None, extra: list[str], n: int, seed: int, duration: float = 60.0,
-                       path_length: float = 150.0) -> dict:
-    """Every law on the same ``n`` episodes of the training distribution (batched: one run each)."""
-    res = {}
+def training_episodes(n: int, seed: int, path_length: float = 150.0) -> dict:
+    """``n`` episodes of the PFACN's training distribution (inside a Hydra config context)."""
+    return draw_pf_episodes(compose("train", overrides=["+experiment=pf_target"]), n, seed, path_length)
+
+
+def distribution_run(overrides: list[str], ep: dict, duration: float = 60.0) -> dict:
+    """One guidance law (``evaluate`` overrides) on every episode of ``ep``, batched in one run."""
+    cfg = compose("evaluate", overrides=["scenario=paper_pf", "figures=false", *overrides])
+    sc, n = cfg.scenario, ep["speed"].shape[0]
+    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
+    s = simulate_pf(core, make_pf_guidance(cfg), ep["start"], ep["end"], ep["pose"], ep["speed"], duration,
+                    time_offset=ep["time_offset"])  # fmt: skip
+    return pf_episodes_summary(s, cfg.sim.dt)
+
+
+def distribution_sweep(checkpoint: str | None, extra: list[str], n: int, seed: int) -> dict:
+    """Every law on the same ``n`` episodes of the training distribution."""
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        ep = draw_pf_episodes(compose("train", overrides=["+experiment=pf_target"]), n, seed, path_length)
-        for g in LAWS:
-            ov = [f"guidance={g}", "scenario=paper_pf", "figures=false", *extra]
-            if g == "ddpg" and checkpoint:
-                ov.append(f"guidance.checkpoint={checkpoint}")
-            cfg = compose("evaluate", overrides=ov)
-            sc = cfg.scenario
-            core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
-            s = simulate_pf(core, make_pf_guidance(cfg), ep["start"], ep["end"], ep["pose"], ep["speed"], duration,
-                            time_offset=ep["time_offset"])  # fmt: skip
-            res[g] = pf_episodes_summary(s, cfg.sim.dt)
-    return res
+        ep = training_episodes(n, seed)
+        return {g: distribution_run([f"guidance={g}", *extra, *([f"guidance.checkpoint={checkpoint}"] if g == "ddpg" and checkpoint else [])], ep)
+                for g in LAWS}  # fmt: skip
 
 
 def distribution_figure(dist: dict, path: Path) -> Path:
