@@ -41,6 +41,7 @@ from reproduce_formation import FLEETS  # noqa: E402
 from reproduce_pf import distribution_run, figure3, training_episodes  # noqa: E402
 
 from usv_marl.evaluate import run  # noqa: E402
+from usv_marl.evaluation import converged  # noqa: E402
 from usv_marl.report import aggregate, write_report  # noqa: E402
 
 BASELINES = ["los", "plos", "ilos", "alos"]
@@ -127,7 +128,7 @@ class Evaluator:
         return m
 
 
-def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
+def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]], train_overrides: list[str] = ()) -> dict:
     seed0 = min(policies)
     fig3_runs = {}
     # the seeds' target policies as one seed ensemble (what make pretrained ships), n = 1
@@ -152,7 +153,7 @@ def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]]) -> dict:
                 ev("generalisation", {"method": ENSEMBLE, "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens, *ov])
             ev("generalisation", {"method": "ILOS", "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ilos", *ov])
         # beyond the letter: the same DISTRIBUTION_EPISODES episodes of the training distribution
-        ep = training_episodes(*DISTRIBUTION_EPISODES)
+        ep = training_episodes(*DISTRIBUTION_EPISODES, train_overrides=train_overrides)
         for seed, a in policies.items():
             ev.distribution({"method": "DDPG", "seed": seed}, ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}"], ep)
         if ens:
@@ -255,7 +256,7 @@ def converged_rows(ev: Evaluator) -> dict:
     """Per generalisation case: how many seeds converge (|y_e| < 0.5 m held by 40 s)."""
     out = {}
     for p, m in runs_of(ev, "generalisation"):
-        ok = m["settling_time_s"] is not None and m["settling_time_s"] <= 40.0
+        ok = converged(m["settling_time_s"])
         c = out.setdefault((p["method"], p["case"]), [0, 0, []])
         c[0] += ok
         c[1] += 1
@@ -282,14 +283,15 @@ def main(argv=None) -> Path:
             import shutil
 
             shutil.rmtree(ev.out)
-        evaluate_all(ev, policies)
+        evaluate_all(ev, policies, a.overrides)
     f3 = fig3(ev, a.out)
 
     t1 = study_rows(ev, "table1", ["method"], PF_METRICS)
     rob = study_rows(ev, "robustness", ["condition", "method"], ["cross_track_rmse_after_25s"])
     fo = study_rows(ev, "formation", ["fleet", "variant"], F_METRICS)
     gen = converged_rows(ev)
-    dist = study_rows(ev, "distribution", ["method"], DIST_METRICS)
+    # (evals made before the study existed, reused with --report-only, have none)
+    dist = study_rows(ev, "distribution", ["method"], DIST_METRICS) if (ev.out / "distribution").is_dir() else None
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "usv_marl", "conf"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
@@ -349,12 +351,12 @@ def main(argv=None) -> Path:
         + summary_line + "\n\n" + "\n".join(checks) + "\n\n"
         f"Fig. 3 (seed {seed0}): ![fig3]({f3.name})\n\n"
         "## Generalisation inside the training distribution (|y_e| < 0.5 m held by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
-        "## Beyond the letter: the whole training distribution\n\n"
+        "## Beyond the letter: episodes of the training distribution\n\n"
         f"{DISTRIBUTION_EPISODES[0]} episodes of 60 s drawn from the PFACN's training distribution (seed "
-        f"{DISTRIBUTION_EPISODES[1]}, a 150 m path; `experiments/reproduce_pf.py`), the same for every policy: the "
-        "fraction that converges (|y_e| < 0.5 m held from 40 s at the latest), the median and 90th percentile of "
-        "the RMSE after 25 s over the episodes, and how many end more than 5 m off.\n\n"
-        + table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"}) + "\n"
+        f"{DISTRIBUTION_EPISODES[1]}, the path fixed at 150 m; `experiments/reproduce_pf.py`), the same for every "
+        "policy: the fraction that converges (|y_e| < 0.5 m held from 40 s at the latest), the median and 90th "
+        "percentile of the RMSE after 25 s over the episodes, and how many end more than 5 m off (`runaway`).\n\n"
+        + (table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"}) if dist else "Not evaluated (no `evals/distribution`).\n") + "\n"
         "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
         + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS"]) + "\n"
         "## Formation (`paper_formation`, Figs. 4-5) and 4 followers\n\n"

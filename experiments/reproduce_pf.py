@@ -5,9 +5,11 @@ against LOS and PLOS (and ILOS, ALOS), written as a markdown report with figures
                                        [--episodes 64] [--episode-seed 2026]
 
 Beyond the letter, every law also runs ``--episodes`` episodes of 60 s drawn from the PFACN's
-training distribution (``draw_pf_episodes``: the training env's own draws, with a seed of their
-own, on a 150 m path), and the report says how many converge, as the generalisation tests judge
-it (|y_e| < 0.5 m held from 40 s at the latest), with the spread of their RMSE after 25 s.
+default training distribution (``draw_pf_episodes``: the training env's own draws, with a seed of
+their own, the path fixed at 150 m), and the report says how many converge, as the generalisation
+tests judge it (|y_e| < 0.5 m held from 40 s at the latest), with the spread of their RMSE after
+25 s. The extra overrides apply to Table 1; in those episodes the phase of omega(t) and the initial
+state are the episodes' own.
 """
 
 from __future__ import annotations
@@ -48,13 +50,18 @@ def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:
     return res
 
 
-def training_episodes(n: int, seed: int, path_length: float = 150.0) -> dict:
-    """``n`` episodes of the PFACN's training distribution (inside a Hydra config context)."""
-    return draw_pf_episodes(compose("train", overrides=["+experiment=pf_target"]), n, seed, path_length)
+def training_episodes(n: int, seed: int, path_length: float = 150.0, train_overrides: list[str] = ()) -> dict:
+    """``n`` episodes of the PFACN's training distribution (inside a Hydra config context): the
+    default one, or the one the ``env.*`` keys of ``train_overrides`` make."""
+    env = [o for o in train_overrides if o.lstrip("+~").startswith("env.")]
+    return draw_pf_episodes(compose("train", overrides=["+experiment=pf_target", *env]), n, seed, path_length)
 
 
 def distribution_run(overrides: list[str], ep: dict, duration: float = 60.0) -> dict:
-    """One guidance law (``evaluate`` overrides) on every episode of ``ep``, batched in one run."""
+    """One guidance law (``evaluate`` overrides) on every episode of ``ep``, batched in one run,
+    under the disturbance and model uncertainty of the evaluation scenario (``paper_pf``: both on,
+    as in the default training env); each vessel's own phase of omega(t) and initial state come
+    from ``ep``, so ``scenario.disturbance.time_offset`` and ``scenario.initial_*`` do not apply."""
     cfg = compose("evaluate", overrides=["scenario=paper_pf", "figures=false", *overrides])
     sc, n = cfg.scenario, ep["speed"].shape[0]
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
@@ -120,6 +127,8 @@ def main(argv=None) -> Path:
     ap.add_argument("--episode-seed", type=int, default=2026, help="their seed (not a training or validation seed)")
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
     a = ap.parse_args(argv)
+    if a.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {a.episodes}")
     a.out.mkdir(parents=True, exist_ok=True)
     res = evaluate_all(a.out, a.checkpoint, a.overrides)
     fig = figure3(res, a.out / "fig3.png")

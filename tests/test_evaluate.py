@@ -200,15 +200,18 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     sc = compose_eval("scenario=paper_pf").scenario
     ep = draw_pf_episodes(cfg, 3, 11, path_length=150.0)
 
-    def sim(idx):
+    def sim(idx, phase=True):
         core = make_core(cfg.vessel, cfg.controller, cfg.sim, (len(idx),), sc.disturbance, sc.uncertainty)
         law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
         return simulate_pf(core, law, ep["start"][idx], ep["end"][idx], tuple(p[idx] for p in ep["pose"]),
-                           ep["speed"][idx], 45.0, time_offset=ep["time_offset"][idx])  # fmt: skip
+                           ep["speed"][idx], 45.0, time_offset=ep["time_offset"][idx] if phase else 0.0)  # fmt: skip
 
     batch = sim([0, 1, 2])
     for i in range(3):
         np.testing.assert_allclose(take(batch, i)["y_e"], take(sim([i]), 0)["y_e"], atol=1e-4)
+    # each vessel's own phase of omega(t) reaches it (the episodes' phases lie 0-600 s apart)
+    no_phase = sim([0, 1, 2], phase=False)
+    assert all(np.abs(take(batch, i)["y_e"] - take(no_phase, i)["y_e"]).max() > 0.05 for i in range(3))
     summ = pf_episodes_summary(batch, cfg.sim.dt)
     per = [pf_metrics(take(batch, i), cfg.sim.dt) for i in range(3)]
     assert summ["episodes"] == 3 and summ["per_episode"][1]["settling_time_s"] == per[1]["settling_time_s"]

@@ -126,6 +126,14 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
 
 
+CONVERGED_BAND_M, CONVERGED_BY_S = 0.5, 40.0  # the generalisation tests' criterion: |y_e| < 0.5 m held by 40 s
+
+
+def converged(settling_time_s: float | None, by: float = CONVERGED_BY_S) -> bool:
+    """Whether a run settled (``settling_time``) by ``by`` seconds."""
+    return settling_time_s is not None and settling_time_s <= by
+
+
 def settling_time(t: np.ndarray, err: np.ndarray, band: float) -> float | None:
     """First time after which |err| < band holds to the end of the series (None if never)."""
     outside = np.nonzero(np.abs(err) >= band)[0]
@@ -152,7 +160,7 @@ def pf_metrics(s: dict[str, np.ndarray], dt: float) -> dict:
         "cross_track_rmse_after_25s": _rms(y_e[after25]),
         "cross_track_rmse": _rms(y_e),
         "max_overshoot_m": overshoot,
-        "settling_time_s": settling_time(t, y_e, 0.5),
+        "settling_time_s": settling_time(t, y_e, CONVERGED_BAND_M),
         "final_cross_track_m": float(y_e[-1]),
         "heading_error_final_deg": float(s["psi_e"][-1] * DEG),
         "surge_error_rmse": _rms((s["u_d"] - s["u"])[after5]),
@@ -169,22 +177,24 @@ def pf_metrics(s: dict[str, np.ndarray], dt: float) -> dict:
     }
 
 
-def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = 40.0, band: float = 0.5,
-                        runaway: float = 5.0) -> dict:
+def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CONVERGED_BY_S,
+                        band: float = CONVERGED_BAND_M, runaway: float = 5.0) -> dict:
     """Per-episode metrics (``pf_metrics`` of every vessel of a batched ``simulate_pf``) and
     their summary: how many converge (|y_e| < ``band`` held from ``by`` seconds or earlier to
     the end, the generalisation tests' criterion), the median and 90th percentile of the y_e
-    RMSE after 25 s, and how many end more than ``runaway`` metres off the path."""
+    RMSE after 25 s, and how many end more than ``runaway`` metres off the path (``runaway``)."""
     n = series["y_e"].shape[1]
     per = [pf_metrics(take(series, i), dt) for i in range(n)]
-    settle = [m["settling_time_s"] for m in per]
+    settle = [settling_time(series["t"][:, i], series["y_e"][:, i], band) for i in range(n)]
+    for m, t in zip(per, settle):
+        m["settling_time_s"] = t
     rmse = np.array([m["cross_track_rmse_after_25s"] for m in per])
-    converged = [t is not None and t <= by for t in settle]
-    times = [t for t, c in zip(settle, converged) if c]
+    converged_ = [converged(t, by) for t in settle]
+    times = [t for t, c in zip(settle, converged_) if c]
     return {
         "episodes": n,
-        "converged": int(sum(converged)),
-        "converged_fraction": float(np.mean(converged)),
+        "converged": int(sum(converged_)),
+        "converged_fraction": float(np.mean(converged_)),
         "settling_time_median_s": float(np.median(times)) if times else None,
         "rmse_after_25s_median": float(np.median(rmse)),
         "rmse_after_25s_p90": float(np.percentile(rmse, 90)),

@@ -232,6 +232,8 @@ def draw_pf_episodes(cfg, n: int, seed: int, path_length: float | None = None) -
     ``pose`` (x, y, psi) and ``speed`` u_d (n,), and ``time_offset``, the phase of omega(t) (n,);
     every vessel starts at rest. ``path_length`` (m) fixes the length instead of drawing it (a
     60 s run at 1.5 m/s passes the end of the shortest training path, 50 m)."""
+    if int(n) < 1:
+        raise ValueError(f"draw_pf_episodes: n must be >= 1 episode, got {n}")
     if path_length is not None:
         cfg = OmegaConf.merge(cfg, {"env": {"random_path_length": None, "path_length": float(path_length)}})
     stage = OmegaConf.create({"task": "path_following", "reward": {"lambda_x": 1.0, "lambda_y": 1.0, "c": 0.0}})
