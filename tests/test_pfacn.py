@@ -82,3 +82,31 @@ MISS = "measured miss of the shipped fast-budget ensemble (see docs/training.md)
 def test_converges_inside_training_distribution(evaluate, overrides):
     m = evaluate("guidance=ddpg", *overrides)
     assert m["settling_time_s"] is not None and m["settling_time_s"] <= 40.0, m["settling_time_s"]
+
+
+def test_over_episodes_of_the_training_distribution():
+    """What docs/training.md claims for the 64 episodes of `make reproduce-pf` (seed 2026): the
+    shipped ensemble converges in more than half of them (LOS in almost none), and where the
+    integral laws converge about as often, it holds the path closer (median RMSE after 25 s)."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.core import make_core
+    from usv_marl.evaluate import make_pf_guidance
+    from usv_marl.evaluation import pf_episodes_summary, simulate_pf
+    from usv_marl.training import draw_pf_episodes
+
+    out = {}
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        ep = draw_pf_episodes(compose("train", overrides=["+experiment=pf_target"]), 64, 2026, path_length=150.0)
+        for g in ("ddpg", "los", "ilos", "alos"):
+            cfg = compose("evaluate", overrides=["scenario=paper_pf", f"guidance={g}"])
+            core = make_core(cfg.vessel, cfg.controller, cfg.sim, (64,), cfg.scenario.disturbance, cfg.scenario.uncertainty)
+            s = simulate_pf(core, make_pf_guidance(cfg), ep["start"], ep["end"], ep["pose"], ep["speed"], 60.0,
+                            time_offset=ep["time_offset"])  # fmt: skip
+            out[g] = pf_episodes_summary(s, cfg.sim.dt)
+    ddpg = out["ddpg"]
+    assert ddpg["converged"] > 32 and ddpg["converged"] >= out["los"]["converged"] + 20, {g: o["converged"] for g, o in out.items()}
+    for law in ("ilos", "alos"):
+        assert abs(ddpg["converged"] - out[law]["converged"]) <= 8
+        assert ddpg["rmse_after_25s_median"] < 0.8 * out[law]["rmse_after_25s_median"]
