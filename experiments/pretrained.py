@@ -1,6 +1,7 @@
 """``make pretrained``: the shipped PFACN, a seed ensemble of the default curriculum.
 
     python experiments/pretrained.py [--seeds 0 1 2] [--jobs 2] [--out usv_marl/pretrained/pfacn.pt] [--reuse]
+                                     [--select ensemble|validation]
 
 1. **Train** ``+experiment=pf_target`` (pf_source -> pf_target, default budget) for every
    seed: one Hydra multirun of ``usv_marl.train`` (``--jobs`` parallel jobs of one thread
@@ -10,6 +11,11 @@
    the members' (``EnsembleActor``; docs/training.md says why), with its card: this command,
    the commit, each member's own training command, stage folder and metrics, and the
    ensemble's metrics on ``paper_pf``. ``--out`` gets the ``.pt`` and a ``.json`` card.
+
+Every member's card entry also holds its score on the budget's held-out validation episodes
+(``validate_actor``: drawn from the training distribution with their own seed, never an
+evaluation scenario). ``--select validation`` (not the default, docs/training.md) ships instead
+the one member with the lowest validation cross-track RMS after 25 s, as a plain actor file.
 """
 
 from __future__ import annotations
@@ -29,10 +35,11 @@ import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from reproduce import train  # noqa: E402
 
-from usv_marl.agents.checkpoint import atomic_save  # noqa: E402
-from usv_marl.agents.guidance import pf_ensemble_payload  # noqa: E402
+from usv_marl.agents.checkpoint import atomic_save, load_actor, safe_load  # noqa: E402
+from usv_marl.agents.guidance import PF_OBS_DIMS, pf_ensemble_payload  # noqa: E402
 from usv_marl.evaluate import run  # noqa: E402
 from usv_marl.train import _git_commit  # noqa: E402
+from usv_marl.training import validate_actor  # noqa: E402
 
 EXPERIMENT = "pf_target"
 # training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's
@@ -58,6 +65,14 @@ def paper_pf_metrics(checkpoint: Path, overrides: list[str]) -> dict:
     return {k: v for k, v in m.items() if isinstance(v, (int, float, str)) or v is None}
 
 
+def validation_scores(actors: list[Path], overrides: list[str]) -> list[dict]:
+    """Each target policy on the budget's held-out validation episodes of its training config."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"+experiment={EXPERIMENT}", *overrides])
+    stage = cfg.curriculum.stages[-1]
+    return [validate_actor(cfg, stage, load_actor(p, stage.task, PF_OBS_DIMS)[0]) for p in actors]
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -66,6 +81,8 @@ def main(argv=None) -> None:
     ap.add_argument("--runs", type=Path, default=ROOT / "runs", help="runs_dir of the training jobs (stage folders, TensorBoard)")
     ap.add_argument("--reuse", action="store_true", help="reuse stages already trained for the same config")
     ap.add_argument("--sweep", type=Path, default=None, help="Hydra sweep folder (default outputs/pretrained/<UTC time>)")
+    ap.add_argument("--select", choices=["ensemble", "validation"], default="ensemble",
+                    help="ship the seed ensemble (default) or the member with the lowest validation cross-track RMS")
     ap.add_argument("overrides", nargs="*", help="extra usv_marl.train overrides, e.g. budget=paper device=cuda")
     a = ap.parse_args(argv)
     if len(a.seeds) < 2:
@@ -84,10 +101,15 @@ def main(argv=None) -> None:
                         "metrics_paper_pf": last["metrics"],
                         "command": " ".join(["python -m usv_marl.train", f"+experiment={EXPERIMENT}", f"seed={s}", "threads=1",
                                              *a.overrides])})  # fmt: skip
+    for m, v in zip(members, validation_scores([ROOT / m["actor"] for m in members], a.overrides)):
+        m["validation"] = v
     reused = sorted({f"{st['name']} (seed {m['seed']})" for m in members for st in m["stages"] if st["skipped"]})
+    best = min(members, key=lambda m: m["validation"]["cross_track_rms_after_25s"])
     card = {
         "command": " ".join(["python experiments/pretrained.py", *(argv if argv is not None else sys.argv[1:])]),
-        "kind": "seed ensemble: r_d is the mean of the members' r_d",
+        "kind": ("seed ensemble: r_d is the mean of the members' r_d" if a.select == "ensemble" else
+                 f"the member with the lowest validation cross-track RMS after 25 s (seed {best['seed']})"),
+        "select": a.select,
         "experiment": EXPERIMENT,
         "seeds": a.seeds,
         "git_commit": _git_commit(),
@@ -98,7 +120,11 @@ def main(argv=None) -> None:
         "stages_reused_from_cache": reused,
         "members": members,
     }
-    ck = pf_ensemble_payload([ROOT / m["actor"] for m in members])
+    if a.select == "ensemble":
+        ck = pf_ensemble_payload([ROOT / m["actor"] for m in members])
+    else:
+        card["selected_seed"] = best["seed"]
+        ck = {k: v for k, v in safe_load(ROOT / best["actor"]).items() if k != "card"}
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as d:  # evaluate before replacing the shipped file
         card["metrics_paper_pf"] = paper_pf_metrics(atomic_save(ck, Path(d) / "ensemble.pt"), a.overrides)
@@ -107,7 +133,8 @@ def main(argv=None) -> None:
     atomic_save(ck, out)
     out.with_suffix(".json").write_text(json.dumps(card, indent=2, default=str))
     m = card["metrics_paper_pf"]
-    print(f"{out}: {len(members)} members (seeds {a.seeds}); paper_pf cross_track_rmse_after_25s "
+    what = f"{len(members)} members (seeds {a.seeds})" if a.select == "ensemble" else f"seed {best['seed']} of {a.seeds}"
+    print(f"{out}: {what}; paper_pf cross_track_rmse_after_25s "
           f"{m['cross_track_rmse_after_25s']:.3f} m, command_total_variation {m['command_total_variation']:.2f}")  # fmt: skip
 
 

@@ -132,3 +132,15 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     # the card's metrics are the ensemble's on the members' scenario (30 s here), not a member's
     assert card["metrics_paper_pf_overrides"] == ["scenario.duration=30"]
     assert card["metrics_paper_pf"]["final_cross_track_m"] not in [m["metrics_paper_pf"]["final_cross_track_m"] for m in card["members"]]
+    # --select validation (the same stages, reused): the member with the lowest validation
+    # cross-track RMS, as a plain actor file; every member's validation score on the card
+    val = tmp_path / "ship2" / "pfacn.pt"
+    pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(val), "--runs", str(tmp_path / "runs"),
+                     "--sweep", str(tmp_path / "sweep2"), "--reuse", "--select", "validation", *tiny])  # fmt: skip
+    vcard, vck = json.loads(val.with_suffix(".json").read_text()), safe_load(val)
+    scores = {m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in vcard["members"]}
+    assert scores == {m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in card["members"]}  # deterministic
+    assert vck["kind"] == "actor" and vcard["selected_seed"] == min(scores, key=scores.get)
+    assert len(vcard["stages_reused_from_cache"]) == 4  # pf_source and pf_target of both seeds
+    chosen = safe_load(next(m["actor"] for m in vcard["members"] if m["seed"] == vcard["selected_seed"]))
+    assert all(torch.equal(v, chosen["actor"][k]) for k, v in vck["actor"].items())
