@@ -101,14 +101,22 @@ def main(argv=None) -> None:
                         "metrics_paper_pf": last["metrics"],
                         "command": " ".join(["python -m usv_marl.train", f"+experiment={EXPERIMENT}", f"seed={s}", "threads=1",
                                              *a.overrides])})  # fmt: skip
-    for m, v in zip(members, validation_scores([ROOT / m["actor"] for m in members], a.overrides)):
+    actors = [ROOT / m["actor"] for m in members]
+    for m, v in zip(members, validation_scores(actors, a.overrides)):
         m["validation"] = v
     reused = sorted({f"{st['name']} (seed {m['seed']})" for m in members for st in m["stages"] if st["skipped"]})
-    best = min(members, key=lambda m: m["validation"]["cross_track_rms_after_25s"])
+    if a.select == "ensemble":
+        ck = pf_ensemble_payload(actors)
+        kind = "seed ensemble: r_d is the mean of the members' r_d"
+        what = f"{len(members)} members (seeds {a.seeds})"
+    else:
+        best = min(members, key=lambda m: m["validation"]["cross_track_rms_after_25s"])
+        ck = {k: v for k, v in safe_load(ROOT / best["actor"]).items() if k != "card"}
+        kind = f"the member with the lowest validation cross-track RMS after 25 s (seed {best['seed']})"
+        what = f"seed {best['seed']} of {a.seeds}"
     card = {
         "command": " ".join(["python experiments/pretrained.py", *(argv if argv is not None else sys.argv[1:])]),
-        "kind": ("seed ensemble: r_d is the mean of the members' r_d" if a.select == "ensemble" else
-                 f"the member with the lowest validation cross-track RMS after 25 s (seed {best['seed']})"),
+        "kind": kind,
         "select": a.select,
         "experiment": EXPERIMENT,
         "seeds": a.seeds,
@@ -120,20 +128,16 @@ def main(argv=None) -> None:
         "stages_reused_from_cache": reused,
         "members": members,
     }
-    if a.select == "ensemble":
-        ck = pf_ensemble_payload([ROOT / m["actor"] for m in members])
-    else:
+    if a.select == "validation":
         card["selected_seed"] = best["seed"]
-        ck = {k: v for k, v in safe_load(ROOT / best["actor"]).items() if k != "card"}
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as d:  # evaluate before replacing the shipped file
-        card["metrics_paper_pf"] = paper_pf_metrics(atomic_save(ck, Path(d) / "ensemble.pt"), a.overrides)
+        card["metrics_paper_pf"] = paper_pf_metrics(atomic_save(ck, Path(d) / "candidate.pt"), a.overrides)
     card["metrics_paper_pf_overrides"] = eval_overrides(a.overrides)
     ck["card"] = json.dumps(card, default=str)
     atomic_save(ck, out)
     out.with_suffix(".json").write_text(json.dumps(card, indent=2, default=str))
     m = card["metrics_paper_pf"]
-    what = f"{len(members)} members (seeds {a.seeds})" if a.select == "ensemble" else f"seed {best['seed']} of {a.seeds}"
     print(f"{out}: {what}; paper_pf cross_track_rmse_after_25s "
           f"{m['cross_track_rmse_after_25s']:.3f} m, command_total_variation {m['command_total_variation']:.2f}")  # fmt: skip
 

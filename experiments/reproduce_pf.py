@@ -74,8 +74,13 @@ def distribution_sweep(checkpoint: str | None, extra: list[str], n: int, seed: i
     """Every law on the same ``n`` episodes of the training distribution."""
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         ep = training_episodes(n, seed)
-        return {g: distribution_run([f"guidance={g}", *extra, *([f"guidance.checkpoint={checkpoint}"] if g == "ddpg" and checkpoint else [])], ep)
-                for g in LAWS}  # fmt: skip
+        res = {}
+        for g in LAWS:
+            ov = [f"guidance={g}", *extra]
+            if g == "ddpg" and checkpoint:
+                ov.append(f"guidance.checkpoint={checkpoint}")
+            res[g] = distribution_run(ov, ep)
+        return res
 
 
 def distribution_figure(dist: dict, path: Path) -> Path:
