@@ -13,7 +13,7 @@ formation_frames: 80000     # formation: 2 followers x 16 envs per step
 init_random_frames: 2000
 updates_per_step: 8        # 0.5 updates per transition
 formation_updates_per_step: 4   # 4 per step = 0.125 per follower transition: the same FACN quality as 8
-                                # (measured, docs/formation.md) at half the updates
+                                # (measured, docs/training.md) at half the updates
 n_step: 10
 tau: 0.005                 # the letter's 0.001 is for its 1.8M-frame budget
 eval_every_frames: 30000
