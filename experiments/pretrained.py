@@ -1,14 +1,15 @@
 """``make pretrained``: the shipped PFACN, a seed ensemble of the default curriculum.
 
     python experiments/pretrained.py [--seeds 0 1 2] [--jobs 2] [--out usv_marl/pretrained/pfacn.pt] [--reuse]
-                                     [--select ensemble|validation]
+                                     [--select ensemble|validation] [--reduce mean|median]
 
 1. **Train** ``+experiment=pf_target`` (pf_source -> pf_target, default budget) for every
    seed: one Hydra multirun of ``usv_marl.train`` (``--jobs`` parallel jobs of one thread
    each on the joblib launcher), from scratch (``cache=false``) unless ``--reuse`` (the card
    then lists the stages taken from the cache).
 2. **Ensemble** the seeds' target policies: one ensemble checkpoint whose r_d is the mean of
-   the members' (``EnsembleActor``; docs/training.md says why), with its card: this command,
+   the members' (``EnsembleActor``; docs/training.md says why; ``--reduce median``: their
+   per-step median, not the default, docs/training.md), with its card: this command,
    the commit, each member's own training command, stage folder and metrics, and the
    ensemble's metrics on ``paper_pf``. ``--out`` gets the ``.pt`` and a ``.json`` card.
 
@@ -37,6 +38,7 @@ from reproduce import train  # noqa: E402
 
 from usv_marl.agents.checkpoint import atomic_save, load_actor, safe_load  # noqa: E402
 from usv_marl.agents.guidance import PF_OBS_DIMS, pf_ensemble_payload  # noqa: E402
+from usv_marl.config import ENSEMBLE_RULES  # noqa: E402
 from usv_marl.evaluate import run  # noqa: E402
 from usv_marl.train import _git_commit  # noqa: E402
 from usv_marl.training import validate_actor  # noqa: E402
@@ -83,10 +85,14 @@ def main(argv=None) -> None:
     ap.add_argument("--sweep", type=Path, default=None, help="Hydra sweep folder (default outputs/pretrained/<UTC time>)")
     ap.add_argument("--select", choices=["ensemble", "validation"], default="ensemble",
                     help="ship the seed ensemble (default) or the member with the lowest validation cross-track RMS")
+    ap.add_argument("--reduce", choices=ENSEMBLE_RULES, default="mean",
+                    help="how the ensemble's members' r_d combine (with --select ensemble)")
     ap.add_argument("overrides", nargs="*", help="extra usv_marl.train overrides, e.g. budget=paper device=cuda")
     a = ap.parse_args(argv)
     if len(a.seeds) < 2:
         ap.error("--seeds: an ensemble needs two or more seeds")
+    if a.select == "validation" and a.reduce != "mean":
+        ap.error("--reduce: combines an ensemble's members; --select validation ships one member")
     out, runs = a.out.resolve(), a.runs.resolve()
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
     extra = [*a.overrides, "threads=1", *([] if a.reuse else ["cache=false"])]
@@ -106,8 +112,8 @@ def main(argv=None) -> None:
         m["validation"] = v
     reused = sorted({f"{st['name']} (seed {m['seed']})" for m in members for st in m["stages"] if st["skipped"]})
     if a.select == "ensemble":
-        ck = pf_ensemble_payload(actors)
-        kind = "seed ensemble: r_d is the mean of the members' r_d"
+        ck = pf_ensemble_payload(actors, reduce=a.reduce)
+        kind = f"seed ensemble: r_d is the {a.reduce} of the members' r_d"
         what = f"{len(members)} members (seeds {a.seeds})"
     else:
         best = min(members, key=lambda m: m["validation"]["cross_track_rms_after_25s"])
@@ -118,6 +124,7 @@ def main(argv=None) -> None:
         "command": " ".join(["python experiments/pretrained.py", *(argv if argv is not None else sys.argv[1:])]),
         "kind": kind,
         "select": a.select,
+        **({"reduce": a.reduce} if a.select == "ensemble" else {}),
         "experiment": EXPERIMENT,
         "seeds": a.seeds,
         "git_commit": _git_commit(),

@@ -1,7 +1,5 @@
 """Low-level controllers against tracking bounds (eqs. (3)-(4))."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch

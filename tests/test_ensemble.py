@@ -144,3 +144,67 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     assert len(vcard["stages_reused_from_cache"]) == 4  # pf_source and pf_target of both seeds
     chosen = safe_load(next(m["actor"] for m in vcard["members"] if m["seed"] == vcard["selected_seed"]))
     assert all(torch.equal(v, chosen["actor"][k]) for k, v in vck["actor"].items())
+    # --reduce median: the rule is in the file and on the card; of two members the median is their mean
+    med = tmp_path / "ship3" / "pfacn.pt"
+    pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(med), "--runs", str(tmp_path / "runs"),
+                     "--sweep", str(tmp_path / "sweep3"), "--reuse", "--reduce", "median", *tiny])  # fmt: skip
+    mcard, mck = json.loads(med.with_suffix(".json").read_text()), safe_load(med)
+    assert mck["reduce"] == mcard["reduce"] == "median" and safe_load(out)["reduce"] == card["reduce"] == "mean"
+    assert load_actor(med, "path_following", PF_OBS_DIMS)[0].reduce == "median"
+    for k in ("cross_track_rmse_after_25s", "final_cross_track_m"):
+        assert mcard["metrics_paper_pf"][k] == pytest.approx(card["metrics_paper_pf"][k], rel=1e-4, abs=1e-6), k
+    with pytest.raises(SystemExit):
+        pretrained.main(["--seeds", "0", "1", "--select", "validation", "--reduce", "median"])
+
+
+def test_median_ensemble_ignores_one_outlying_member(tmp_path):
+    """guidance.ensemble_reduce=median: the per-step median of the members' r_d. Of [P, P, Q] it is
+    P's command whatever Q commands (the mean is pulled towards Q); of three different members it
+    is, step by step, the middle one; of two it is their mean."""
+    from usv_marl.agents.checkpoint import load_actor
+    from usv_marl.agents.guidance import load_pf_guidance
+
+    P, Q, R = (_actor_file(tmp_path, f"{n}.pt", s) for n, s in (("p", 5), ("q", 0), ("r", 1)))
+    obs = torch.randn(64, 6) * torch.tensor([1.0, 0.3, 10.0, 1.0, 50.0, 1.0])
+    act = lambda a: a(TensorDict({"observation": obs.clone()}, [64]))["action"]  # noqa: E731
+    p = act(load_actor(P, "path_following", 6)[0])
+    med = load_pf_guidance(ensemble=[P, Q, P], reduce="median")
+    torch.testing.assert_close(act(med.actor), p, rtol=0, atol=0)
+    assert not torch.allclose(act(load_pf_guidance(ensemble=[P, Q, P]).actor), p)  # the mean
+    each = torch.stack([act(load_actor(f, "path_following", 6)[0]) for f in (P, Q, R)])
+    for order in ([P, Q, R], [R, P, Q], [Q, R, P]):  # whichever member is the middle one, in any order
+        torch.testing.assert_close(act(load_pf_guidance(ensemble=order, reduce="median").actor), each.sort(0).values[1])
+    torch.testing.assert_close(act(load_pf_guidance(ensemble=[P, Q], reduce="median").actor), each[:2].mean(0))
+    with pytest.raises(ValueError, match="reduce must be one of"):
+        EnsembleActor([], reduce="max")
+
+
+def test_ensemble_file_keeps_its_rule_and_the_config_replaces_it(tmp_path):
+    """An ensemble checkpoint written with reduce=median loads as the median everywhere it loads
+    (guidance.checkpoint, curriculum.pf_checkpoint); guidance.ensemble_reduce=mean replaces it; a
+    file without the key (as the shipped pfacn.pt was written) is the mean."""
+    from usv_marl.agents.checkpoint import load_actor, safe_load
+    from usv_marl.agents.guidance import PF_OBS_DIMS, load_pf_actor, load_pf_guidance, pf_ensemble_payload
+
+    paths = [_actor_file(tmp_path, f"m{i}.pt", seed=20 + i) for i in range(3)]
+    f = atomic_save(pf_ensemble_payload(paths, reduce="median"), tmp_path / "med.pt")
+    assert safe_load(f)["reduce"] == "median"
+    assert load_actor(f, "path_following", PF_OBS_DIMS)[0].reduce == "median"
+    assert load_pf_actor(f)[0].reduce == "median"
+    assert load_pf_guidance(f, reduce="mean").actor.reduce == "mean"
+    old = {k: v for k, v in safe_load(f).items() if k != "reduce"}
+    assert load_actor(atomic_save(old, tmp_path / "old.pt"), "path_following", PF_OBS_DIMS)[0].reduce == "mean"
+    with pytest.raises(CheckpointError, match="bad.pt combines its members by 'max'"):
+        load_actor(atomic_save({**old, "reduce": "max"}, tmp_path / "bad.pt"), "path_following", PF_OBS_DIMS)
+
+
+def test_ensemble_reduce_errors_name_the_key(tmp_path):
+    from usv_marl.config import ConfigError
+
+    a, b = _actor_file(tmp_path, "a.pt", 0), _actor_file(tmp_path, "b.pt", 1)
+    for ov, msg in [((f"guidance.ensemble=[{a},{b}]", "guidance.ensemble_reduce=max"), "must be one of mean, median"),
+                    (("guidance=los", "guidance.ensemble_reduce=median"), "needs guidance=ddpg"),
+                    ((f"guidance.checkpoint={a}", "guidance.ensemble_reduce=median"), "a.pt is a single actor")]:  # fmt: skip
+        cfg, run = _eval(*ov)
+        with pytest.raises(ConfigError, match=f"guidance.ensemble_reduce: .*{msg}"):
+            run(cfg, tmp_path / "x")

@@ -1,7 +1,5 @@
 """DDPG training: configs, checkpoints, transfer, and a short run that must learn."""
 
-import json
-import math
 import os
 import subprocess
 import sys

@@ -21,6 +21,10 @@ from omegaconf import MISSING
 from usv_marl.vessel import CyberShip2
 
 
+# how the actions of a seed ensemble of actors combine (guidance.ensemble_reduce, EnsembleActor)
+ENSEMBLE_RULES = ("mean", "median")
+
+
 class ConfigError(ValueError):
     """A config value out of its allowed range; the message names the key."""
 
@@ -113,6 +117,9 @@ class GuidanceConfig:
     checkpoint: Optional[str] = None  # ddpg
     # ddpg: PFACN checkpoints whose r_d are averaged (a seed ensemble; not in the letter), instead of checkpoint
     ensemble: list = field(default_factory=list)
+    # ddpg: how an ensemble's r_d combine: mean or median; null: mean for guidance.ensemble, an
+    # ensemble checkpoint's own rule (the shipped pfacn.pt: mean)
+    ensemble_reduce: Optional[str] = None
 
 
 @dataclass
@@ -419,6 +426,10 @@ def validate_guidance(c) -> None:
         check(c.name == "ddpg", "guidance.ensemble", f"averages PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
         check(len(ens) >= 2, "guidance.ensemble", f"needs two or more checkpoints, got {len(ens)}")
         check(c.checkpoint is None, "guidance.ensemble", "set either guidance.checkpoint or guidance.ensemble, not both")
+    rule = c.get("ensemble_reduce")
+    if rule is not None:
+        check(rule in ENSEMBLE_RULES, "guidance.ensemble_reduce", f"must be one of {', '.join(ENSEMBLE_RULES)} (or null), got {rule!r}")
+        check(c.name == "ddpg", "guidance.ensemble_reduce", f"combines PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
 
 
 def _point(v, key: str, n: int = 2) -> list[float]:

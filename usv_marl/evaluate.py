@@ -42,7 +42,7 @@ def make_pf_guidance(cfg):
     if name == "ddpg":
         from usv_marl.agents.guidance import load_pf_guidance
 
-        return load_pf_guidance(cfg.guidance.checkpoint, cfg.guidance.ensemble)
+        return load_pf_guidance(cfg.guidance.checkpoint, cfg.guidance.ensemble, cfg.guidance.get("ensemble_reduce"))
     raise ConfigError(f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})")
 
 

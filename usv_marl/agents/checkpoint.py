@@ -8,7 +8,8 @@ Three kinds:
 * an *actor checkpoint* (``pfacn.pt``, ``facn.pt``): the deterministic policy and what is
   needed to rebuild it (observation size, action bounds, hidden sizes, input scale, task);
 * an *ensemble checkpoint* (the shipped ``pfacn.pt``): several actor checkpoints of one
-  task, input size and action bound, whose actions are averaged (``EnsembleActor``).
+  task, input size and action bound, whose actions are averaged, or whose median is taken
+  (its ``reduce``: ``mean`` where absent; ``EnsembleActor``).
 
 All three hold only tensors, numbers, strings, lists and dicts, so they load with
 ``torch.load(weights_only=True)``: a checkpoint never executes code.
@@ -89,16 +90,16 @@ def actor_of(path: str | Path, make_hint: str = "") -> dict:
     return ck["actor_checkpoint"] if ck.get("kind") == "stage" else ck
 
 
-def ensemble_payload(members: list[dict], names: list[str], extra: dict | None = None) -> dict:
+def ensemble_payload(members: list[dict], names: list[str], extra: dict | None = None, reduce: str = "mean") -> dict:
     """The ensemble checkpoint of actor checkpoints ``members`` (read from files ``names``),
-    which must share task, input size and action bounds."""
+    which must share task, input size and action bounds; ``reduce`` is how their actions combine."""
     for name, m in zip(names, members):
         if m.get("kind") != "actor":
             raise CheckpointError(f"checkpoint {name} is of kind {m.get('kind')!r}: ensemble members must be actor checkpoints")
         for k in MATCH:
             if m[k] != members[0][k]:
                 raise CheckpointError(f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match")
-    return {"format": FORMAT, "kind": "ensemble", **{k: members[0][k] for k in MATCH},
+    return {"format": FORMAT, "kind": "ensemble", **{k: members[0][k] for k in MATCH}, "reduce": reduce,
             "members": [{k: v for k, v in m.items() if k != "card"} for m in members], **(extra or {})}  # fmt: skip
 
 
@@ -120,10 +121,11 @@ def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make
     return actor_from(actor_of(path, make_hint), path, task, obs_dim, device)
 
 
-def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device="cpu"):
+def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device="cpu", reduce: str | None = None):
     """(actor, ck) of an actor or ensemble checkpoint ``ck`` read from ``path``, checked as in
-    ``load_actor``."""
+    ``load_actor``; ``reduce`` replaces an ensemble's own rule."""
     from usv_marl.agents.ddpg import EnsembleActor
+    from usv_marl.config import ENSEMBLE_RULES
 
     if ck.get("task") != task:
         raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
@@ -132,7 +134,10 @@ def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device
         gives = " or ".join(str(d) for d in dims)
         raise CheckpointError(f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {gives}")
     if ck.get("kind") == "ensemble":
-        actor = EnsembleActor([rebuild_actor(m, path, device) for m in ck["members"]])
+        rule = reduce or ck.get("reduce", "mean")
+        if rule not in ENSEMBLE_RULES:
+            raise CheckpointError(f"checkpoint {path} combines its members by {rule!r}, not one of {', '.join(ENSEMBLE_RULES)}")
+        actor = EnsembleActor([rebuild_actor(m, path, device) for m in ck["members"]], rule)
     else:
         actor = rebuild_actor(ck, path, device)
     actor.eval()

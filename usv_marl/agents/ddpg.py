@@ -21,7 +21,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
-from usv_marl.config import AgentConfig
+from usv_marl.config import ENSEMBLE_RULES, AgentConfig
 
 
 def make_adam(params, lr: float, cfg: AgentConfig, device, weight_decay: float = 0.0) -> torch.optim.Adam:
@@ -86,17 +86,23 @@ def make_actor(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, devic
 
 
 class EnsembleActor(nn.Module):
-    """action = (1/K) sum_k actor_k(observation): the mean action of K deterministic actors of one
-    task (a seed ensemble; beyond the letter). Each member's tanh output lies in [low, high], so
-    the mean does too."""
+    """The action of K deterministic actors of one task together (a seed ensemble; beyond the
+    letter): ``reduce="mean"``, action = (1/K) sum_k actor_k(observation), or ``"median"``, their
+    per-step median (element-wise; the mean of the two middle actions when K is even), which
+    ignores up to (K - 1) // 2 members whatever they command. Each member's tanh output lies in
+    [low, high], so both do too."""
 
-    def __init__(self, actors):
+    def __init__(self, actors, reduce: str = "mean"):
         super().__init__()
+        if reduce not in ENSEMBLE_RULES:
+            raise ValueError(f"reduce must be one of {ENSEMBLE_RULES}, got {reduce!r}")
         self.members = nn.ModuleList(actors)
+        self.reduce = reduce
 
     def forward(self, td: TensorDict) -> TensorDict:
         obs = td.select("observation")
-        td["action"] = torch.stack([m(obs.clone())["action"] for m in self.members]).mean(0)
+        a = torch.stack([m(obs.clone())["action"] for m in self.members])
+        td["action"] = a.mean(0) if self.reduce == "mean" else a.quantile(0.5, dim=0)
         return td
 
 

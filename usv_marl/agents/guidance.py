@@ -49,33 +49,41 @@ class ActorGuidance:
         return td["action"][..., 0].to(self.dtype)
 
 
-def load_pf_actor(checkpoint: str | Path | None = None, device="cpu"):
-    """(actor, its checkpoint) of the shipped PFACN, or of the checkpoint given."""
-    from usv_marl.agents.checkpoint import load_actor
+def load_pf_actor(checkpoint: str | Path | None = None, device="cpu", reduce: str | None = None):
+    """(actor, its checkpoint) of the shipped PFACN, or of the checkpoint given; ``reduce``
+    (``guidance.ensemble_reduce``) replaces an ensemble checkpoint's rule (a single actor has none)."""
+    from usv_marl.agents.checkpoint import actor_from, actor_of
+    from usv_marl.config import ConfigError
 
     path = Path(checkpoint) if checkpoint else PFACN_PATH
-    hint = MAKE_PFACN if not checkpoint else "python -m usv_marl.train +experiment=pf_target"
-    return load_actor(path, "path_following", PF_OBS_DIMS, hint, device)
+    ck = actor_of(path, MAKE_PFACN if not checkpoint else "python -m usv_marl.train +experiment=pf_target")
+    if reduce is not None and ck.get("kind") != "ensemble":
+        raise ConfigError(f"guidance.ensemble_reduce: {path} is a single actor, not an ensemble (set guidance.ensemble=[A.pt,B.pt,...])")
+    return actor_from(ck, path, "path_following", PF_OBS_DIMS, device, reduce)
 
 
-def pf_ensemble_payload(checkpoints, extra: dict | None = None) -> dict:
+def pf_ensemble_payload(checkpoints, extra: dict | None = None, reduce: str = "mean") -> dict:
     """The ensemble checkpoint of several PFACN actor (or stage) checkpoint files."""
     from usv_marl.agents.checkpoint import actor_of, ensemble_payload
 
     names = [str(p) for p in checkpoints]
-    return ensemble_payload([actor_of(p, "python -m usv_marl.train +experiment=pf_target") for p in names], names, extra)
+    return ensemble_payload([actor_of(p, "python -m usv_marl.train +experiment=pf_target") for p in names], names, extra, reduce)
 
 
-def load_pf_ensemble(checkpoints, device="cpu"):
+def load_pf_ensemble(checkpoints, device="cpu", reduce: str = "mean"):
     """(EnsembleActor, its checkpoint) of several PFACN checkpoint files (``guidance.ensemble``)."""
     from usv_marl.agents.checkpoint import actor_from
 
-    return actor_from(pf_ensemble_payload(checkpoints), checkpoints[0], "path_following", PF_OBS_DIMS, device)
+    return actor_from(pf_ensemble_payload(checkpoints, reduce=reduce), checkpoints[0], "path_following", PF_OBS_DIMS, device)
 
 
-def load_pf_guidance(checkpoint: str | Path | None = None, ensemble=()) -> ActorGuidance:
-    """The PFACN guidance law: the shipped policy, ``checkpoint``, or the mean of ``ensemble``."""
-    actor, ck = load_pf_ensemble(list(ensemble)) if ensemble else load_pf_actor(checkpoint)
+def load_pf_guidance(checkpoint: str | Path | None = None, ensemble=(), reduce: str | None = None) -> ActorGuidance:
+    """The PFACN guidance law: the shipped policy, ``checkpoint``, or ``ensemble`` (their mean
+    unless ``reduce``, which also replaces an ensemble checkpoint's own rule)."""
+    if ensemble:
+        actor, ck = load_pf_ensemble(list(ensemble), reduce=reduce or "mean")
+    else:
+        actor, ck = load_pf_actor(checkpoint, reduce=reduce)
     return ActorGuidance(actor, reads_integral(ck["obs_dim"]))
 
 
