@@ -1,4 +1,4 @@
-"""guidance.ensemble: r_d as the mean command of several PFACN checkpoints (a seed ensemble)."""
+"""guidance.ensemble: r_d as the mean (or median) command of several PFACN checkpoints (a seed ensemble)."""
 
 import math
 
@@ -164,7 +164,8 @@ def test_median_ensemble_ignores_one_outlying_member(tmp_path):
     from usv_marl.agents.checkpoint import load_actor
     from usv_marl.agents.guidance import load_pf_guidance
 
-    P, Q, R = (_actor_file(tmp_path, f"{n}.pt", s) for n, s in (("p", 5), ("q", 0), ("r", 1)))
+    P, Q, R = (_actor_file(tmp_path, f"{n}.pt", s) for n, s in (("p", 0), ("q", 1), ("r", 2)))
+    torch.manual_seed(0)
     obs = torch.randn(64, 6) * torch.tensor([1.0, 0.3, 10.0, 1.0, 50.0, 1.0])
     act = lambda a: a(TensorDict({"observation": obs.clone()}, [64]))["action"]  # noqa: E731
     p = act(load_actor(P, "path_following", 6)[0])
@@ -172,6 +173,7 @@ def test_median_ensemble_ignores_one_outlying_member(tmp_path):
     torch.testing.assert_close(act(med.actor), p, rtol=0, atol=0)
     assert not torch.allclose(act(load_pf_guidance(ensemble=[P, Q, P]).actor), p)  # the mean
     each = torch.stack([act(load_actor(f, "path_following", 6)[0]) for f in (P, Q, R)])
+    assert each.argsort(0)[1].unique().numel() == 3  # each member is the middle one at some steps
     for order in ([P, Q, R], [R, P, Q], [Q, R, P]):  # whichever member is the middle one, in any order
         torch.testing.assert_close(act(load_pf_guidance(ensemble=order, reduce="median").actor), each.sort(0).values[1])
     torch.testing.assert_close(act(load_pf_guidance(ensemble=[P, Q], reduce="median").actor), each[:2].mean(0))
@@ -190,12 +192,18 @@ def test_ensemble_file_keeps_its_rule_and_the_config_replaces_it(tmp_path):
     f = atomic_save(pf_ensemble_payload(paths, reduce="median"), tmp_path / "med.pt")
     assert safe_load(f)["reduce"] == "median"
     assert load_actor(f, "path_following", PF_OBS_DIMS)[0].reduce == "median"
-    assert load_pf_actor(f)[0].reduce == "median"
+    assert load_pf_actor(f)[0].reduce == "median" and load_pf_guidance(f).actor.reduce == "median"  # guidance.checkpoint
     assert load_pf_guidance(f, reduce="mean").actor.reduce == "mean"
+    mean_file = atomic_save(pf_ensemble_payload(paths), tmp_path / "mean.pt")
+    assert load_pf_guidance(mean_file).actor.reduce == "mean" and load_pf_guidance(mean_file, reduce="median").actor.reduce == "median"
     old = {k: v for k, v in safe_load(f).items() if k != "reduce"}
     assert load_actor(atomic_save(old, tmp_path / "old.pt"), "path_following", PF_OBS_DIMS)[0].reduce == "mean"
     with pytest.raises(CheckpointError, match="bad.pt combines its members by 'max'"):
         load_actor(atomic_save({**old, "reduce": "max"}, tmp_path / "bad.pt"), "path_following", PF_OBS_DIMS)
+    with pytest.raises(ValueError, match="reduce must be one of"):
+        pf_ensemble_payload(paths, reduce="max")  # never written
+    with pytest.raises(ValueError, match="reduce must be one of"):
+        load_pf_guidance(f, reduce="max")  # an argument, not the file, is at fault
 
 
 def test_ensemble_reduce_errors_name_the_key(tmp_path):
@@ -204,7 +212,10 @@ def test_ensemble_reduce_errors_name_the_key(tmp_path):
     a, b = _actor_file(tmp_path, "a.pt", 0), _actor_file(tmp_path, "b.pt", 1)
     for ov, msg in [((f"guidance.ensemble=[{a},{b}]", "guidance.ensemble_reduce=max"), "must be one of mean, median"),
                     (("guidance=los", "guidance.ensemble_reduce=median"), "needs guidance=ddpg"),
-                    ((f"guidance.checkpoint={a}", "guidance.ensemble_reduce=median"), "a.pt is a single actor")]:  # fmt: skip
+                    ]:  # fmt: skip
         cfg, run = _eval(*ov)
         with pytest.raises(ConfigError, match=f"guidance.ensemble_reduce: .*{msg}"):
             run(cfg, tmp_path / "x")
+    cfg, run = _eval(f"guidance.checkpoint={a}", "guidance.ensemble_reduce=median")
+    with pytest.raises(CheckpointError, match="a.pt is a single actor, not an ensemble: guidance.ensemble_reduce"):
+        run(cfg, tmp_path / "x")

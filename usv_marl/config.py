@@ -115,7 +115,7 @@ class GuidanceConfig:
     k1: float = 0.9  # PLOS
     k2: float = 0.18  # PLOS
     checkpoint: Optional[str] = None  # ddpg
-    # ddpg: PFACN checkpoints whose r_d are averaged (a seed ensemble; not in the letter), instead of checkpoint
+    # ddpg: PFACN checkpoints whose r_d are combined (a seed ensemble; not in the letter), instead of checkpoint
     ensemble: list = field(default_factory=list)
     # ddpg: how an ensemble's r_d combine: mean or median; null: mean for guidance.ensemble, an
     # ensemble checkpoint's own rule (the shipped pfacn.pt: mean)
@@ -423,7 +423,7 @@ def validate_guidance(c) -> None:
     check(c.k1 > 0, "guidance.k1", f"must be > 0, got {c.k1}")
     ens = list(c.get("ensemble") or [])
     if ens:
-        check(c.name == "ddpg", "guidance.ensemble", f"averages PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
+        check(c.name == "ddpg", "guidance.ensemble", f"combines PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
         check(len(ens) >= 2, "guidance.ensemble", f"needs two or more checkpoints, got {len(ens)}")
         check(c.checkpoint is None, "guidance.ensemble", "set either guidance.checkpoint or guidance.ensemble, not both")
     rule = c.get("ensemble_reduce")

@@ -6,6 +6,6 @@ defaults:
   - _self_
 name: ddpg
 checkpoint: null
-ensemble: []      # [A.pt, B.pt, ...]: r_d is the mean of these PFACNs' commands (a seed ensemble; beyond the letter)
+ensemble: []      # [A.pt, B.pt, ...]: r_d combines these PFACNs' commands (a seed ensemble; beyond the letter)
 ensemble_reduce: null   # mean | median of the members' r_d; null: mean for `ensemble`, a checkpoint's own rule
 r_max: 0.5

@@ -93,6 +93,7 @@ def actor_of(path: str | Path, make_hint: str = "") -> dict:
 def ensemble_payload(members: list[dict], names: list[str], extra: dict | None = None, reduce: str = "mean") -> dict:
     """The ensemble checkpoint of actor checkpoints ``members`` (read from files ``names``),
     which must share task, input size and action bounds; ``reduce`` is how their actions combine."""
+    _check_rule(reduce)
     for name, m in zip(names, members):
         if m.get("kind") != "actor":
             raise CheckpointError(f"checkpoint {name} is of kind {m.get('kind')!r}: ensemble members must be actor checkpoints")
@@ -101,6 +102,13 @@ def ensemble_payload(members: list[dict], names: list[str], extra: dict | None =
                 raise CheckpointError(f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match")
     return {"format": FORMAT, "kind": "ensemble", **{k: members[0][k] for k in MATCH}, "reduce": reduce,
             "members": [{k: v for k, v in m.items() if k != "card"} for m in members], **(extra or {})}  # fmt: skip
+
+
+def _check_rule(reduce: str) -> None:
+    from usv_marl.config import ENSEMBLE_RULES
+
+    if reduce not in ENSEMBLE_RULES:
+        raise ValueError(f"reduce must be one of {', '.join(ENSEMBLE_RULES)}, got {reduce!r}")
 
 
 def rebuild_actor(ck: dict, path, device="cpu"):
@@ -115,18 +123,25 @@ def rebuild_actor(ck: dict, path, device="cpu"):
     return actor
 
 
-def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu"):
+def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu",
+               reduce: str | None = None):
     """Rebuild the deterministic actor of an actor, stage or ensemble checkpoint; checks the
-    task and that its input size is ``obs_dim`` (or one of them)."""
-    return actor_from(actor_of(path, make_hint), path, task, obs_dim, device)
+    task and that its input size is ``obs_dim`` (or one of them); ``reduce`` as in ``actor_from``."""
+    return actor_from(actor_of(path, make_hint), path, task, obs_dim, device, reduce)
 
 
 def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device="cpu", reduce: str | None = None):
     """(actor, ck) of an actor or ensemble checkpoint ``ck`` read from ``path``, checked as in
-    ``load_actor``; ``reduce`` replaces an ensemble's own rule."""
+    ``load_actor``; ``reduce`` replaces an ensemble's own rule (``guidance.ensemble_reduce``; a
+    single actor has none to replace)."""
     from usv_marl.agents.ddpg import EnsembleActor
     from usv_marl.config import ENSEMBLE_RULES
 
+    if reduce is not None:
+        _check_rule(reduce)
+        if ck.get("kind") != "ensemble":
+            raise CheckpointError(f"checkpoint {path} is a single actor, not an ensemble: guidance.ensemble_reduce needs "
+                                  "an ensemble checkpoint or guidance.ensemble=[A.pt,B.pt,...]")  # fmt: skip
     if ck.get("task") != task:
         raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
     dims = (obs_dim,) if isinstance(obs_dim, int) else tuple(obs_dim)

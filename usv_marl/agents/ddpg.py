@@ -88,14 +88,14 @@ def make_actor(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, devic
 class EnsembleActor(nn.Module):
     """The action of K deterministic actors of one task together (a seed ensemble; beyond the
     letter): ``reduce="mean"``, action = (1/K) sum_k actor_k(observation), or ``"median"``, their
-    per-step median (element-wise; the mean of the two middle actions when K is even), which
-    ignores up to (K - 1) // 2 members whatever they command. Each member's tanh output lies in
-    [low, high], so both do too."""
+    per-step median (element-wise; the mean of the two middle actions when K is even), which,
+    whatever up to (K - 1) // 2 members command, stays within the range of the others' commands.
+    Each member's tanh output lies in [low, high], so both do too."""
 
     def __init__(self, actors, reduce: str = "mean"):
         super().__init__()
         if reduce not in ENSEMBLE_RULES:
-            raise ValueError(f"reduce must be one of {ENSEMBLE_RULES}, got {reduce!r}")
+            raise ValueError(f"reduce must be one of {', '.join(ENSEMBLE_RULES)}, got {reduce!r}")
         self.members = nn.ModuleList(actors)
         self.reduce = reduce
 

@@ -52,14 +52,11 @@ class ActorGuidance:
 def load_pf_actor(checkpoint: str | Path | None = None, device="cpu", reduce: str | None = None):
     """(actor, its checkpoint) of the shipped PFACN, or of the checkpoint given; ``reduce``
     (``guidance.ensemble_reduce``) replaces an ensemble checkpoint's rule (a single actor has none)."""
-    from usv_marl.agents.checkpoint import actor_from, actor_of
-    from usv_marl.config import ConfigError
+    from usv_marl.agents.checkpoint import load_actor
 
     path = Path(checkpoint) if checkpoint else PFACN_PATH
-    ck = actor_of(path, MAKE_PFACN if not checkpoint else "python -m usv_marl.train +experiment=pf_target")
-    if reduce is not None and ck.get("kind") != "ensemble":
-        raise ConfigError(f"guidance.ensemble_reduce: {path} is a single actor, not an ensemble (set guidance.ensemble=[A.pt,B.pt,...])")
-    return actor_from(ck, path, "path_following", PF_OBS_DIMS, device, reduce)
+    hint = MAKE_PFACN if not checkpoint else "python -m usv_marl.train +experiment=pf_target"
+    return load_actor(path, "path_following", PF_OBS_DIMS, hint, device, reduce)
 
 
 def pf_ensemble_payload(checkpoints, extra: dict | None = None, reduce: str = "mean") -> dict:
