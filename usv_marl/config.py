@@ -25,6 +25,13 @@ from usv_marl.vessel import CyberShip2
 ENSEMBLE_RULES = ("mean", "median")
 
 
+def check_ensemble_rule(reduce: str) -> None:
+    """A ValueError unless ``reduce`` is one of ``ENSEMBLE_RULES`` (for callers of the API; a
+    config value is checked by ``validate_guidance``, naming its key)."""
+    if reduce not in ENSEMBLE_RULES:
+        raise ValueError(f"reduce must be one of {', '.join(ENSEMBLE_RULES)}, got {reduce!r}")
+
+
 class ConfigError(ValueError):
     """A config value out of its allowed range; the message names the key."""
 

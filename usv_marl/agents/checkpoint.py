@@ -93,7 +93,9 @@ def actor_of(path: str | Path, make_hint: str = "") -> dict:
 def ensemble_payload(members: list[dict], names: list[str], extra: dict | None = None, reduce: str = "mean") -> dict:
     """The ensemble checkpoint of actor checkpoints ``members`` (read from files ``names``),
     which must share task, input size and action bounds; ``reduce`` is how their actions combine."""
-    _check_rule(reduce)
+    from usv_marl.config import check_ensemble_rule
+
+    check_ensemble_rule(reduce)
     for name, m in zip(names, members):
         if m.get("kind") != "actor":
             raise CheckpointError(f"checkpoint {name} is of kind {m.get('kind')!r}: ensemble members must be actor checkpoints")
@@ -102,13 +104,6 @@ def ensemble_payload(members: list[dict], names: list[str], extra: dict | None =
                 raise CheckpointError(f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match")
     return {"format": FORMAT, "kind": "ensemble", **{k: members[0][k] for k in MATCH}, "reduce": reduce,
             "members": [{k: v for k, v in m.items() if k != "card"} for m in members], **(extra or {})}  # fmt: skip
-
-
-def _check_rule(reduce: str) -> None:
-    from usv_marl.config import ENSEMBLE_RULES
-
-    if reduce not in ENSEMBLE_RULES:
-        raise ValueError(f"reduce must be one of {', '.join(ENSEMBLE_RULES)}, got {reduce!r}")
 
 
 def rebuild_actor(ck: dict, path, device="cpu"):
@@ -135,10 +130,10 @@ def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device
     ``load_actor``; ``reduce`` replaces an ensemble's own rule (``guidance.ensemble_reduce``; a
     single actor has none to replace)."""
     from usv_marl.agents.ddpg import EnsembleActor
-    from usv_marl.config import ENSEMBLE_RULES
+    from usv_marl.config import ENSEMBLE_RULES, check_ensemble_rule
 
     if reduce is not None:
-        _check_rule(reduce)
+        check_ensemble_rule(reduce)
         if ck.get("kind") != "ensemble":
             raise CheckpointError(f"checkpoint {path} is a single actor, not an ensemble: guidance.ensemble_reduce needs "
                                   "an ensemble checkpoint or guidance.ensemble=[A.pt,B.pt,...]")  # fmt: skip

@@ -21,7 +21,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
 from torchrl.objectives import DDPGLoss, SoftUpdate
 
-from usv_marl.config import ENSEMBLE_RULES, AgentConfig
+from usv_marl.config import AgentConfig, check_ensemble_rule
 
 
 def make_adam(params, lr: float, cfg: AgentConfig, device, weight_decay: float = 0.0) -> torch.optim.Adam:
@@ -94,8 +94,7 @@ class EnsembleActor(nn.Module):
 
     def __init__(self, actors, reduce: str = "mean"):
         super().__init__()
-        if reduce not in ENSEMBLE_RULES:
-            raise ValueError(f"reduce must be one of {', '.join(ENSEMBLE_RULES)}, got {reduce!r}")
+        check_ensemble_rule(reduce)
         self.members = nn.ModuleList(actors)
         self.reduce = reduce
 
