@@ -144,15 +144,9 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     assert len(vcard["stages_reused_from_cache"]) == 4  # pf_source and pf_target of both seeds
     chosen = safe_load(next(m["actor"] for m in vcard["members"] if m["seed"] == vcard["selected_seed"]))
     assert all(torch.equal(v, chosen["actor"][k]) for k, v in vck["actor"].items())
-    # --reduce median: the rule is in the file and on the card; of two members the median is their mean
-    med = tmp_path / "ship3" / "pfacn.pt"
-    pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(med), "--runs", str(tmp_path / "runs"),
-                     "--sweep", str(tmp_path / "sweep3"), "--reuse", "--reduce", "median", *tiny])  # fmt: skip
-    mcard, mck = json.loads(med.with_suffix(".json").read_text()), safe_load(med)
-    assert mck["reduce"] == mcard["reduce"] == "median" and safe_load(out)["reduce"] == card["reduce"] == "mean"
-    assert load_actor(med, "path_following", PF_OBS_DIMS)[0].reduce == "median"
-    for k in ("cross_track_rmse_after_25s", "final_cross_track_m"):
-        assert mcard["metrics_paper_pf"][k] == pytest.approx(card["metrics_paper_pf"][k], rel=1e-4, abs=1e-6), k
+    # the rule is in the file and on the card (--reduce median writes it the same way: the payload
+    # and loading of a median file are tested above, without a third training run here)
+    assert safe_load(out)["reduce"] == card["reduce"] == "mean"
     with pytest.raises(SystemExit):
         pretrained.main(["--seeds", "0", "1", "--select", "validation", "--reduce", "median"])
 
