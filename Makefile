@@ -31,7 +31,7 @@ evaluate: install
 	$(PY) -m usv_marl.evaluate
 
 compare: install
-	$(PY) -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos hydra.sweep.dir=outputs/compare
+	$(PY) -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos,clos hydra.sweep.dir=outputs/compare
 	$(PY) experiments/compare_baselines.py outputs/compare
 
 # The main job: the whole curriculum of the letter (pf_source -> pf_target -> formation).

@@ -20,3 +20,6 @@ hydra:
     subdir: ${hydra.job.num}_${guidance.name}_${controller.name}
   job:
     chdir: false
+  callbacks:
+    failed_jobs:   # a multirun whose jobs failed ends with one line and exit status 1 (usv_marl/cli.py)
+      _target_: usv_marl.cli.FailedJobs

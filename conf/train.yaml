@@ -5,7 +5,7 @@ defaults:
   - vessel: cybership2
   - sim: default
   - controller: rbf
-  - agent: ddpg
+  - algorithm: ddpg
   - budget: fast
   - scenario: paper_pf     # the evaluation scenario
   - _self_
@@ -27,6 +27,9 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  callbacks:
+    failed_jobs:   # a multirun whose jobs failed ends with one line and exit status 1 (usv_marl/cli.py)
+      _target_: usv_marl.cli.FailedJobs
 
 # The distribution of training episodes (usv_marl/config.py: TrainEnvConfig, docs/training.md).
 env:

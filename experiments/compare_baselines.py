@@ -1,6 +1,6 @@
 """Turn a multirun of ``usv_marl.evaluate`` into a markdown table and an overlay figure.
 
-    python -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos hydra.sweep.dir=DIR
+    python -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos,clos hydra.sweep.dir=DIR
     python experiments/compare_baselines.py DIR      # writes DIR/baselines.md and DIR/baselines_overlay.png
 """
 

@@ -44,7 +44,7 @@ from usv_marl.evaluate import run  # noqa: E402
 from usv_marl.evaluation import converged  # noqa: E402
 from usv_marl.report import aggregate, write_report  # noqa: E402
 
-BASELINES = ["los", "plos", "ilos", "alos"]
+BASELINES = ["los", "plos", "ilos", "alos", "clos"]
 DISTRIBUTION_EPISODES = (64, 2026)  # episodes of the training distribution, their seed (as make reproduce-pf)
 DIST_METRICS = ["converged_fraction", "rmse_after_25s_median", "rmse_after_25s_p90", "runaway"]
 ENSEMBLE = "DDPG (seed ensemble)"
@@ -358,7 +358,7 @@ def main(argv=None) -> Path:
         "percentile of the RMSE after 25 s over the episodes, and how many end more than 5 m off (`runaway`).\n\n"
         + (table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"}) if dist else "Not evaluated (no `evals/distribution`).\n") + "\n"
         "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
-        + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS"]) + "\n"
+        + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS", "CLOS"]) + "\n"
         "## Formation (`paper_formation`, Figs. 4-5) and 4 followers\n\n"
         "`formation_time_s` and `recovery_time_s` are the fleet's worst; `followers.i.formation_time_s` per follower "
         "(0: starboard, starts 10 m ahead; 1: port, starts 10 m behind).\n\n"

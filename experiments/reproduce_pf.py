@@ -34,7 +34,7 @@ from usv_marl.rewards import DEG  # noqa: E402
 from usv_marl.training import draw_pf_episodes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-LAWS = ["ddpg", "los", "plos", "ilos", "alos"]
+LAWS = ["ddpg", "los", "plos", "ilos", "alos", "clos"]
 
 
 def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:

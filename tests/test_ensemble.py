@@ -7,18 +7,18 @@ import torch
 from tensordict import TensorDict
 
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save
-from usv_marl.agents.ddpg import EnsembleActor
+from usv_marl.agents.actor_critic import EnsembleActor
 from usv_marl.agents.guidance import PFACN_PATH, load_pf_ensemble
 
 
 def _actor_file(tmp_path, name, seed, obs_dim=6, bound=0.5):
-    from usv_marl.agents.ddpg import DDPGAgent
-    from usv_marl.config import AgentConfig
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import AlgorithmConfig
 
     torch.manual_seed(seed)
-    cfg = AgentConfig(hidden=[16, 16])
+    cfg = AlgorithmConfig(hidden=[16, 16])
     scale = list(cfg.pf_obs_scale) + [cfg.pf_int_scale] * (obs_dim - 6)
-    ag = DDPGAgent(cfg, obs_dim, [-bound], [bound], scale)
+    ag = ActorCriticAgent(cfg, obs_dim, [-bound], [bound], scale)
     return atomic_save(actor_payload(ag, "path_following", obs_dim, scale), tmp_path / name)
 
 
@@ -120,7 +120,7 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     out = tmp_path / "ship" / "pfacn.pt"
     tiny = ["budget.pf_frames=480", "budget.pf_transfer_frames=240", "budget.num_envs=4", "budget.init_random_frames=120",
             "budget.updates_per_step=1", "budget.eval_every_frames=100000", "budget.checkpoint_every_frames=100000",
-            "agent.hidden=[16,16]", "scenario.duration=30"]  # fmt: skip
+            "algorithm.hidden=[16,16]", "scenario.duration=30"]  # fmt: skip
     pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(out), "--runs", str(tmp_path / "runs"),
                      "--sweep", str(tmp_path / "sweep"), *tiny])  # fmt: skip
     assert sorted(p.name for p in out.parent.iterdir()) == ["pfacn.json", "pfacn.pt"]

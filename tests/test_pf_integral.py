@@ -115,12 +115,12 @@ def test_formation_heading_gets_each_vehicles_y_int():
 
 
 def test_checkpoint_with_y_int_loads_as_integral_guidance(tmp_path):
-    from usv_marl.agents.ddpg import DDPGAgent
-    from usv_marl.config import AgentConfig
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import AlgorithmConfig
 
-    cfg = AgentConfig(hidden=[16, 16])
+    cfg = AlgorithmConfig(hidden=[16, 16])
     scale = list(cfg.pf_obs_scale) + [cfg.pf_int_scale]
-    ag = DDPGAgent(cfg, 7, [-0.5], [0.5], scale)
+    ag = ActorCriticAgent(cfg, 7, [-0.5], [0.5], scale)
     p = atomic_save(actor_payload(ag, "path_following", 7, scale), tmp_path / "a7.pt")
     g = load_pf_guidance(p)
     assert g.integral
@@ -152,23 +152,23 @@ def test_integral_stage_key_and_config():
         return stage_key(c, c.curriculum.stages[0], None)
 
     off = key()
-    assert key("agent.pf_int_scale=2.0") == off  # unused without y_int: caches stay valid
+    assert key("algorithm.pf_int_scale=2.0") == off  # unused without y_int: caches stay valid
     on = key("env.pf_integral=true")
-    assert on != off and key("env.pf_integral=true", "agent.pf_int_scale=2.0") != on
-    with pytest.raises(ConfigError, match="agent.pf_int_scale"):
-        validate_train(cfg("agent.pf_int_scale=0"))
+    assert on != off and key("env.pf_integral=true", "algorithm.pf_int_scale=2.0") != on
+    with pytest.raises(ConfigError, match="algorithm.pf_int_scale"):
+        validate_train(cfg("algorithm.pf_int_scale=0"))
 
     def formation_key(*ov):  # the formation stage, from a given parent: its frozen PFACN's inputs follow the checkpoint
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             c = compose("train", overrides=["+experiment=formation", *ov])
         return stage_key(c, c.curriculum.stages[2], "parent")
 
-    assert formation_key("env.pf_integral=true", "agent.pf_int_scale=2.0") == formation_key()
+    assert formation_key("env.pf_integral=true", "algorithm.pf_int_scale=2.0") == formation_key()
 
 
 def test_integral_actor_in_training_env_shapes():
     """A 7-input actor drives the TorchRL env made by the training helpers."""
-    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.agents.actor_critic import ActorCriticAgent
     from usv_marl.training import make_train_env
 
     from hydra import compose, initialize_config_dir
@@ -179,7 +179,7 @@ def test_integral_actor_in_training_env_shapes():
         c = compose("train", overrides=["+experiment=pf_source", "env.pf_integral=true", "budget.num_envs=3"])
     env = make_train_env(c, c.curriculum.stages[0], 0)
     assert env.full_observation_spec["leader", "observation"].shape[-1] == 7
-    ag = DDPGAgent(c.agent, 7, [-0.5], [0.5], list(c.agent.pf_obs_scale) + [c.agent.pf_int_scale])
+    ag = ActorCriticAgent(c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale])
     td = env.reset()
     td["leader"] = ag.actor(td["leader"])
     td = env.step(td)
@@ -194,12 +194,12 @@ def test_integral_actor_evaluates_and_steers_the_formation():
     from hydra import compose, initialize_config_dir
 
     from tests.conftest import CONF_DIR
-    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.agents.actor_critic import ActorCriticAgent
     from usv_marl.training import evaluate_pf_actor
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         c = compose("train", overrides=["+experiment=pf_source", "env.pf_integral=true", "scenario.duration=5"])
-    ag = DDPGAgent(c.agent, 7, [-0.5], [0.5], list(c.agent.pf_obs_scale) + [c.agent.pf_int_scale])
+    ag = ActorCriticAgent(c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale])
     m = evaluate_pf_actor(c, ag.actor)
     assert math.isfinite(m["cross_track_rmse"]) and len(m["_series"]["t"]) == 100
     rec = _Recorder()

@@ -77,7 +77,9 @@ def test_non_finite_command_is_caught_at_the_step_with_vehicle_and_time(bad, at,
     u_bad = u.clone()
     u_bad[bad] = value
     before = core.state
-    with pytest.raises(NonFiniteStateError, match=rf"batch index \({bad},\), t = {at * 0.05:.2f} s"):
+    # the new state (at t + dt) is the non-finite one, and the cause is the command
+    want = rf"vessel {bad} became non-finite at t = {(at + 1) * 0.05:.2f} s .*its command u_d was not finite"
+    with pytest.raises(NonFiniteStateError, match=want):
         core.step(u_bad, torch.zeros(B))
     assert core.state is before  # nothing committed
 

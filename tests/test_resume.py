@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "+experiment=pf_source", "budget.pf_frames=1200", "budget.init_random_frames=200",
     "budget.eval_every_frames=1200", "budget.checkpoint_every_frames=300", "budget.updates_per_step=2",
-    "budget.num_envs=4", "agent.hidden=[32,32]", "scenario.duration=30", "threads=1", "progress=false",
+    "budget.num_envs=4", "algorithm.hidden=[32,32]", "scenario.duration=30", "threads=1", "progress=false",
     # the stage selects its best policy: validations before and after each interruption
     "curriculum.stages.0.select=best", "budget.validation_every_frames=400", "budget.validation_episodes=4", "env.max_steps=200",
 ]  # fmt: skip

@@ -34,10 +34,10 @@ CONF_DIR = str(ROOT / "conf")
 TINY = [
     "+experiment=pf_source", "budget.pf_frames=400", "budget.init_random_frames=200",
     "budget.eval_every_frames=400", "budget.checkpoint_every_frames=400", "budget.num_envs=4",
-    "agent.batch_size=32", "agent.hidden=[32,32]", "scenario.duration=30",
+    "algorithm.batch_size=32", "algorithm.hidden=[32,32]", "scenario.duration=30",
     "threads=1", "progress=false",
 ]  # fmt: skip
-SEARCHED = {"agent.actor_lr", "agent.critic_lr", "budget.n_step", "budget.updates_per_step", "agent.sigma_init"}
+SEARCHED = {"algorithm.actor_lr", "algorithm.critic_lr", "budget.n_step", "budget.updates_per_step", "algorithm.sigma_init"}
 CALLBACK = "+hydra.callbacks.save_return._target_=tests.test_sweeps.SaveReturn"
 
 
@@ -202,8 +202,8 @@ def test_optuna_sweep_minimises_the_returned_metric(tmp_path):
     assert set(res.best_params) == SEARCHED
     assert res.best_value == pytest.approx(min(r["value"] for r in rets))
     assert res.best_params["budget.updates_per_step"] in (1, 2) and 1 <= res.best_params["budget.n_step"] <= 10
-    assert 1e-5 <= res.best_params["agent.actor_lr"] <= 1e-3
+    assert 1e-5 <= res.best_params["algorithm.actor_lr"] <= 1e-3
     best = next(i for i, r in enumerate(rets) if r["value"] == pytest.approx(res.best_value))
     cfg = OmegaConf.load(d / str(best) / ".hydra" / "config.yaml")  # the best trial ran with those values
-    assert cfg.agent.actor_lr == pytest.approx(res.best_params["agent.actor_lr"])
+    assert cfg.algorithm.actor_lr == pytest.approx(res.best_params["algorithm.actor_lr"])
     assert cfg.budget.n_step == res.best_params["budget.n_step"]

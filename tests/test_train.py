@@ -25,14 +25,19 @@ def train_cfg(*overrides):
 @pytest.mark.parametrize(
     "overrides,key",
     [
-        (["+experiment=pf_source", "agent.tau=0"], "agent.tau"),
-        (["+experiment=pf_source", "agent.noise=brown"], "agent.noise"),
+        (["+experiment=pf_source", "algorithm.tau=0"], "algorithm.tau"),
+        (["+experiment=pf_source", "algorithm.noise=brown"], "algorithm.noise"),
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
         (["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"], "curriculum.stages[1].init_from"),
         (["+experiment=pf_target", "curriculum.stages.0.select=worst"], "curriculum.stages[0].select"),
         (["+experiment=pf_source", "budget.validation_episodes=0"], "budget.validation_episodes"),
+        (["+experiment=pf_source", "algorithm.hidden=[]"], "algorithm.hidden"),
+        (["+experiment=pf_source", "algorithm.hidden=[64,0]"], "algorithm.hidden"),
+        (["+experiment=pf_source", "algorithm.name=sac"], "algorithm.name"),
+        (["+experiment=pf_source", "algorithm=td3", "algorithm.policy_delay=0"], "algorithm.policy_delay"),
+        (["+experiment=pf_source", "device=cuda:7"], "device"),
         ([], "curriculum.stages"),
     ],
 )
@@ -80,11 +85,11 @@ def test_checkpoint_errors_name_the_file(tmp_path):
 
 def test_actor_checkpoint_task_and_shape_mismatch(tmp_path):
     from usv_marl.agents.checkpoint import actor_payload
-    from usv_marl.agents.ddpg import DDPGAgent
-    from usv_marl.config import AgentConfig
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import AlgorithmConfig
 
-    cfg = AgentConfig(hidden=[32, 32])
-    ag = DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
+    cfg = AlgorithmConfig(hidden=[32, 32])
+    ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
     p = atomic_save(actor_payload(ag, "path_following", 6, cfg.pf_obs_scale), tmp_path / "a.pt")
     actor, ck = load_actor(p, "path_following", 6)
     assert torch.load(p, weights_only=True)["obs_dim"] == 6
@@ -94,33 +99,56 @@ def test_actor_checkpoint_task_and_shape_mismatch(tmp_path):
         load_actor(p, "path_following", 4)
 
 
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
-    """A short pf_source run (about a minute here) and the untrained actor's evaluation."""
-    d = tmp_path_factory.mktemp("train")
-    cfg = train_cfg(
-        "+experiment=pf_source", "budget.pf_frames=16000", "budget.num_envs=16", "budget.init_random_frames=2000",
-        "budget.updates_per_step=4", "budget.eval_every_frames=16000", "budget.checkpoint_every_frames=8000",
-        "curriculum.stages.0.select=best", "budget.validation_every_frames=4000", "budget.validation_episodes=16",
-        "agent.tau=0.005", "agent.annealing_frames=16000", f"runs_dir={d}/runs", "progress=false",
-    )  # fmt: skip
-    from usv_marl.agents.ddpg import DDPGAgent
+# A short pf_source run that must learn: 64 parallel episodes, 1000 batched steps, 7500 DDPG
+# updates of batch 256 (about a minute here). What it checks is learning, not rounding: it is
+# run for two seeds, one on one thread and one on two (the thread count changes the order of
+# float sums), and each must halve the untrained actor's error and beat LOS on paper_pf. The
+# same configuration was measured over seeds 0-4 before it was adopted (experiments/results/LOG.md).
+SHORT = ["+experiment=pf_source", "budget.num_envs=64", "budget.pf_frames=64000", "budget.init_random_frames=4000",
+         "budget.updates_per_step=8", "algorithm.batch_size=256", "algorithm.annealing_frames=64000",
+         "budget.eval_every_frames=64000", "budget.checkpoint_every_frames=32000", "progress=false"]  # fmt: skip
+LOS_PAPER_PF_RMSE_25S = 0.818  # LOS on paper_pf (Table 1, tests/test_clos.py checks it is above 0.5)
+
+
+def _short_run(tmp_path_factory, seed, threads, *extra):
+    d = tmp_path_factory.mktemp(f"train_s{seed}")
+    cfg = train_cfg(*SHORT, f"seed={seed}", f"threads={threads}", f"runs_dir={d}/runs", *extra)
+    from usv_marl.agents.actor_critic import ActorCriticAgent
     from usv_marl.train import run_curriculum
     from usv_marl.training import evaluate_pf_actor
 
-    torch.manual_seed(cfg.seed)
-    untrained = DDPGAgent(cfg.agent, 6, [-0.5], [0.5], cfg.agent.pf_obs_scale)
-    before = evaluate_pf_actor(cfg, untrained.actor)
-    summary = run_curriculum(cfg, d / "out")
+    previous = torch.get_num_threads()
+    try:
+        torch.manual_seed(cfg.seed)
+        untrained = ActorCriticAgent(cfg.algorithm, 6, [-0.5], [0.5], cfg.algorithm.pf_obs_scale)
+        before = evaluate_pf_actor(cfg, untrained.actor)
+        summary = run_curriculum(cfg, d / "out")  # sets torch's threads to cfg.threads
+    finally:
+        torch.set_num_threads(previous)
     return cfg, d, before, summary
 
 
-def test_short_training_run_learns(short_run):
-    cfg, d, before, summary = short_run
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """Seed 0 on two threads, with select: best validating every 16000 frames."""
+    return _short_run(tmp_path_factory, 0, 2, "curriculum.stages.0.select=best", "budget.validation_every_frames=16000",
+                      "budget.validation_episodes=16")  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def short_run_one_thread(tmp_path_factory):
+    return _short_run(tmp_path_factory, 1, 1)
+
+
+@pytest.mark.parametrize("run", ["short_run", "short_run_one_thread"])
+def test_short_training_run_learns(run, request):
+    cfg, d, before, summary = request.getfixturevalue(run)
     after = summary["stages"][0]["metrics"]
-    # the untrained actor drifts off (RMSE after 25 s of several metres); a minute of DDPG must
-    # at least halve it and raise the letter's target reward
+    # the untrained actor drifts off (RMSE after 25 s of metres); a minute of learning must at
+    # least halve it, end below LOS, and raise the letter's target reward (measured: 0.12-0.70 m
+    # over seeds 0-4 and both thread counts, experiments/results/LOG.md)
     assert after["cross_track_rmse_after_25s"] < 0.5 * before["cross_track_rmse_after_25s"], (before, after)
+    assert after["cross_track_rmse_after_25s"] < LOS_PAPER_PF_RMSE_25S, after
     assert after["mean_reward_target"] > before["mean_reward_target"]
 
 
@@ -133,7 +161,7 @@ def test_select_best_hands_on_the_best_validated_policy(short_run):
     st, stage = summary["stages"][0], cfg.curriculum.stages[0]
     m = st["metrics"]
     vals = m["validations"]
-    assert [v["frames"] for v in vals] == [4000, 8000, 12000, 16000]
+    assert [v["frames"] for v in vals] == [16000, 32000, 48000, 64000]
     best = max(vals, key=lambda v: v["return"])
     assert m["selected_frames"] == best["frames"] and m["validation_selected"] == best
     # the exported actor is that policy: validating it again gives the same return
@@ -141,9 +169,9 @@ def test_select_best_hands_on_the_best_validated_policy(short_run):
     again = validate_actor(cfg, stage, actor)
     assert again["return"] == pytest.approx(best["return"], rel=1e-6)
     # and the stage checkpoint, from which a transferred stage starts, holds the same actor
-    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.agents.actor_critic import ActorCriticAgent
 
-    ag = DDPGAgent(cfg.agent, 6, [-0.5], [0.5], cfg.agent.pf_obs_scale)
+    ag = ActorCriticAgent(cfg.algorithm, 6, [-0.5], [0.5], cfg.algorithm.pf_obs_scale)
     ag.loss.load_state_dict(torch.load(st["checkpoint"], weights_only=True)["agent"]["loss"])
     exported = torch.load(st["actor"], weights_only=True)["actor"]
     assert all(torch.equal(v, exported[k]) for k, v in ag.actor.state_dict().items())
@@ -165,7 +193,7 @@ def test_select_best_exports_an_earlier_policy_when_it_validates_best(tmp_path, 
     cfg = train_cfg(
         "+experiment=pf_source", "curriculum.stages.0.select=best", "budget.pf_frames=1200", "budget.num_envs=4",
         "budget.init_random_frames=200", "budget.updates_per_step=2", "budget.eval_every_frames=1200",
-        "budget.validation_every_frames=400", "agent.hidden=[32,32]", "scenario.duration=10",
+        "budget.validation_every_frames=400", "algorithm.hidden=[32,32]", "scenario.duration=10",
         f"runs_dir={tmp_path}/runs", "progress=false",
     )  # fmt: skip
     st = run_curriculum(cfg, tmp_path / "out")["stages"][0]
@@ -180,7 +208,7 @@ def test_stage_artifacts_and_cache(short_run, capsys):
     cfg, d, _, summary = short_run
     st = summary["stages"][0]
     ck = torch.load(st["checkpoint"], weights_only=True)  # a stage checkpoint never executes code
-    assert ck["counters"]["frames"] == 16000 and ck["kind"] == "stage"
+    assert ck["counters"]["frames"] == 64000 and ck["kind"] == "stage" and ck["algorithm"] == "ddpg"
     assert (Path(st["dir"]) / "tb").is_dir() and any((Path(st["dir"]) / "tb").rglob("events.*"))
     load_actor(st["actor"], "path_following", 6)
     from usv_marl.train import run_curriculum
@@ -192,20 +220,20 @@ def test_stage_artifacts_and_cache(short_run, capsys):
 def test_train_cli_bad_value_is_one_line(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     p = subprocess.run(
-        [sys.executable, "-m", "usv_marl.train", "+experiment=pf_source", "agent.tau=-1", f"hydra.run.dir={tmp_path}"],
+        [sys.executable, "-m", "usv_marl.train", "+experiment=pf_source", "algorithm.tau=-1", f"hydra.run.dir={tmp_path}"],
         cwd=ROOT, capture_output=True, text=True, env=env,
     )  # fmt: skip
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert "agent.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert "algorithm.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
 
 def _agent_pair(cfg_a, cfg_b):
     """Two DDPG agents with the same networks and targets."""
-    from usv_marl.agents.ddpg import DDPGAgent
+    from usv_marl.agents.actor_critic import ActorCriticAgent
 
-    a = DDPGAgent(cfg_a, 6, [-0.5], [0.5], cfg_a.pf_obs_scale)
-    b = DDPGAgent(cfg_b, 6, [-0.5], [0.5], cfg_b.pf_obs_scale)
+    a = ActorCriticAgent(cfg_a, 6, [-0.5], [0.5], cfg_a.pf_obs_scale)
+    b = ActorCriticAgent(cfg_b, 6, [-0.5], [0.5], cfg_b.pf_obs_scale)
     b.loss.load_state_dict(a.loss.state_dict())
     return a, b
 
@@ -218,9 +246,9 @@ def test_soft_update_matches_torchrl_after_a_load():
 
     from torchrl.objectives import SoftUpdate
 
-    from usv_marl.config import AgentConfig
+    from usv_marl.config import AlgorithmConfig
 
-    cfg = replace(AgentConfig(), tau=0.1)
+    cfg = replace(AlgorithmConfig(), tau=0.1)
     torch.manual_seed(0)
     ours, ref = _agent_pair(cfg, cfg)
     reference = SoftUpdate(ref.loss, tau=0.1)  # its init_ copies sources onto targets, as ours did
@@ -248,10 +276,10 @@ def test_fused_adam_takes_the_same_steps():
 
     from tensordict import TensorDict
 
-    from usv_marl.config import AgentConfig
+    from usv_marl.config import AlgorithmConfig
 
     torch.manual_seed(1)
-    cfg = replace(AgentConfig(), weight_decay=0.01)
+    cfg = replace(AlgorithmConfig(), weight_decay=0.01)
     assert not cfg.fused_adam  # the default: the unfused Adam the shipped policies were trained with
     f, u = _agent_pair(replace(cfg, fused_adam=True), cfg)
     assert f.opt_critic.defaults["fused"] and not u.opt_critic.defaults["fused"]
@@ -284,10 +312,10 @@ def test_foreach_adam_takes_bit_for_bit_the_steps_of_the_loop_adam():
 
     from tensordict import TensorDict
 
-    from usv_marl.config import AgentConfig
+    from usv_marl.config import AlgorithmConfig
 
     torch.manual_seed(2)
-    cfg = replace(AgentConfig(), weight_decay=0.01)
+    cfg = replace(AlgorithmConfig(), weight_decay=0.01)
     fe, loop = _agent_pair(cfg, cfg)
     assert all(o.defaults["foreach"] for o in (fe.opt_actor, fe.opt_critic))
     for o in (loop.opt_actor, loop.opt_critic):
@@ -311,3 +339,74 @@ def test_foreach_adam_takes_bit_for_bit_the_steps_of_the_loop_adam():
     assert len(weights) == 6 and all(not torch.equal(moved[k], before[k]) for k in weights)  # the steps moved them
     fe.load_state_dict(loop.state_dict())  # a checkpoint saved with the loop: this config's kernel flags stay
     assert all(g["foreach"] is True for o in (fe.opt_actor, fe.opt_critic) for g in o.param_groups)
+
+
+def _batch(B=64):
+    from tensordict import TensorDict
+
+    return TensorDict({"observation": torch.randn(B, 6), "action": torch.rand(B, 1) - 0.5,
+                       "next": {"observation": torch.randn(B, 6), "reward": torch.randn(B, 1),
+                                "done": torch.zeros(B, 1, dtype=torch.bool),
+                                "terminated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])  # fmt: skip
+
+
+def test_td3_has_twin_critics_and_delays_the_actor_and_the_targets():
+    from dataclasses import replace
+
+    from torchrl.objectives import TD3Loss
+
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import AlgorithmConfig
+
+    torch.manual_seed(3)
+    cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[32, 32])
+    ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
+    assert isinstance(ag.loss, TD3Loss) and ag.loss.num_qvalue_nets == 2
+    critics = ag.loss.qvalue_network_params.flatten_keys()
+    w = [k for k in critics.keys() if k.endswith("weight")][0]
+    assert critics[w].shape[0] == 2 and not torch.equal(critics[w][0], critics[w][1])  # two different critics
+    snap = lambda name: getattr(ag.loss, name).flatten_keys().clone()  # noqa: E731
+    b = _batch()
+    actor0, target0, critic0 = snap("actor_network_params"), snap("target_actor_network_params"), snap("qvalue_network_params")
+    out = ag.update(b)  # critic step 1: the critics move, the actor and every target stay
+    assert set(out) == {"loss_actor", "loss_critic", "q_value"}
+    assert any(not torch.equal(v, critic0[k]) for k, v in snap("qvalue_network_params").items())
+    assert all(torch.equal(v, actor0[k]) for k, v in snap("actor_network_params").items())
+    assert all(torch.equal(v, target0[k]) for k, v in snap("target_actor_network_params").items())
+    ag.update(b)  # critic step 2: now the actor and the targets move too
+    assert any(not torch.equal(v, actor0[k]) for k, v in snap("actor_network_params").items())
+    assert any(not torch.equal(v, target0[k]) for k, v in snap("target_actor_network_params").items())
+    # the counter of critic steps is part of the agent's state (a resumed run keeps the phase)
+    other = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
+    other.load_state_dict(ag.state_dict())
+    assert other.critic_steps == 2
+
+
+def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_path, capsys):
+    from dataclasses import replace
+
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.agents.checkpoint import actor_payload
+    from usv_marl.agents.guidance import load_pf_guidance
+    from usv_marl.config import AlgorithmConfig
+
+    cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[16, 16])
+    ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
+    p = atomic_save(actor_payload(ag, "path_following", 6, cfg.pf_obs_scale), tmp_path / "td3_actor.pt")
+    assert torch.load(p, weights_only=True)["algorithm"] == "td3"
+    g = load_pf_guidance(str(p))
+    obs = torch.randn(5, 6)
+    from tensordict import TensorDict
+
+    want = ag.actor(TensorDict({"observation": obs}, [5]))["action"]
+    assert torch.equal(g.actor(TensorDict({"observation": obs}, [5]))["action"], want)
+    # a DDPG stage given as init_from to a TD3 stage: one line saying what does not transfer
+    from usv_marl.train import run_curriculum
+
+    tiny = ["budget.pf_frames=400", "budget.num_envs=4", "budget.init_random_frames=200", "budget.updates_per_step=1",
+            "budget.eval_every_frames=400", "algorithm.hidden=[16,16]", "scenario.duration=5", "progress=false",
+            f"runs_dir={tmp_path}/runs"]  # fmt: skip
+    src = run_curriculum(train_cfg("+experiment=pf_source", *tiny), tmp_path / "a")["stages"][0]["checkpoint"]
+    cfg2 = train_cfg("+experiment=pf_source", *tiny, "algorithm=td3", f"curriculum.stages.0.init_from={src}")
+    with pytest.raises(CheckpointError, match="is a ddpg stage and this stage runs td3: its critic does not transfer"):
+        run_curriculum(cfg2, tmp_path / "b")

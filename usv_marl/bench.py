@@ -32,10 +32,10 @@ def _emit(rec: dict) -> dict:
     return rec
 
 
-def time_core(batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu") -> float:
+def time_core(batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu", check_finite: bool = True) -> float:
     """Closed-loop vehicle-steps/s: disturbance + RBF controller + saturation + RK4."""
     core = make_core(
-        VesselConfig(), ControllerConfig(), SimConfig(compile=compile, device=device), (batch,),
+        VesselConfig(), ControllerConfig(), SimConfig(compile=compile, device=device, check_finite=check_finite), (batch,),
         DisturbanceConfig(), UncertaintyConfig(),
     )  # fmt: skip
     core.reset(0.0, -10.0, 0.0, 0.5)
@@ -79,12 +79,33 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
     return out
 
 
+def bench_finite_check(quick: bool = False, device: str = "cpu") -> list[dict]:
+    """What the always-on non-finite state check (``sim.check_finite``, on by default) costs:
+    the core and both envs with it on against off, measured alternately in the same run
+    (the best of 5 alternations of each, to keep noise out of the ratio)."""
+    from usv_marl.envs.bench import _pettingzoo, _torchrl
+
+    reps = 1 if quick else 5
+    cases = [(f"core_batch{b}", lambda on, b=b: time_core(b, False, 0.3 if quick else 1.0, device, on)) for b in (1, 4096, 65536)]
+    cases += [("pettingzoo_env", lambda on: _pettingzoo(300 if quick else 2000, False, check_finite=on)["value"]),
+              ("torchrl_env_4096", lambda on: _torchrl(4096, 20 if quick else 100, False, device, check_finite=on)["value"])]  # fmt: skip
+    out = []
+    for name, fn in cases:
+        best = {True: 0.0, False: 0.0}
+        for _ in range(reps):
+            for on in (False, True):
+                best[on] = max(best[on], fn(on))
+        out.append(_emit({"name": "finite_check_cost", "case": name, "value": best[True], "value_unchecked": best[False],
+                          "unit": "steps/s", "device": device, "ratio_checked_vs_unchecked": best[True] / best[False]}))  # fmt: skip
+    return out
+
+
 def _plain_ddpg(agent):
     """The same networks (deep copies of the agent's) updated with plain PyTorch: the baseline
     (with the agent's optimiser, so that the ratio measures TorchRL's loss and soft update)."""
     import copy
 
-    from usv_marl.agents.ddpg import make_adam
+    from usv_marl.agents.actor_critic import make_adam
 
     actor = copy.deepcopy(agent.actor.module[0].module)  # obs scale + MLP -> pre-tanh
     critic = copy.deepcopy(agent.critic.module)
@@ -132,11 +153,11 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     from tensordict import TensorDict
     from torchrl.objectives import SoftUpdate
 
-    from usv_marl.agents.ddpg import DDPGAgent
-    from usv_marl.config import AgentConfig
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import AlgorithmConfig
 
-    cfg = AgentConfig()
-    agent = DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    cfg = AlgorithmConfig()
+    agent = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
     B = cfg.batch_size
     g = torch.Generator().manual_seed(0)
     r = lambda *s: torch.randn(*s, generator=g).to(device)  # noqa: E731
@@ -171,14 +192,14 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     # into the modules and moves TensorDicts; both compute the same 15 matmuls) and the soft update
     fwd_ours, fwd_plain = rate(agent.loss), rate(plain.forward)
     soft = rate(lambda b: agent.target.step())  # ForeachSoftUpdate
-    stock = SoftUpdate(DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau)
+    stock = SoftUpdate(ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau)
     soft_stock = rate(lambda b: stock.step())  # TorchRL's own step, on another agent's networks
     out.append(_emit({"name": "ddpg_update_breakdown_ms", "batch": B, "unit": "ms",
                       "update_torchrl": 1e3 / ours, "update_plain": 1e3 / base,
                       "loss_forward_torchrl": 1e3 / fwd_ours, "loss_forward_plain": 1e3 / fwd_plain,
                       "soft_update_foreach": 1e3 / soft, "soft_update_torchrl_stock": 1e3 / soft_stock}))  # fmt: skip
-    # agent.fused_adam=true: the fused Adam kernel, in the agent and in its plain baseline
-    fa = DDPGAgent(replace(cfg, fused_adam=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    # algorithm.fused_adam=true: the fused Adam kernel, in the agent and in its plain baseline
+    fa = ActorCriticAgent(replace(cfg, fused_adam=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
     plain_f = _plain_ddpg(fa)
     ours_f, base_f = rate(fa.update), rate(plain_f)
     out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_fused_adam", "value": ours_f,
@@ -186,15 +207,15 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                       "plain_pytorch_fused_adam": base_f, "ratio_vs_default": ours_f / ours}))  # fmt: skip
     # the default's multi-tensor Adam against PyTorch's CPU default, a loop over the tensors
     # (the same steps bit for bit: tests/test_train.py)
-    la = DDPGAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    la = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
     for o in (la.opt_actor, la.opt_critic):
         for group in o.param_groups:
             group["foreach"] = False
     ours_l = rate(la.update)
     out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_loop_adam", "value": ours_l,
                       "unit": "updates/s", "batch": B, "ratio_default_vs_this": ours / ours_l}))  # fmt: skip
-    if not quick:  # agent.compile=true: TorchRL's DDPGLoss as one compiled graph
-        comp = DDPGAgent(replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+    if not quick:  # algorithm.compile=true: TorchRL's DDPGLoss as one compiled graph
+        comp = ActorCriticAgent(replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
         t0 = time.perf_counter()
         comp.update(batch)
         warm = time.perf_counter() - t0
@@ -234,7 +255,7 @@ def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str =
     return out
 
 
-GROUPS = {"core": bench_core, "ddpg": bench_ddpg}
+GROUPS = {"core": bench_core, "ddpg": bench_ddpg, "finite_check": bench_finite_check}
 OPT_IN = {  # minutes each: only with --only
     "curriculum": bench_curriculum,
     "curriculum_formation": lambda quick=False, device="cpu": bench_curriculum(quick, device, "formation"),

@@ -69,7 +69,7 @@ class SimConfig:
     dtype: str = "float32"  # float32 | float64
     device: str = "cpu"
     compile: bool = False  # torch.compile the closed-loop step
-    check_finite: bool = False  # raise at the step that produced a NaN/inf state
+    check_finite: bool = True  # stop at the step that produces a NaN/inf state (false: only for benchmarks)
 
 
 @dataclass
@@ -111,12 +111,13 @@ class ControllerConfig:
 
 @dataclass
 class GuidanceConfig:
-    """conf/guidance: the law producing r_d (los, plos, ilos, alos; ddpg later)."""
+    """conf/guidance: the law producing r_d (los, plos, ilos, alos, clos; ddpg: the PFACN)."""
 
     name: str = "los"
     k_psi: float = 1.0  # heading gain of the shared psi_d -> r_d conversion, 1/s
     r_max: float = 0.5  # |r_d| bound, rad/s
-    delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos)
+    delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos, clos)
+    k_chi: float = 1.0  # CLOS course gain, 1/s
     kappa: float = 0.2  # ILOS integral gain
     gamma: float = 0.005  # ALOS adaptation gain
     k1: float = 0.9  # PLOS
@@ -244,10 +245,10 @@ class EvaluateConfig:
 
 # --------------------------------------------------------------------------- training
 @dataclass
-class AgentConfig:
-    """conf/agent: DDPG (usv_marl/agents/ddpg.py)."""
+class AlgorithmConfig:
+    """conf/algorithm: the actor-critic algorithm and its hyperparameters (usv_marl/agents/actor_critic.py)."""
 
-    name: str = "ddpg"
+    name: str = "ddpg"  # ddpg | td3 (ALGORITHMS)
     hidden: list = field(default_factory=lambda: [400, 300])
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
@@ -265,7 +266,11 @@ class AgentConfig:
     pf_int_scale: float = 5.0  # y_int is divided by this (with env.pf_integral)
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])
     fused_adam: bool = False  # Adam's fused kernel on cpu/cuda: the same rule, other rounding, ~0.9 ms less per update
-    compile: bool = False  # torch.compile the DDPG loss (measured: about 10 % more updates/s, 10 s to compile)
+    compile: bool = False  # torch.compile the loss forward
+    policy_delay: int = 1  # critic steps per actor step and target update (TD3: 2)
+    target_noise: float = 0.2  # TD3 target policy smoothing: std, fraction of the action half-range
+    target_noise_clip: float = 0.5  # ... clipped to +- this fraction
+    critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critic
 
 
 @dataclass
@@ -281,7 +286,7 @@ class BudgetConfig:
     updates_per_step: int = 8  # gradient updates per batched env step (UTD = this / num_envs)
     formation_updates_per_step: Optional[int] = None  # the formation stage's; None: updates_per_step
     n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
-    tau: Optional[float] = None  # soft-update rate for this budget; None: agent.tau
+    tau: Optional[float] = None  # soft-update rate for this budget; None: algorithm.tau
     eval_every_frames: int = 30_000
     checkpoint_every_frames: int = 10_000
     # stages with select: best score the deterministic actor on these held-out episodes of the
@@ -356,7 +361,7 @@ class TrainConfig:
     vessel: VesselConfig = MISSING
     sim: SimConfig = MISSING
     controller: ControllerConfig = MISSING
-    agent: AgentConfig = MISSING
+    algorithm: AlgorithmConfig = MISSING
     budget: BudgetConfig = MISSING
     scenario: ScenarioConfig = MISSING  # evaluation scenario (paper_pf)
     env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
@@ -381,7 +386,7 @@ def register_configs() -> None:
     cs.store(group="scenario", name="pf_scenario_schema", node=ScenarioConfig)
     cs.store(group="scenario", name="formation_scenario_schema", node=FormationScenarioConfig)
     cs.store(name="evaluate_schema", node=EvaluateConfig)
-    cs.store(group="agent", name="agent_schema", node=AgentConfig)
+    cs.store(group="algorithm", name="algorithm_schema", node=AlgorithmConfig)
     cs.store(group="budget", name="budget_schema", node=BudgetConfig)
     cs.store(name="train_schema", node=TrainConfig)
 
@@ -400,13 +405,44 @@ def validate_vessel(c) -> None:
         check(getattr(m, k) > 0, f"vessel.model.{k}", f"must be > 0, got {getattr(m, k)}")
 
 
+# The largest control period at which the closed loop stays finite on paper_pf with each
+# controller's default gains (measured, docs/model.md: the RBF loop blows up from 0.11 s, with
+# RK4 or Euler and any number of substeps; PID holds to 0.3 s, the largest value tried).
+STABLE_DT_MAX = {"rbf": 0.1, "pid": 0.3}
+
+
+def check_device(value, key: str) -> None:
+    """A device this torch build can use: cpu, cuda[:N] with CUDA present, or mps where it exists."""
+    try:
+        dev = torch.device(str(value))
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"{key}: {value!r} is not a device (cpu, cuda, cuda:N, mps)") from None
+    if dev.type == "cuda":
+        check(torch.cuda.is_available(), key, f"{value!r} asked for, but this torch build ({torch.__version__}) has no "
+              "usable CUDA: use cpu, or install a CUDA build of torch (README)")  # fmt: skip
+        check(dev.index is None or dev.index < torch.cuda.device_count(), key,
+              f"{value!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")  # fmt: skip
+    elif dev.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        check(mps is not None and mps.is_available(), key, f"{value!r} asked for, but MPS is not available here: use cpu")
+    else:
+        check(dev.type == "cpu", key, f"{value!r}: only cpu, cuda[:N] and mps are supported")
+
+
 def validate_sim(c) -> None:
     check(_finite(c.dt) and c.dt > 0, "sim.dt", f"must be a finite number > 0 s, got {c.dt}")
     check(c.substeps >= 1, "sim.substeps", f"must be >= 1, got {c.substeps}")
     check(c.method in KNOWN_METHODS, "sim.method", f"must be one of {KNOWN_METHODS}, got {c.method!r}")
     check(c.dtype in KNOWN_DTYPES, "sim.dtype", f"must be one of {KNOWN_DTYPES}, got {c.dtype!r}")
-    if str(c.device).startswith("cuda"):
-        check(torch.cuda.is_available(), "sim.device", f"{c.device!r} asked for but CUDA is not available")
+    check_device(c.device, "sim.device")
+
+
+def validate_closed_loop(sim, controller) -> None:
+    """sim.dt within the range where the closed loop with this controller is stable."""
+    bound = STABLE_DT_MAX.get(controller.name)
+    if bound is not None:
+        check(sim.dt <= bound, "sim.dt", f"{sim.dt:g} s is above {bound:g} s, the largest control period at which the "
+              f"closed loop with controller={controller.name} is stable (docs/model.md)")  # fmt: skip
 
 
 def validate_controller(c) -> None:
@@ -427,6 +463,7 @@ def validate_guidance(c) -> None:
     check(c.r_max > 0, "guidance.r_max", f"must be > 0 rad/s, got {c.r_max}")
     check(c.k_psi > 0, "guidance.k_psi", f"must be > 0 1/s, got {c.k_psi}")
     check(c.delta > 0, "guidance.delta", f"must be > 0 m, got {c.delta}")
+    check(c.k_chi > 0, "guidance.k_chi", f"must be > 0 1/s, got {c.k_chi}")
     check(c.k1 > 0, "guidance.k1", f"must be > 0, got {c.k1}")
     ens = list(c.get("ensemble") or [])
     if ens:
@@ -495,17 +532,27 @@ def validate_train(c) -> None:
     validate_vessel(c.vessel)
     validate_sim(c.sim)
     validate_controller(c.controller)
+    validate_closed_loop(c.sim, c.controller)
+    check_device(c.device, "device")
     validate_pf_scenario(c.scenario)
-    a, b = c.agent, c.budget
-    check(a.noise in ("gaussian", "ou"), "agent.noise", f"must be 'gaussian' or 'ou', got {a.noise!r}")
-    check(0 < a.tau <= 1, "agent.tau", f"must be in (0, 1], got {a.tau}")
-    check(0 <= a.gamma < 1, "agent.gamma", f"must be in [0, 1), got {a.gamma}")
+    a, b = c.algorithm, c.budget
+    from usv_marl.agents.actor_critic import ALGORITHMS
+
+    check(a.name in ALGORITHMS, "algorithm.name", f"must be one of {', '.join(ALGORITHMS)}, got {a.name!r}")
+    check(a.policy_delay >= 1, "algorithm.policy_delay", f"must be >= 1 critic step per actor step, got {a.policy_delay}")
+    check(a.target_noise >= 0 and a.target_noise_clip >= 0, "algorithm.target_noise",
+          f"target_noise and target_noise_clip must be >= 0, got {a.target_noise}, {a.target_noise_clip}")  # fmt: skip
+    check(len(a.hidden) >= 1 and all(int(h) >= 1 for h in a.hidden), "algorithm.hidden",
+          f"must be one or more layer widths >= 1, got {list(a.hidden)}")  # fmt: skip
+    check(a.noise in ("gaussian", "ou"), "algorithm.noise", f"must be 'gaussian' or 'ou', got {a.noise!r}")
+    check(0 < a.tau <= 1, "algorithm.tau", f"must be in (0, 1], got {a.tau}")
+    check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")
     for k in ("actor_lr", "critic_lr"):
-        check(getattr(a, k) > 0, f"agent.{k}", f"must be > 0, got {getattr(a, k)}")
-    check(a.batch_size >= 1, "agent.batch_size", f"must be >= 1, got {a.batch_size}")
-    check(a.buffer_size >= a.batch_size, "agent.buffer_size", f"must be >= agent.batch_size, got {a.buffer_size}")
-    check(len(a.pf_obs_scale) == 6 and all(x > 0 for x in a.pf_obs_scale), "agent.pf_obs_scale", "must be 6 numbers > 0")
-    check(a.pf_int_scale > 0, "agent.pf_int_scale", f"must be > 0, got {a.pf_int_scale}")
+        check(getattr(a, k) > 0, f"algorithm.{k}", f"must be > 0, got {getattr(a, k)}")
+    check(a.batch_size >= 1, "algorithm.batch_size", f"must be >= 1, got {a.batch_size}")
+    check(a.buffer_size >= a.batch_size, "algorithm.buffer_size", f"must be >= algorithm.batch_size, got {a.buffer_size}")
+    check(len(a.pf_obs_scale) == 6 and all(x > 0 for x in a.pf_obs_scale), "algorithm.pf_obs_scale", "must be 6 numbers > 0")
+    check(a.pf_int_scale > 0, "algorithm.pf_int_scale", f"must be > 0, got {a.pf_int_scale}")
     check(b.num_envs >= 1, "budget.num_envs", f"must be >= 1, got {b.num_envs}")
     check(b.n_step >= 1, "budget.n_step", f"must be >= 1, got {b.n_step}")
     check(b.updates_per_step >= 0, "budget.updates_per_step", f"must be >= 0, got {b.updates_per_step}")

@@ -32,7 +32,8 @@ class StepInfo(NamedTuple):
 
 
 class NonFiniteStateError(FloatingPointError):
-    """Raised when a step produced a NaN or infinite state (see ``FleetCore.check_finite``)."""
+    """Raised when a step produced a NaN or infinite state (see ``FleetCore.check_finite``);
+    the message is one line naming the vessel, the time and the most likely cause."""
 
 
 @dataclass
@@ -55,7 +56,7 @@ class FleetCore:
     device: torch.device | str = "cpu"
     dtype: torch.dtype = torch.float32
     compile: bool = False
-    check_finite: bool = False
+    check_finite: bool = True
 
     def __post_init__(self) -> None:
         self.batch_shape = tuple(self.batch_shape)
@@ -85,26 +86,36 @@ class FleetCore:
         u_d = torch.as_tensor(u_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         r_d = torch.as_tensor(r_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         s, c, info = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
-        self.commit(s, c)
+        self.commit(s, c, commands=(u_d, r_d))
         return info
 
-    def commit(self, s: VesselState, c, steps: Tensor | None = None) -> None:
+    def commit(self, s: VesselState, c, steps: Tensor | None = None, commands: tuple | None = None) -> None:
         """Install the result (state s, controller state c) of one closed-loop step computed
         outside ``step`` (e.g. by a caller that fuses ``_closed_loop`` into a larger compiled
-        graph); ``steps`` is the new step counter (default: the current one + 1)."""
-        if self.check_finite:
-            self._assert_finite(s)
+        graph); ``steps`` is the new step counter (default: the current one + 1); ``commands``
+        (u_d, r_d) of the step name the cause when the new state is not finite."""
+        if self.check_finite and not bool(torch.isfinite(s.x + s.y + s.psi + s.u + s.v + s.r).all()):
+            self._raise_non_finite(s, commands)
         self.state, self.ctrl = s, c
         self.steps = self.steps + 1 if steps is None else steps
 
-    def _assert_finite(self, s: VesselState) -> None:
+    def _raise_non_finite(self, s: VesselState, commands: tuple | None = None) -> None:
+        """One line: which vessel, when, from which state, and what most likely caused it.
+        (A NaN or inf propagates through the sum that ``commit`` checks, so one reduction and
+        one host sync per step find it; this slower search runs only when there is one.)"""
         bad = ~torch.stack([torch.isfinite(x) for x in s]).all(0)
-        if bool(bad.any()):
-            idx = tuple(i.item() for i in bad.nonzero()[0])
-            raise NonFiniteStateError(
-                f"non-finite vessel state at batch index {idx}, t = {float(self.t[idx]):.2f} s "
-                f"(previous state {[float(x[idx]) for x in self.state]})"
-            )
+        idx = tuple(i.item() for i in bad.nonzero()[0])
+        prev = ", ".join(f"{k}={float(x[idx]):.3g}" for k, x in zip(VesselState._fields, self.state))
+        bad_cmd = [n for n, x in zip(("u_d", "r_d"), commands or ()) if not bool(torch.isfinite(x[idx]))]
+        if bad_cmd:
+            cause = f"its command {' and '.join(bad_cmd)} was not finite (the guidance law or policy gave NaN or inf)"
+        else:
+            cause = (f"sim.dt = {self.dt:g} s is too large for the low-level controller's gains (the closed loop with the "
+                     "letter's RBF gains is stable up to about 0.1 s, docs/model.md): lower sim.dt or the controller.* gains")  # fmt: skip
+        raise NonFiniteStateError(
+            f"the state of vessel {idx[-1] if len(idx) == 1 else idx} became non-finite at t = "
+            f"{float(self.t[idx]) + self.dt:.2f} s (from {prev}); most likely cause: {cause}"
+        )
 
     # -- resets ------------------------------------------------------------------------
     def reset(

@@ -2,13 +2,12 @@
 
 Writes into the Hydra run directory (``hydra.run.dir=DIR`` chooses it):
 ``metrics.json``, ``timeseries.npz`` and ``timeseries.csv``, and PNG figures; prints the
-path of ``metrics.json``. ``-m`` sweeps, e.g. ``guidance=los,plos,ilos,alos``.
+path of ``metrics.json``. ``-m`` sweeps, e.g. ``guidance=los,plos,ilos,alos,clos``.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import hydra
@@ -17,10 +16,12 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from usv_marl.agents.checkpoint import CheckpointError
+from usv_marl.cli import check_finite_metrics, guarded
 from usv_marl.config import (
     ConfigError,
+    check,
     register_configs,
+    validate_closed_loop,
     validate_controller,
     validate_guidance,
     validate_pf_scenario,
@@ -58,8 +59,10 @@ def validate(cfg) -> None:
     validate_vessel(cfg.vessel)
     validate_sim(cfg.sim)
     validate_controller(cfg.controller)
+    validate_closed_loop(cfg.sim, cfg.controller)
     validate_guidance(cfg.guidance)
     validate_pf_scenario(cfg.scenario)
+    check(cfg.scenario.duration >= cfg.sim.dt, "scenario.duration", f"{cfg.scenario.duration} s is shorter than one control period (sim.dt = {cfg.sim.dt} s)")
 
 
 def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
@@ -72,6 +75,7 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     validate_vessel(cfg.vessel)
     validate_sim(cfg.sim)
     validate_controller(cfg.controller)
+    validate_closed_loop(cfg.sim, cfg.controller)
     validate_guidance(cfg.guidance)
     validate_formation_scenario(cfg.scenario)
     torch.manual_seed(cfg.seed)
@@ -92,6 +96,7 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     metrics = formation_metrics(s, cfg)
     metrics.update(scenario=cfg.scenario.name, potential=bool(f.potential), heading=f.heading,
                    config=OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
+    check_finite_metrics(metrics)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     np.savez_compressed(out_dir / "timeseries.npz", **s)
@@ -129,6 +134,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     metrics["controller"] = cfg.controller.name
     metrics["scenario"] = sc.name
     metrics["config"] = OmegaConf.to_container(cfg, resolve=True)
+    check_finite_metrics(metrics)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     np.savez_compressed(out_dir / "timeseries.npz", **s)
@@ -142,19 +148,20 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     return metrics
 
 
+def job(cfg: DictConfig, out: Path) -> dict | None:
+    """What ``main`` runs: ``run``, with every way it can fail turned into one line and an exit
+    status (or, in a multirun, failed.json and None; usv_marl/cli.py)."""
+    return guarded("usv_marl.evaluate", lambda: run(cfg, out), out)
+
+
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> float:
-    try:
-        out = Path(HydraConfig.get().runtime.output_dir)
-        m = run(cfg, out)
-    except ConfigError as e:
-        print(f"usv_marl.evaluate: invalid config: {e}", file=sys.stderr)
-        sys.exit(2)
-    except CheckpointError as e:
-        print(f"usv_marl.evaluate: {e}", file=sys.stderr)
-        sys.exit(2)
+    out = Path(HydraConfig.get().runtime.output_dir)
+    m = job(cfg, out)
+    if m is None:  # a failed job of a multirun (failed.json says why)
+        return float("nan")
     print(out / "metrics.json")
-    return float(m.get("cross_track_rmse_after_25s", m.get("formation_time_s") or float("nan")))
+    return float(m.get("cross_track_rmse_after_25s") or m.get("formation_time_s") or float("nan"))
 
 
 if __name__ == "__main__":

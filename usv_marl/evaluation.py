@@ -122,8 +122,9 @@ def take(series: dict[str, np.ndarray], idx) -> dict[str, np.ndarray]:
     return {k: (v[(slice(None), *idx)] if v.ndim > 1 else v) for k, v in series.items()}
 
 
-def _rms(a: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+def _rms(a: np.ndarray) -> float | None:
+    """RMS of a; None (not defined) for an empty window, e.g. "after 25 s" of a 20 s run."""
+    return float(np.sqrt(np.mean(a * a))) if a.size else None
 
 
 CONVERGED_BAND_M, CONVERGED_BY_S = 0.5, 40.0  # the generalisation tests' criterion: |y_e| < 0.5 m held by 40 s

@@ -1,6 +1,6 @@
-"""Guidance laws that produce the yaw-rate command r_d: LOS, PLOS, ILOS, ALOS.
+"""Guidance laws that produce the yaw-rate command r_d: LOS, PLOS, ILOS, ALOS and CLOS.
 
-Every law here is heading based: it produces a desired heading psi_d, and one shared
+Every law but CLOS is heading based: it produces a desired heading psi_d, and one shared
 conversion (``HeadingToYawRate``) turns psi_d into r_d:
 
     r_d = sat( psi_d_dot + k_psi * wrap(psi_d - psi), +-r_max )
@@ -20,6 +20,12 @@ Laws (NED, y_e > 0 to starboard, MODEL-NOTES section 3):
                                     point (pure pursuit). Its fixed point is the desired heading
                                     psi_d = theta_d - (k2 / k1) y_e, which goes through the same
                                     conversion as the other laws.
+- CLOS  (course-based LOS, Fossen 2011, ch. 10): steers the course chi (the direction of
+                                    the velocity over ground) instead of the heading, so the
+                                    crab angle beta = chi - psi that a current causes is
+                                    compensated without an integral. A static function of X_PF:
+                                    chi_e = atan2(y_e_dot, |x_e_dot|),
+                                    r_d = sat(k_chi (-atan(y_e / Delta) - chi_e), +-r_max).
 """
 
 from __future__ import annotations
@@ -129,7 +135,25 @@ class PLOS(GuidanceLaw):
         return theta_d - (self.k2 / self.k1) * e.y_e, st.integ
 
 
-GUIDANCE_LAWS = {"los": LOS, "ilos": ILOS, "alos": ALOS, "plos": PLOS}
+@dataclass
+class CLOS(GuidanceLaw):
+    """Course-based LOS: r_d = sat(k_chi (chi_d - chi_e), +-r_max) with the desired course
+    relative to the path chi_d = -atan(y_e / Delta) and the measured one
+    chi_e = atan2(y_e_dot, |x_e_dot|) (docs/model.md). It reads only y_e, y_e_dot and x_e_dot
+    of X_PF: the drift a current causes is already in y_e_dot, so no crab-angle estimate is
+    needed. It has no state and does not use the heading conversion's psi_d_dot term."""
+
+    delta: float = 5.0
+    k_chi: float = 1.0
+    name = "clos"
+
+    def step(self, st, e, s, gamma_p, end, dt):
+        chi_e = torch.atan2(e.y_e_dot, e.x_e_dot.abs())
+        r_d = (self.k_chi * (-torch.atan(e.y_e / self.delta) - chi_e)).clamp(-self.heading.r_max, self.heading.r_max)
+        return r_d, st
+
+
+GUIDANCE_LAWS = {"los": LOS, "ilos": ILOS, "alos": ALOS, "plos": PLOS, "clos": CLOS}
 
 
 def make_guidance(cfg) -> GuidanceLaw:
@@ -143,4 +167,6 @@ def make_guidance(cfg) -> GuidanceLaw:
         return ALOS(h, delta=cfg.delta, gamma=cfg.gamma)
     if cfg.name == "plos":
         return PLOS(h, k1=cfg.k1, k2=cfg.k2)
+    if cfg.name == "clos":
+        return CLOS(h, delta=cfg.delta, k_chi=cfg.k_chi)
     raise ValueError(f"unknown guidance law {cfg.name!r} (known: {', '.join(GUIDANCE_LAWS)})")

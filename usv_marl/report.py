@@ -35,6 +35,7 @@ Param = str | int | float | bool | None
 METRICS_FILE = "metrics.json"
 SUMMARY_FILE = "train_summary.json"
 PARAMS_FILE = "params.json"
+FAILED_FILE = "failed.json"  # a job that stopped without a result (usv_marl/cli.py)
 OVERRIDES_FILE = Path(".hydra") / "overrides.yaml"
 DEFAULT_IGNORE: tuple[str, ...] = ("seed", "hydra.*", "runs_dir", "threads", "progress")
 DEFAULT_PLOT_METRIC = "cross_track_rmse_after_25s"
@@ -239,8 +240,25 @@ def find_runs(root: str | Path) -> list[Run]:
         raise ReportError(f"{root}: not a directory")
     files = find_run_files(root)
     if not files:
+        failed = find_failed(root)
+        if failed:
+            raise ReportError(f"{root}: all {len(failed)} runs failed, none has a {METRICS_FILE} (first: {failed[0]['error']})")
         raise ReportError(f"{root}: no {METRICS_FILE} under it")
     return [Run(f.parent, f, load_params(f.parent, root), read_metrics(f)) for f in files]
+
+
+def find_failed(root: str | Path) -> list[dict[str, Any]]:
+    """Every run under ``root`` that stopped without a result: a folder with a ``failed.json``
+    (and no metrics), with its parameters and the one-line reason it gave."""
+    root = Path(root)
+    out = []
+    for f in sorted(root.rglob(FAILED_FILE), key=_natural_key):
+        if (f.parent / METRICS_FILE).is_file():
+            continue  # a later rerun in the same folder gave a result
+        data = _read_json(f)
+        error = data.get("error", "?") if isinstance(data, dict) else "?"
+        out.append({"folder": _relative(f.parent, root), "params": load_params(f.parent, root), "error": str(error)})
+    return out
 
 
 # --------------------------------------------------------------------------- statistics
@@ -464,8 +482,10 @@ def _md_escape(s: str) -> str:
     return s.replace("|", "\\|")
 
 
-def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None = None, title: str = "Report") -> str:
-    """``report.md``: a header and one table per metric, the settings as rows."""
+def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None = None, title: str = "Report",
+             failed: Sequence[Mapping[str, Any]] = ()) -> str:
+    """``report.md``: a header, one table per metric (the settings as rows) and the runs that
+    failed (listed, never averaged)."""
     keys = param_keys(rows)
     runs = _unique(run for r in rows for run in r["runs"])
     lines = [f"# {title}", ""]
@@ -479,6 +499,8 @@ def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None =
         " read it as the spread between seeds, not a 95 % guarantee.",
         "",
     ]
+    if failed:
+        lines[-1:-1] = [f"- **failed runs: {len(failed)}** (no result; listed at the end, not in the tables)"]
     for metric in _unique(r["metric"] for r in rows):
         header = keys or ["setting"]
         lines += [f"## {metric}", "", "| " + " | ".join(header) + " | mean ± std [95% CI] (n) |", "|" + "---|" * (len(header) + 1)]
@@ -486,6 +508,12 @@ def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None =
             s = r["setting"]
             cells = [format_param(s[k]) if k in s else "" for k in keys] if keys else [r["label"]]
             lines.append("| " + " | ".join(_md_escape(c) for c in [*cells, format_cell(r)]) + " |")
+        lines.append("")
+    if failed:
+        lines += ["## Failed runs", "", "| run | parameters | reason |", "|---|---|---|"]
+        for f in failed:
+            params = ", ".join(f"{k}={format_param(v)}" for k, v in f["params"].items())
+            lines.append("| " + " | ".join(_md_escape(c) for c in (f["folder"], params, f["error"])) + " |")
         lines.append("")
     return "\n".join(lines)
 
@@ -587,6 +615,7 @@ def write_report(
     meta: Mapping[str, Any] | None = None,
     tensorboard: bool = True,
     title: str = "Report",
+    failed: Sequence[Mapping[str, Any]] = (),
 ) -> dict[str, Path]:
     """Write ``report.csv``, ``report.md``, ``<metric>.png`` and (``tensorboard``) ``tb/``
     into ``out``; returns their paths by kind (``csv``, ``md``, ``png``, ``tb``).
@@ -600,7 +629,7 @@ def write_report(
     try:
         out.mkdir(parents=True, exist_ok=True)
         files = {"csv": write_csv(rows, out / "report.csv")}
-        (out / "report.md").write_text(markdown(rows, meta, title), encoding="utf-8")
+        (out / "report.md").write_text(markdown(rows, meta, title, failed), encoding="utf-8")
         files["md"] = out / "report.md"
         files["png"] = plot_one_metric(rows, metric, out / f"{safe_name(metric)}.png")
         if tensorboard:
@@ -639,10 +668,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = aggregate(a.dir, by=a.by, ignore=ignore, metrics=a.metric, resamples=a.resamples, seed=a.seed)
         meta = {"source": f"`{a.dir}`", "grouped by": ", ".join(a.by) if a.by else f"every parameter except {', '.join(ignore)}",
                 "bootstrap": f"{a.resamples} resamples, seed {a.seed}"}  # fmt: skip
-        files = write_report(rows, out, a.plot_metric, meta, tensorboard=not a.no_tensorboard, title=f"Report: {a.dir.name or a.dir}")
+        failed = find_failed(a.dir)
+        files = write_report(rows, out, a.plot_metric, meta, tensorboard=not a.no_tensorboard,
+                             title=f"Report: {a.dir.name or a.dir}", failed=failed)  # fmt: skip
     except ReportError as e:
         print(f"usv_marl.report: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    if failed:
+        print(f"usv_marl.report: {len(failed)} failed run(s) listed in {files['md']}, not averaged", file=sys.stderr)
     for p in files.values():
         print(p)
     return 0

@@ -23,15 +23,16 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from usv_marl.agents.checkpoint import CheckpointError, atomic_save, safe_load
-from usv_marl.config import ConfigError, register_configs, validate_train
+from usv_marl.agents.checkpoint import atomic_save, safe_load
+from usv_marl.cli import guarded
+from usv_marl.config import register_configs, validate_train
 from usv_marl.training import Interrupted
 
 register_configs()
 
 
 # Keys that change how fast a stage runs or what it checks, never its result
-_NEVER = {"agent": ("compile",), "sim": ("compile", "check_finite")}
+_NEVER = {"algorithm": ("compile",), "sim": ("compile", "check_finite")}
 # Config keys that cannot change a stage of the given task (so changing them keeps its cache)
 _NOT_FOR = {
     "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
@@ -39,7 +40,7 @@ _NOT_FOR = {
     "formation": {"budget": ("pf_frames", "pf_transfer_frames"),
                   "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg", "random_path_length",
                           "pf_integral"),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
-                  "agent": ("pf_int_scale",),
+                  "algorithm": ("pf_int_scale",),
                   # followers leaving only changes whom the periodic evaluation judges
                   "eval_formation": ("leaves",)},
 }  # fmt: skip
@@ -47,8 +48,8 @@ _NOT_FOR = {
 
 # Switches added after stages were cached: while a switch is off (as every earlier stage was
 # trained), neither it nor the keys that only matter with it enter the hash
-_ONLY_WHEN_ON = {("agent", "fused_adam"): {"agent": ("fused_adam",)},
-                 ("env", "pf_integral"): {"env": ("pf_integral",), "agent": ("pf_int_scale",)}}  # fmt: skip
+_ONLY_WHEN_ON = {("algorithm", "fused_adam"): {"algorithm": ("fused_adam",)},
+                 ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)}}  # fmt: skip
 
 # budget keys that only matter to a stage with select: best
 _VALIDATION = ("validation_every_frames", "validation_episodes", "validation_seed")
@@ -65,7 +66,7 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
         if not cfg[group].get(switch, False):
             for k, v in keys.items():
                 drop[k] = drop.get(k, ()) + v
-    groups = ["agent", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
+    groups = ["algorithm", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
     parts = {
         "stage": st,
         "parent": parent_key,
@@ -209,12 +210,9 @@ def _flatten(d, prefix=""):
 
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float:
+    out = Path(HydraConfig.get().runtime.output_dir)
     try:
-        out = Path(HydraConfig.get().runtime.output_dir)
-        summary = run_curriculum(cfg, out)
-    except (ConfigError, CheckpointError) as e:
-        print(f"usv_marl.train: {e}", file=sys.stderr)
-        sys.exit(2)
+        summary = guarded("usv_marl.train", lambda: run_curriculum(cfg, out), out)
     except Interrupted as e:
         print(f"usv_marl.train: {e}", file=sys.stderr)
         h = e.previous_handler
@@ -224,9 +222,11 @@ def main(cfg: DictConfig) -> float:
     except KeyboardInterrupt:  # a second Ctrl-C: stop at once
         print("usv_marl.train: stopped by a second Ctrl-C; the last periodic checkpoint is kept", file=sys.stderr)
         sys.exit(130)
+    if summary is None:  # a failed job of a multirun (failed.json says why)
+        return float("nan")
     print(out / "train_summary.json")
     m = summary["stages"][-1]["metrics"]
-    return float(m.get("cross_track_rmse_after_25s", float("nan")))
+    return float(m.get("cross_track_rmse_after_25s") or float("nan"))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import signal
 import sys
 import threading
@@ -33,9 +32,10 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
-from usv_marl.agents.checkpoint import actor_payload, atomic_save, safe_load
-from usv_marl.agents.ddpg import DDPGAgent
+from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
+from usv_marl.agents.actor_critic import ActorCriticAgent
 from usv_marl.agents.guidance import ActorGuidance
+from usv_marl.cli import check_finite_metrics
 from usv_marl.core import make_core
 from usv_marl.evaluation import pf_metrics, pose_from_config, simulate_pf, take
 from usv_marl.rewards import PFRewardParams, pf_reward
@@ -306,8 +306,8 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     task, g = stage.task, GROUP[stage.task]
     frames_total = int(stage.frames or (cfg.budget.pf_frames if task == "path_following" else cfg.budget.formation_frames))
     b = cfg.budget
-    a = OmegaConf.merge(cfg.agent, {"annealing_frames": cfg.agent.annealing_frames or frames_total,
-                                    "tau": b.tau if b.tau is not None else cfg.agent.tau})  # fmt: skip
+    a = OmegaConf.merge(cfg.algorithm, {"annealing_frames": cfg.algorithm.annealing_frames or frames_total,
+                                    "tau": b.tau if b.tau is not None else cfg.algorithm.tau})  # fmt: skip
     # the first update waits for init_random_frames of experience, in a transferred stage too
     random_frames = learn_after = b.init_random_frames
     fu = b.get("formation_updates_per_step")
@@ -338,11 +338,16 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     obs_scale = list(a.pf_obs_scale if task == "path_following" else a.formation_obs_scale)
     if task == "path_following" and _pf_integral(cfg):
         obs_scale.append(float(a.pf_int_scale))
-    agent = DDPGAgent(a, obs_dim, low, high, obs_scale, cfg.device)
+    agent = ActorCriticAgent(a, obs_dim, low, high, obs_scale, cfg.device)
     nstep = NStep(int(b.n_step), a.gamma)
     agent.loss.make_value_estimator(gamma=a.gamma ** int(b.n_step))
-    if init is not None:  # transfer: every network parameter (actor, critic and their targets)
+    if init is not None:  # transfer: every network parameter (actor, critic(s) and their targets)
         ck = safe_load(init)
+        src = ck.get("algorithm", "ddpg")  # stage checkpoints before the algorithm group were DDPG's
+        if src != a.name:
+            raise CheckpointError(f"{init} is a {src} stage and this stage runs {a.name}: its critic does not transfer "
+                                  f"to {a.name}'s ({src} and {a.name} have different critics); train the source stage "
+                                  f"with algorithm={a.name}")  # fmt: skip
         agent.loss.load_state_dict(ck["agent"]["loss"])
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(min(a.buffer_size, frames_total), device=cfg.device), batch_size=a.batch_size
@@ -409,8 +414,8 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                     updates += 1
                 if logger is not None and updates % 200 < updates_per_step:
                     logger.log_scalar(f"{stage.name}/loss_actor", float(losses["loss_actor"].detach()), step=frames)
-                    logger.log_scalar(f"{stage.name}/loss_value", float(losses["loss_value"].detach()), step=frames)
-                    logger.log_scalar(f"{stage.name}/q_value", float(losses["pred_value"].detach().mean()), step=frames)
+                    logger.log_scalar(f"{stage.name}/loss_critic", float(losses["loss_critic"].detach()), step=frames)
+                    logger.log_scalar(f"{stage.name}/q_value", float(losses["q_value"].detach()), step=frames)
                     logger.log_scalar(f"{stage.name}/exploration_sigma", agent.exploration_scale(), step=frames)
             td = td_next
             # 4. evaluate and checkpoint
@@ -418,16 +423,17 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                 next_eval += b.eval_every_frames
                 if task == "formation":
                     last_eval = evaluate_formation_actor(cfg, agent.actor, pf_heading)
-                    bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=f"{_mean(history[-20:]):.1f}")
+                    bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=_mean(history[-20:]))
                     if logger is not None:
                         logger.log_scalar(f"{stage.name}/eval_alpha_error_mean_after_15s_deg",
                                           last_eval["alpha_error_mean_after_15s_deg"], step=frames)  # fmt: skip
                 if task == "path_following":
                     last_eval = evaluate_pf_actor(cfg, agent.actor)
-                    bar.set_postfix(rmse25=f"{last_eval['cross_track_rmse_after_25s']:.3f}", ret=f"{_mean(history[-20:]):.1f}")
+                    bar.set_postfix(rmse25=last_eval["cross_track_rmse_after_25s"], ret=_mean(history[-20:]))
                     if logger is not None:
                         for k in ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target"):
-                            logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
+                            if last_eval[k] is not None:  # None: the scenario is shorter than the metric's window
+                                logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
                         _log_trajectory(logger, stage.name, last_eval["_series"], cfg, frames)
             # 4b. select: best: score the actor on the held-out validation episodes, keep the best
             if select_best and (frames >= loop.next_val or frames >= frames_total):
@@ -470,6 +476,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     if task == "formation":
         metrics["pf_checkpoint"] = str(pf_checkpoint)
     metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(history[-20:]))
+    check_finite_metrics(metrics)
     ck, actor_ck = _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=True,
                                metrics=metrics, actor_frames=selection.get("selected_frames"))  # fmt: skip
     (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -531,8 +538,8 @@ def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorD
     return td_of(r["td"])
 
 
-def _mean(x) -> float:
-    return float(sum(x) / len(x)) if x else math.nan
+def _mean(x) -> float | None:
+    return float(sum(x) / len(x)) if x else None  # None: no episode has ended yet
 
 
 def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None,
@@ -544,6 +551,7 @@ def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, up
         "format": 1,
         "kind": "stage",
         "task": task,
+        "algorithm": agent.cfg.name,
         "agent": agent.state_dict(),
         "actor_checkpoint": actor,
         "counters": {"frames": frames, "updates": updates},

@@ -12,7 +12,7 @@ formation_frames: 1200000    # 2000 episodes x 600 steps
 init_random_frames: 10000
 updates_per_step: 16         # = num_envs: one update per transition
 n_step: 1
-tau: null                    # agent.tau = 0.001
+tau: null                    # algorithm.tau = 0.001
 eval_every_frames: 100000
 checkpoint_every_frames: 100000
 validation_every_frames: 100000

@@ -7,4 +7,4 @@ method: rk4       # rk4 | euler
 dtype: float32    # float32 | float64
 device: cpu       # cpu | cuda | cuda:N
 compile: false    # torch.compile the closed-loop step (pays off for large batches)
-check_finite: false
+check_finite: true # stop at the step that makes a NaN/inf state, with one line (false: benchmarks only)

@@ -1,5 +1,5 @@
 """Learning agents (TorchRL modules and losses)."""
 
-from usv_marl.agents.ddpg import DDPGAgent, make_actor, make_critic
+from usv_marl.agents.actor_critic import ActorCriticAgent, make_actor, make_critic
 
-__all__ = ["DDPGAgent", "make_actor", "make_critic"]
+__all__ = ["ActorCriticAgent", "make_actor", "make_critic"]

@@ -66,7 +66,7 @@ def safe_load(path: str | Path, make_hint: str = "") -> dict:
 
 
 def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None = None) -> dict:
-    """The actor checkpoint of a DDPGAgent."""
+    """The actor checkpoint of an ActorCriticAgent (any algorithm: every one has the same actor)."""
     return {
         "format": FORMAT,
         "kind": "actor",
@@ -75,6 +75,7 @@ def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None 
         "low": agent.low.tolist(),
         "high": agent.high.tolist(),
         "hidden": list(agent.cfg.hidden),
+        "algorithm": agent.cfg.name,
         "obs_scale": [float(x) for x in obs_scale],
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
         **(extra or {}),
@@ -108,7 +109,7 @@ def ensemble_payload(members: list[dict], names: list[str], extra: dict | None =
 
 def rebuild_actor(ck: dict, path, device="cpu"):
     """The deterministic actor an actor checkpoint describes (``path`` names it in errors)."""
-    from usv_marl.agents.ddpg import make_actor
+    from usv_marl.agents.actor_critic import make_actor
 
     actor = make_actor(ck["obs_dim"], ck["low"], ck["high"], ck["hidden"], ck["obs_scale"], device)
     try:
@@ -129,7 +130,7 @@ def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device
     """(actor, ck) of an actor or ensemble checkpoint ``ck`` read from ``path``, checked as in
     ``load_actor``; ``reduce`` replaces an ensemble's own rule (``guidance.ensemble_reduce``; a
     single actor has none to replace)."""
-    from usv_marl.agents.ddpg import EnsembleActor
+    from usv_marl.agents.actor_critic import EnsembleActor
     from usv_marl.config import ENSEMBLE_RULES, check_ensemble_rule
 
     if reduce is not None:

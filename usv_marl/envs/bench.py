@@ -17,10 +17,11 @@ import numpy as np
 import torch
 
 
-def _pettingzoo(steps: int, compile_: bool) -> dict:
+def _pettingzoo(steps: int, compile_: bool, check_finite: bool = True) -> dict:
     from usv_marl.envs import usv_fleet_v0
 
-    env = usv_fleet_v0.parallel_env(task="formation", num_followers=2, max_steps=10**9, sim={"compile": compile_})
+    env = usv_fleet_v0.parallel_env(task="formation", num_followers=2, max_steps=10**9,
+                                    sim={"compile": compile_, "check_finite": check_finite})  # fmt: skip
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     acts = rng.uniform(0.0, 2.0, size=(steps + 50, 3, 1)).astype(np.float32)
@@ -39,14 +40,14 @@ def _pettingzoo(steps: int, compile_: bool) -> dict:
     return {"name": "pettingzoo_env_steps_per_s", "value": n / dt, "unit": "env-steps/s", "agents": 3, "compile": compile_}
 
 
-def _torchrl(num_envs: int, steps: int, compile_: bool, device: str = "cpu") -> dict:
+def _torchrl(num_envs: int, steps: int, compile_: bool, device: str = "cpu", check_finite: bool = True) -> dict:
     from torchrl.envs.utils import step_mdp
 
     from usv_marl.envs.torchrl_env import UsvFleetEnv
 
     env = UsvFleetEnv(
         num_envs=num_envs, task="formation", num_followers=2, device=device, max_steps=600,
-        sim={"compile": compile_}, action_out_of_bounds="clip",
+        sim={"compile": compile_, "check_finite": check_finite}, action_out_of_bounds="clip",
     )
     env.set_seed(0)
     td = env.reset()

@@ -423,7 +423,7 @@ class FleetTask:
         if bad is not None and bool(bad):  # the one host sync of "raise" mode
             self.check_action(action)  # raises with the offending agent's name
             raise ValueError("action outside its space")  # pragma: no cover (check_action raises)
-        core.commit(s, c, steps)
+        core.commit(s, c, steps, commands=(u_d,))
         self.carry, self.out = carry, out
         self.last_command = u_d  # (E, A) the u_d applied this step (after the potential switch)
         return out

@@ -155,9 +155,17 @@ class UsvFleetEnv(EnvBase):
         return self._to_td(out, with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        parts = [tensordict.get(("leader", "action"))]
-        if "follower" in self.groups:
-            parts.append(tensordict.get(("follower", "action")))
+        parts = []
+        for g in self.groups:  # shape and dtype of each group's action, before anything runs
+            a = tensordict.get((g, "action"), None)
+            want = self.full_action_spec[g, "action"].shape
+            if not isinstance(a, torch.Tensor):
+                raise ValueError(f"({g!r}, 'action') is missing or not a tensor: expected shape {tuple(want)}")
+            if a.shape != want:
+                raise ValueError(f"({g!r}, 'action') must have shape {tuple(want)}, got {tuple(a.shape)}")
+            if a.is_complex() or not (a.is_floating_point() or a.dtype in (torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)):
+                raise ValueError(f"({g!r}, 'action') must be a real tensor, got dtype {a.dtype}")
+            parts.append(a)
         a = torch.cat(parts, dim=1).squeeze(-1)
         out = self.task.step(a)
         return self._to_td(out, with_reward=True)

@@ -107,7 +107,7 @@ class UsvFleetParallelEnv(ParallelEnv):
         for name in self.agents:
             if name not in actions:
                 raise ValueError(f"missing action for agent {name!r} (active agents: {', '.join(self.agents)})")
-            v = np.asarray(actions[name], dtype=np.float64)
+            v = _real_array(actions[name], name)
             if v.size != 1 or v.ndim > 1:
                 raise ValueError(f"action of {name!r} must have shape (1,), got shape {v.shape}")
             a[index[name]] = float(v.reshape(()))
@@ -116,7 +116,9 @@ class UsvFleetParallelEnv(ParallelEnv):
             x, lo, hi = a[i], self._low_f[i], self._high_f[i]
             if clip:
                 x = 0.0 if x != x else min(max(x, lo), hi)  # = np.clip(np.nan_to_num(x, nan=0), lo, hi)
-            elif self._controlled_f[i] and not (lo <= x <= hi):  # also catches NaN and +-inf
+            elif not self._controlled_f[i]:
+                x = 0.0  # a scripted agent's action is not used
+            elif not (lo <= x <= hi):  # also catches NaN and +-inf
                 raise ValueError(
                     f"action of {name!r} is {np.float64(x)}, outside its space [{self._low[i]}, {self._high[i]}] (or not finite)"
                 )
@@ -170,3 +172,13 @@ class UsvFleetParallelEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _real_array(x, name: str) -> np.ndarray:
+    """An agent's action as a float64 array, or a ValueError naming the agent (strings, None,
+    complex numbers, objects)."""
+    v = np.asarray(x)
+    if v.dtype.kind not in "biuf":  # bool, int, unsigned, float
+        raise ValueError(f"action of {name!r} must be a real number of shape (1,), got {type(x).__name__} {x!r:.60}")
+    return v.astype(np.float64)
+

@@ -22,8 +22,8 @@ sampler:
   seed: 0                 # the TPE sampler's seed: the same seed asks the same first trials
   n_startup_trials: 10    # random trials before TPE takes over
 params:
-  agent.actor_lr: tag(log, interval(1.0e-5, 1.0e-3))
-  agent.critic_lr: tag(log, interval(1.0e-4, 1.0e-2))
+  algorithm.actor_lr: tag(log, interval(1.0e-5, 1.0e-3))
+  algorithm.critic_lr: tag(log, interval(1.0e-4, 1.0e-2))
   budget.n_step: int(interval(1, 10))            # integers, both ends included
   budget.updates_per_step: choice(2, 4, 8, 16)
-  agent.sigma_init: interval(0.1, 0.5)
+  algorithm.sigma_init: interval(0.1, 0.5)

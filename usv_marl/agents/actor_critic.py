@@ -1,10 +1,21 @@
-"""DDPG (Lillicrap et al. 2016) on TorchRL: the PFACN and FACN actor-critics of the letter.
+"""Deterministic actor-critics on TorchRL: the PFACN and FACN of the letter.
 
-Actor and critic have two hidden layers of 400 and 300 ReLU units; the actor ends in
-tanh scaled to the action bounds, the critic is linear. Losses, target networks and the
-soft update are TorchRL's (``DDPGLoss``, ``SoftUpdate``, stepped by ``ForeachSoftUpdate``
-with one foreach lerp); exploration is TorchRL's
-``AdditiveGaussianModule`` or ``OrnsteinUhlenbeckProcessModule``, annealed.
+One agent class, ``ActorCriticAgent``, runs every algorithm of ``conf/algorithm``; the
+algorithm is data (``ALGORITHMS``: which TorchRL loss, and its keys), never a branch of
+the training loop:
+
+- ``ddpg`` (Lillicrap et al. 2016, the letter's method): TorchRL's ``DDPGLoss``, one
+  critic, actor and targets updated every step.
+- ``td3`` (Fujimoto et al. 2018): TorchRL's ``TD3Loss``, twin critics (the target is the
+  smaller of the two), target policy smoothing (clipped Gaussian noise on the target
+  action) and the actor and targets updated every ``policy_delay`` critic steps.
+
+Actor and critic have two hidden layers of 400 and 300 ReLU units by default; the actor
+ends in tanh scaled to the action bounds, the critic is linear (``critic_layer_norm``
+puts a LayerNorm after each hidden layer of the critic). Target networks and the soft
+update are TorchRL's (``SoftUpdate``, stepped by ``ForeachSoftUpdate`` with one foreach
+lerp); exploration is TorchRL's ``AdditiveGaussianModule`` or
+``OrnsteinUhlenbeckProcessModule``, annealed.
 
 Observations are divided by a fixed, documented scale before the first layer (part of
 the actor, so a shipped actor carries it): the letter does not say how it normalised
@@ -13,18 +24,22 @@ inputs, and x_e spans about 100 m while psi_e spans about 3 rad.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import torch
+from torch import Tensor
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
-from torchrl.objectives import DDPGLoss, SoftUpdate
+from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
-from usv_marl.config import AgentConfig, check_ensemble_rule
+from usv_marl.config import AlgorithmConfig, check_ensemble_rule
 
 
-def make_adam(params, lr: float, cfg: AgentConfig, device, weight_decay: float = 0.0) -> torch.optim.Adam:
+def make_adam(params, lr: float, cfg: AlgorithmConfig, device, weight_decay: float = 0.0) -> torch.optim.Adam:
     """Adam for one network, with PyTorch's multi-tensor (``foreach``) implementation: on CPU
     PyTorch defaults to a loop over the parameter tensors, and ``foreach`` takes bit for bit the
     same steps in fewer, larger ops (tests/test_train.py; 0.58 against 0.73 ms per critic step
@@ -106,43 +121,75 @@ class EnsembleActor(nn.Module):
 
 
 class _Critic(nn.Module):
-    def __init__(self, obs_dim, act_dim, hidden, obs_scale, act_scale):
+    def __init__(self, obs_dim, act_dim, hidden, obs_scale, act_scale, layer_norm: bool = False):
         super().__init__()
         self.obs = ObsScale(obs_scale if obs_scale is not None else torch.ones(obs_dim))
         self.act = ObsScale(act_scale)
-        self.net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU)
+        norm = dict(norm_class=nn.LayerNorm, norm_kwargs=[{"normalized_shape": h} for h in hidden]) if layer_norm else {}
+        self.net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU, **norm)
 
     def forward(self, obs, action):
         return self.net(torch.cat([self.obs(obs), self.act(action)], -1))
 
 
-def make_critic(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu") -> ValueOperator:
-    """Q(observation, action) with a linear output."""
+def make_critic(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", layer_norm=False) -> ValueOperator:
+    """Q(observation, action) with a linear output (LayerNorm after each hidden layer with ``layer_norm``)."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     act_scale = torch.maximum(high.abs(), low.abs())
-    net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale)
+    net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale, layer_norm)
     return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"]).to(device)
 
 
-class DDPGAgent:
-    """Actor, critic, TorchRL's DDPG loss with target networks, optimisers and exploration."""
+@dataclass(frozen=True)
+class Algorithm:
+    """What differs between the algorithms of ``conf/algorithm``: the TorchRL loss, built from
+    the actor, the critic and the config, and the names of its critic parameters and loss."""
 
-    def __init__(self, cfg: AgentConfig, obs_dim: int, low, high, obs_scale=None, device="cpu"):
+    build_loss: Callable[[nn.Module, nn.Module, AlgorithmConfig, Bounded], LossModule]
+    critic_params: str  # the loss's attribute holding the critic's (or critics') parameters
+    critic_loss: str  # the key of the critic's loss in the loss's output
+
+
+def _ddpg_loss(actor, critic, cfg, spec) -> LossModule:
+    return DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+
+
+def _td3_loss(actor, critic, cfg, spec) -> LossModule:
+    half = float((spec.high - spec.low).max() / 2)  # target smoothing noise in the units of the action
+    return TD3Loss(
+        actor, critic, action_spec=spec, num_qvalue_nets=2, policy_noise=cfg.target_noise * half,
+        noise_clip=cfg.target_noise_clip * half, loss_function="l2", delay_actor=True, delay_qvalue=True,
+    )  # fmt: skip
+
+
+ALGORITHMS = {
+    "ddpg": Algorithm(_ddpg_loss, "value_network_params", "loss_value"),
+    "td3": Algorithm(_td3_loss, "qvalue_network_params", "loss_qvalue"),
+}
+
+
+class ActorCriticAgent:
+    """Actor, critic(s), the algorithm's TorchRL loss with target networks, optimisers and
+    exploration. ``update`` is the same for every algorithm: a critic step each call, and an
+    actor step and a soft target update every ``cfg.policy_delay`` calls (1 for DDPG)."""
+
+    def __init__(self, cfg: AlgorithmConfig, obs_dim: int, low, high, obs_scale=None, device="cpu"):
         self.cfg = cfg
+        self.algorithm = ALGORITHMS[cfg.name]
         self.device = torch.device(device)
         self.low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+        spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
         self.actor = make_actor(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
-        self.critic = make_critic(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
-        self.loss = DDPGLoss(self.actor, self.critic, delay_actor=True, delay_value=True)
+        self.critic = make_critic(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device, cfg.critic_layer_norm)
+        self.loss = self.algorithm.build_loss(self.actor, self.critic, cfg, spec)
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target = ForeachSoftUpdate(self.loss, tau=cfg.tau)
         self.opt_actor = make_adam(self.loss.actor_network_params.flatten_keys().values(), cfg.actor_lr, cfg, device)
-        self.opt_critic = make_adam(
-            self.loss.value_network_params.flatten_keys().values(), cfg.critic_lr, cfg, device, cfg.weight_decay
-        )
-        spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
+        critic_params = getattr(self.loss, self.algorithm.critic_params)
+        self.opt_critic = make_adam(critic_params.flatten_keys().values(), cfg.critic_lr, cfg, device, cfg.weight_decay)
+        self.critic_steps = 0
         half = float((self.high - self.low).max() / 2)
         if cfg.noise == "gaussian":
             self.noise = AdditiveGaussianModule(
@@ -155,10 +202,10 @@ class DDPGAgent:
                 annealing_num_steps=max(1, cfg.annealing_frames), device=self.device,
             )  # fmt: skip
         else:
-            raise ValueError(f"agent.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
+            raise ValueError(f"algorithm.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
         self.explore = TensorDictSequential(self.actor, self.noise)
-        # the loss forward (both networks, targets, TD target) as one compiled graph, or eager
-        self._loss = torch.compile(self.loss) if getattr(cfg, "compile", False) else self.loss
+        # the loss forward (networks, targets, TD target) as one compiled graph, or eager
+        self._loss = torch.compile(self.loss) if cfg.compile else self.loss
 
     def exploration_scale(self) -> float:
         s = getattr(self.noise, "sigma", None)
@@ -166,19 +213,24 @@ class DDPGAgent:
             s = getattr(self.noise, "eps", torch.tensor(0.0))
         return float(s)
 
-    def update(self, batch: TensorDict) -> dict[str, float]:
-        """One critic step, one actor step and a soft target update.
+    def update(self, batch: TensorDict) -> dict[str, Tensor]:
+        """One critic step and, every ``policy_delay`` calls, one actor step and a soft target
+        update. Returns ``loss_actor``, ``loss_critic`` and ``q_value`` (the mean predicted Q).
 
-        DDPGLoss detaches the critic in the actor loss and the actor in the value loss, so
-        one backward of their sum gives each network exactly its own gradient."""
+        The TorchRL losses detach the critic in the actor loss and the actor in the critic
+        loss, so one backward of their sum gives each network exactly its own gradient."""
         losses = self._loss(batch)
+        self.critic_steps += 1
+        actor_step = self.critic_steps % int(self.cfg.policy_delay) == 0
+        loss_critic = losses[self.algorithm.critic_loss]
         self.opt_critic.zero_grad(set_to_none=True)
         self.opt_actor.zero_grad(set_to_none=True)
-        (losses["loss_value"] + losses["loss_actor"]).backward()
+        (loss_critic + losses["loss_actor"] if actor_step else loss_critic).backward()
         self.opt_critic.step()
-        self.opt_actor.step()
-        self.target.step()
-        return losses
+        if actor_step:
+            self.opt_actor.step()
+            self.target.step()
+        return {"loss_actor": losses["loss_actor"], "loss_critic": loss_critic, "q_value": losses["pred_value"].mean()}
 
     def state_dict(self) -> dict:
         return {
@@ -186,6 +238,7 @@ class DDPGAgent:
             "opt_actor": self.opt_actor.state_dict(),
             "opt_critic": self.opt_critic.state_dict(),
             "noise": self.noise.state_dict(),
+            "critic_steps": self.critic_steps,
         }
 
     def load_state_dict(self, sd: dict) -> None:
@@ -196,3 +249,4 @@ class DDPGAgent:
             for group in opt.param_groups:  # the saved groups carry their run's kernel flags: keep this config's
                 group.update(kernel)
         self.noise.load_state_dict(sd["noise"])
+        self.critic_steps = int(sd.get("critic_steps", 0))
