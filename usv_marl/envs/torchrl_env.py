@@ -26,6 +26,9 @@ from torchrl.envs import EnvBase
 from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, FleetConfig, FleetTask
 
 
+_INTEGER_DTYPES = (torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)  # converted to float
+
+
 class UsvFleetEnv(EnvBase):
     """Batched leader-follower USV env; ``overrides`` are ``FleetConfig`` fields."""
 
@@ -163,7 +166,7 @@ class UsvFleetEnv(EnvBase):
                 raise ValueError(f"({g!r}, 'action') is missing or not a tensor: expected shape {tuple(want)}")
             if a.shape != want:
                 raise ValueError(f"({g!r}, 'action') must have shape {tuple(want)}, got {tuple(a.shape)}")
-            if a.is_complex() or not (a.is_floating_point() or a.dtype in (torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)):
+            if a.is_complex() or not (a.is_floating_point() or a.dtype in _INTEGER_DTYPES):
                 raise ValueError(f"({g!r}, 'action') must be a real tensor, got dtype {a.dtype}")
             parts.append(a)
         a = torch.cat(parts, dim=1).squeeze(-1)
