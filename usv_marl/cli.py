@@ -25,8 +25,8 @@ from hydra.experimental.callback import Callback
 from usv_marl.agents.checkpoint import CheckpointError
 from usv_marl.config import ConfigError
 from usv_marl.core import NonFiniteStateError
+from usv_marl.report import FAILED_FILE
 
-FAILED_FILE = "failed.json"
 EXIT_BAD_SETTING = 2
 EXIT_NON_FINITE = 3
 

@@ -161,7 +161,8 @@ def main(cfg: DictConfig) -> float:
     if m is None:  # a failed job of a multirun (failed.json says why)
         return float("nan")
     print(out / "metrics.json")
-    return float(m.get("cross_track_rmse_after_25s") or m.get("formation_time_s") or float("nan"))
+    value = m.get("cross_track_rmse_after_25s", m.get("formation_time_s"))
+    return float("nan") if value is None else float(value)
 
 
 if __name__ == "__main__":

@@ -226,7 +226,8 @@ def main(cfg: DictConfig) -> float:
         return float("nan")
     print(out / "train_summary.json")
     m = summary["stages"][-1]["metrics"]
-    return float(m.get("cross_track_rmse_after_25s") or float("nan"))
+    value = m.get("cross_track_rmse_after_25s")
+    return float("nan") if value is None else float(value)
 
 
 if __name__ == "__main__":

@@ -415,7 +415,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                 if logger is not None and updates % 200 < updates_per_step:
                     logger.log_scalar(f"{stage.name}/loss_actor", float(losses["loss_actor"].detach()), step=frames)
                     logger.log_scalar(f"{stage.name}/loss_critic", float(losses["loss_critic"].detach()), step=frames)
-                    logger.log_scalar(f"{stage.name}/q_value", float(losses["q_value"].detach()), step=frames)
+                    logger.log_scalar(f"{stage.name}/q_value", float(losses["q_value"].detach().mean()), step=frames)
                     logger.log_scalar(f"{stage.name}/exploration_sigma", agent.exploration_scale(), step=frames)
             td = td_next
             # 4. evaluate and checkpoint

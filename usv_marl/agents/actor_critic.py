@@ -215,7 +215,7 @@ class ActorCriticAgent:
 
     def update(self, batch: TensorDict) -> dict[str, Tensor]:
         """One critic step and, every ``policy_delay`` calls, one actor step and a soft target
-        update. Returns ``loss_actor``, ``loss_critic`` and ``q_value`` (the mean predicted Q).
+        update. Returns ``loss_actor``, ``loss_critic`` and ``q_value`` (the predicted Q values).
 
         The TorchRL losses detach the critic in the actor loss and the actor in the critic
         loss, so one backward of their sum gives each network exactly its own gradient."""
@@ -230,7 +230,7 @@ class ActorCriticAgent:
         if actor_step:
             self.opt_actor.step()
             self.target.step()
-        return {"loss_actor": losses["loss_actor"], "loss_critic": loss_critic, "q_value": losses["pred_value"].mean()}
+        return {"loss_actor": losses["loss_actor"], "loss_critic": loss_critic, "q_value": losses["pred_value"]}
 
     def state_dict(self) -> dict:
         return {

@@ -57,6 +57,7 @@ class UsvFleetEnv(EnvBase):
         self._make_specs()
         self._group_sizes = [1] + ([self.cfg.num_followers] if self.cfg.num_followers else [])
         self._group_bs = [(g, torch.Size([self.num_envs, n])) for g, n in self.groups.items()]
+        self._action_shapes = {g: self.full_action_spec[g, "action"].shape for g in self.groups}  # checked in _step
         self._batch_size_E = torch.Size([self.num_envs])
         if seed is not None:
             self.set_seed(seed)
@@ -159,9 +160,8 @@ class UsvFleetEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         parts = []
-        for g in self.groups:  # shape and dtype of each group's action, before anything runs
+        for g, want in self._action_shapes.items():  # shape and dtype of each group's action, before anything runs
             a = tensordict.get((g, "action"), None)
-            want = self.full_action_spec[g, "action"].shape
             if not isinstance(a, torch.Tensor):
                 raise ValueError(f"({g!r}, 'action') is missing or not a tensor: expected shape {tuple(want)}")
             if a.shape != want:
