@@ -71,7 +71,7 @@ sweep-timing: install
 	$(PY) experiments/sweep_timing.py
 
 tensorboard: install
-	$(PY) -m tensorboard.main --logdir runs
+	$(PY) -m tensorboard.main --logdir runs/tb
 
 clean:
 	rm -rf outputs multirun runs .pytest_cache

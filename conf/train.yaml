@@ -14,10 +14,21 @@ experiment: pf
 seed: 0
 device: cpu
 threads: 0
-runs_dir: runs
+runs_dir: runs      # stage checkpoints: runs/stages/<stage>-<config hash>/
+tensorboard_dir: ${runs_dir}/tb   # one run per stage: <experiment>/<algorithm>/seed<N>/<stage> (make tensorboard)
 cache: true
 resume: true        # an interrupted stage (Ctrl-C, SIGTERM, SLURM pre-emption) continues from stage_last.pt
 progress: true
+
+# The live evaluation of every stage (docs/training.md): `points` times per stage, the last at its
+# end, the deterministic actor runs in one batch the evaluation scenario (`scenario`, paper_pf) and
+# `episodes` fixed episodes of the training distribution drawn with `seed` (path following), or
+# eval_formation (formation); TensorBoard plots it under eval/. It never changes what a stage learns.
+live_eval:
+  points: 6
+  episodes: 16
+  seed: 2026
+  gif: true           # fleet.gif of the final evaluation in the stage folder
 
 hydra:
   run:

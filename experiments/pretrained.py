@@ -41,7 +41,7 @@ from usv_marl.agents.guidance import PF_OBS_DIMS, pf_ensemble_payload  # noqa: E
 from usv_marl.config import ENSEMBLE_RULES  # noqa: E402
 from usv_marl.evaluate import run  # noqa: E402
 from usv_marl.train import _git_commit  # noqa: E402
-from usv_marl.training import validate_actor  # noqa: E402
+from usv_marl.stage_eval import validate_actor  # noqa: E402
 
 EXPERIMENT = "pf_target"
 # training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's

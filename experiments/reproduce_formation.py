@@ -65,7 +65,8 @@ def main(argv=None) -> Path:
         "Fig. 4 (FACN alone): ![fig4](run0/fig4_facn_only.png)\n\n"
         "Fig. 5 (FACN + potential function): ![fig5](run1/fig5_formation.png)\n\n"
         "The fleet: ![gif](run1/fleet.gif)\n\n"
-        "4 followers: ![4](run2/fig5_formation.png)\n\n6 followers: ![6](run3/fig5_formation.png)\n"
+        "4 followers: ![4](run2/fig5_formation.png)\n\n6 followers: ![6](run3/fig5_formation.png)\n\n"
+        "The 6-follower fleet (the camera follows the fleet; rings are the slots): ![gif6](run3/fleet.gif)\n"
     )
     (a.out / "results.json").write_text(json.dumps(results, indent=2, default=str))
     print(md)

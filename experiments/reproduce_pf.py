@@ -31,7 +31,7 @@ from usv_marl.core import make_core  # noqa: E402
 from usv_marl.evaluate import make_pf_guidance, run  # noqa: E402
 from usv_marl.evaluation import pf_episodes_summary, simulate_pf  # noqa: E402
 from usv_marl.rewards import DEG  # noqa: E402
-from usv_marl.training import draw_pf_episodes  # noqa: E402
+from usv_marl.episodes import draw_pf_episodes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LAWS = ["ddpg", "los", "plos", "ilos", "alos", "clos"]

@@ -119,7 +119,7 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
 
     out = tmp_path / "ship" / "pfacn.pt"
     tiny = ["budget.pf_frames=480", "budget.pf_transfer_frames=240", "budget.num_envs=4", "budget.init_random_frames=120",
-            "budget.updates_per_step=1", "budget.eval_every_frames=100000", "budget.checkpoint_every_frames=100000",
+            "budget.updates_per_step=1", "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=100000",
             "algorithm.hidden=[16,16]", "scenario.duration=30"]  # fmt: skip
     pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(out), "--runs", str(tmp_path / "runs"),
                      "--sweep", str(tmp_path / "sweep"), *tiny])  # fmt: skip

@@ -164,7 +164,7 @@ def test_episodes_of_the_training_distribution_lie_in_its_ranges():
     """draw_pf_episodes draws what conf/train.yaml documents (by the training env's reset), the
     same episodes for the same seed, other ones for another."""
     from usv_marl.geometry import path_angle, path_errors
-    from usv_marl.training import draw_pf_episodes
+    from usv_marl.episodes import draw_pf_episodes
     from usv_marl.vessel import VesselState
 
     import torch
@@ -194,7 +194,7 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     from usv_marl.core import make_core
     from usv_marl.evaluation import BaselineGuidance, pf_episodes_summary, pf_metrics, simulate_pf, take
     from usv_marl.guidance import make_guidance
-    from usv_marl.training import draw_pf_episodes
+    from usv_marl.episodes import draw_pf_episodes
 
     cfg = _train_cfg()
     sc = compose_eval("scenario=paper_pf").scenario

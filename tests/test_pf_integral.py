@@ -169,7 +169,7 @@ def test_integral_stage_key_and_config():
 def test_integral_actor_in_training_env_shapes():
     """A 7-input actor drives the TorchRL env made by the training helpers."""
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.training import make_train_env
+    from usv_marl.episodes import make_train_env
 
     from hydra import compose, initialize_config_dir
 
@@ -195,12 +195,12 @@ def test_integral_actor_evaluates_and_steers_the_formation():
 
     from tests.conftest import CONF_DIR
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.training import evaluate_pf_actor
+    from usv_marl.stage_eval import PFLiveEval
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         c = compose("train", overrides=["+experiment=pf_source", "env.pf_integral=true", "scenario.duration=5"])
     ag = ActorCriticAgent(c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale])
-    m = evaluate_pf_actor(c, ag.actor)
+    m = PFLiveEval(c)(ag.actor)
     assert math.isfinite(m["cross_track_rmse"]) and len(m["_series"]["t"]) == 100
     rec = _Recorder()
     heading = ActorHeading(rec, integral=True)

@@ -94,7 +94,7 @@ def test_over_episodes_of_the_training_distribution():
     from usv_marl.core import make_core
     from usv_marl.evaluate import make_pf_guidance
     from usv_marl.evaluation import pf_episodes_summary, simulate_pf
-    from usv_marl.training import draw_pf_episodes
+    from usv_marl.episodes import draw_pf_episodes
 
     out = {}
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):

@@ -4,7 +4,7 @@ A short training stage is killed twice part-way (SIGTERM, then SIGINT) and run a
 time; it must end with exactly the metrics of an uninterrupted run of the same seed (the
 resume checkpoint holds the networks, target networks, optimisers, exploration state,
 replay buffer, n-step window, env state and both RNGs, so the continuation is bit for
-bit: the tolerance is zero, only ``wall_s`` differs). Same seed and config also give an
+bit: the tolerance is zero, only ``wall_s`` and ``time_share`` differ). Same seed and config also give an
 identical ``metrics.json`` for a short training run and for an evaluation.
 """
 
@@ -25,7 +25,7 @@ from usv_marl.agents.checkpoint import CheckpointError, atomic_save, safe_load
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "+experiment=pf_source", "budget.pf_frames=1200", "budget.init_random_frames=200",
-    "budget.eval_every_frames=1200", "budget.checkpoint_every_frames=300", "budget.updates_per_step=2",
+    "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=300", "budget.updates_per_step=2",
     "budget.num_envs=4", "algorithm.hidden=[32,32]", "scenario.duration=30", "threads=1", "progress=false",
     # the stage selects its best policy: validations before and after each interruption
     "curriculum.stages.0.select=best", "budget.validation_every_frames=400", "budget.validation_episodes=4", "env.max_steps=200",
@@ -44,7 +44,7 @@ def run(cmd):
 def stage_metrics(runs: Path) -> dict:
     (f,) = list((runs / "stages").glob("pf_source-*/metrics.json"))
     m = json.loads(f.read_text())
-    m.pop("wall_s")
+    m.pop("wall_s"), m.pop("time_share")  # wall-clock, and its shares: the only things that differ
     return m
 
 

@@ -33,7 +33,7 @@ CONF_DIR = str(ROOT / "conf")
 # KEY=VALUE on the command line would fix it and take it out of the search space)
 TINY = [
     "+experiment=pf_source", "budget.pf_frames=400", "budget.init_random_frames=200",
-    "budget.eval_every_frames=400", "budget.checkpoint_every_frames=400", "budget.num_envs=4",
+    "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=400", "budget.num_envs=4",
     "algorithm.batch_size=32", "algorithm.hidden=[32,32]", "scenario.duration=30",
     "threads=1", "progress=false",
 ]  # fmt: skip
@@ -163,6 +163,10 @@ def test_optuna_sweeper_config_composes():
 def test_joblib_sweep_runs_jobs_in_parallel(tmp_path):
     d = sweep(tmp_path, "seed=0,1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "budget.updates_per_step=1")
     check_jobs(d, 2, tmp_path / "runs", parallel=True)
+    # one TensorBoard run per job, named by its seed and overrides (usv_marl/dashboard.py)
+    runs = sorted(str(e.parent.relative_to(tmp_path / "runs" / "tb")) for e in (tmp_path / "runs" / "tb").rglob("events.*"))
+    assert len(runs) == 2 and [r.split("/")[2] for r in runs] == ["seed0", "seed1"], runs
+    assert all(r.startswith("pf_source/ddpg/") and r.endswith("/pf_source") and "algorithm.batch_size=32" in r for r in runs)
 
 
 @pytest.mark.skipif(plugin_missing("hydra_submitit_launcher") is not None, reason=str(plugin_missing("hydra_submitit_launcher")))

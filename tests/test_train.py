@@ -106,7 +106,7 @@ def test_actor_checkpoint_task_and_shape_mismatch(tmp_path):
 # same configuration was measured over seeds 0-4 before it was adopted (experiments/results/LOG.md).
 SHORT = ["+experiment=pf_source", "budget.num_envs=64", "budget.pf_frames=64000", "budget.init_random_frames=4000",
          "budget.updates_per_step=8", "algorithm.batch_size=256", "algorithm.annealing_frames=64000",
-         "budget.eval_every_frames=64000", "budget.checkpoint_every_frames=32000", "progress=false"]  # fmt: skip
+         "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=32000", "progress=false"]  # fmt: skip
 LOS_PAPER_PF_RMSE_25S = 0.818  # LOS on paper_pf (Table 1, tests/test_clos.py checks it is above 0.5)
 
 
@@ -115,13 +115,13 @@ def _short_run(tmp_path_factory, seed, threads, *extra):
     cfg = train_cfg(*SHORT, f"seed={seed}", f"threads={threads}", f"runs_dir={d}/runs", *extra)
     from usv_marl.agents.actor_critic import ActorCriticAgent
     from usv_marl.train import run_curriculum
-    from usv_marl.training import evaluate_pf_actor
+    from usv_marl.stage_eval import PFLiveEval
 
     previous = torch.get_num_threads()
     try:
         torch.manual_seed(cfg.seed)
         untrained = ActorCriticAgent(cfg.algorithm, 6, [-0.5], [0.5], cfg.algorithm.pf_obs_scale)
-        before = evaluate_pf_actor(cfg, untrained.actor)
+        before = PFLiveEval(cfg)(untrained.actor)
         summary = run_curriculum(cfg, d / "out")  # sets torch's threads to cfg.threads
     finally:
         torch.set_num_threads(previous)
@@ -155,7 +155,7 @@ def test_short_training_run_learns(run, request):
 def test_select_best_hands_on_the_best_validated_policy(short_run):
     """With select: best the stage scores its actor on held-out episodes every 4000 frames
     and exports (and would transfer) the best one, not the last."""
-    from usv_marl.training import validate_actor
+    from usv_marl.stage_eval import validate_actor
 
     cfg, d, _, summary = short_run
     st, stage = summary["stages"][0], cfg.curriculum.stages[0]
@@ -192,7 +192,7 @@ def test_select_best_exports_an_earlier_policy_when_it_validates_best(tmp_path, 
     monkeypatch.setattr(tr, "validate_actor", fake_validate)
     cfg = train_cfg(
         "+experiment=pf_source", "curriculum.stages.0.select=best", "budget.pf_frames=1200", "budget.num_envs=4",
-        "budget.init_random_frames=200", "budget.updates_per_step=2", "budget.eval_every_frames=1200",
+        "budget.init_random_frames=200", "budget.updates_per_step=2", "live_eval.points=1", "live_eval.gif=false",
         "budget.validation_every_frames=400", "algorithm.hidden=[32,32]", "scenario.duration=10",
         f"runs_dir={tmp_path}/runs", "progress=false",
     )  # fmt: skip
@@ -209,7 +209,8 @@ def test_stage_artifacts_and_cache(short_run, capsys):
     st = summary["stages"][0]
     ck = torch.load(st["checkpoint"], weights_only=True)  # a stage checkpoint never executes code
     assert ck["counters"]["frames"] == 64000 and ck["kind"] == "stage" and ck["algorithm"] == "ddpg"
-    assert (Path(st["dir"]) / "tb").is_dir() and any((Path(st["dir"]) / "tb").rglob("events.*"))
+    run = Path((Path(st["dir"]) / "tensorboard_run.txt").read_text())  # its TensorBoard run (tests/test_dashboard.py)
+    assert run.parts[-4:-2] == ("pf_source", "ddpg") and run.name == "pf_source" and any(run.glob("events.*"))
     load_actor(st["actor"], "path_following", 6)
     from usv_marl.train import run_curriculum
 
@@ -404,7 +405,7 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
     from usv_marl.train import run_curriculum
 
     tiny = ["budget.pf_frames=400", "budget.num_envs=4", "budget.init_random_frames=200", "budget.updates_per_step=1",
-            "budget.eval_every_frames=400", "algorithm.hidden=[16,16]", "scenario.duration=5", "progress=false",
+            "live_eval.points=1", "live_eval.gif=false", "algorithm.hidden=[16,16]", "scenario.duration=5", "progress=false",
             f"runs_dir={tmp_path}/runs"]  # fmt: skip
     src = run_curriculum(train_cfg("+experiment=pf_source", *tiny), tmp_path / "a")["stages"][0]["checkpoint"]
     cfg2 = train_cfg("+experiment=pf_source", *tiny, "algorithm=td3", f"curriculum.stages.0.init_from={src}")

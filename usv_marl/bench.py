@@ -240,7 +240,7 @@ def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str =
                f"hydra.run.dir={d}/out", "progress=false", f"device={device}", f"threads={torch.get_num_threads()}"]  # fmt: skip
         if quick:
             cmd += ["budget.pf_frames=4000", "budget.pf_transfer_frames=2000", "budget.formation_frames=4000",
-                    "budget.eval_every_frames=4000"]  # fmt: skip
+                    "live_eval.points=1"]  # fmt: skip
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         total = time.perf_counter() - t0
@@ -255,7 +255,85 @@ def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str =
     return out
 
 
-GROUPS = {"core": bench_core, "ddpg": bench_ddpg, "finite_check": bench_finite_check}
+def bench_live_eval(quick: bool = False, device: str = "cpu") -> list[dict]:
+    """What the live evaluation of training costs (default config): one evaluation, path
+    following (the scenario plus ``live_eval.episodes`` episodes in one batch, against the
+    scenario alone) and formation, against one batched training step (env step, replay-buffer
+    write and the budget's updates) measured here; and the projected share of a default stage's
+    wall-clock, points x evaluation / (points x evaluation + steps x training step)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from usv_marl.config import register_configs
+    from usv_marl.episodes import GROUP, zero_other_groups
+    from usv_marl.stage_eval import FormationLiveEval, PFLiveEval
+    from usv_marl.training import _setup, _transitions
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["+experiment=formation", f"device={device}", f"sim.device={device}"])
+    def step_time(stage, n: int) -> tuple:
+        """(seconds per batched training step of the stage, its setup)."""
+        su = _setup(cfg, stage, None, None)
+        env, agent, rb, g = su.env, su.agent, su.rb, GROUP[stage.task]
+        td = env.reset()
+
+        def one_step(learn: bool):
+            nonlocal td
+            with torch.no_grad():
+                td[g] = agent.explore(td[g].exclude("action"))
+                zero_other_groups(env, td, g)
+            td, nxt = env.step_and_maybe_reset(td)
+            rb.extend(_transitions(td, g))
+            if learn:
+                for _ in range(su.updates_per_step):
+                    agent.update(rb.sample())
+            td = nxt
+
+        for _ in range(max(1, -(-su.algo.batch_size // cfg.budget.num_envs))):
+            one_step(False)  # enough experience for a batch
+        t0 = time.perf_counter()
+        for _ in range(n):
+            one_step(True)
+        return (time.perf_counter() - t0) / n, su
+
+    def timed(fn):
+        t0 = time.perf_counter()
+        fn()
+        return time.perf_counter() - t0
+
+    n = 10 if quick else 40
+    pf_stage, f_stage = cfg.curriculum.stages[0], cfg.curriculum.stages[-1]
+    step_s, su = step_time(pf_stage, n)
+    pf = PFLiveEval(cfg)
+    pf_s = timed(lambda: pf(su.agent.actor))
+    alone = PFLiveEval(OmegaConf.merge(cfg, {"live_eval": {"episodes": 0}}))
+    alone_s = timed(lambda: alone(su.agent.actor))
+    out = [_emit({"name": "live_eval_pf_s", "value": pf_s, "unit": "s", "episodes": int(cfg.live_eval.episodes),
+                  "duration_s": float(cfg.scenario.duration), "vs_scenario_alone": pf_s / alone_s,
+                  "scenario_alone_s": alone_s, "vs_training_step": pf_s / step_s})]  # fmt: skip
+    out.append(_emit({"name": "training_step_s", "stage": "pf_source", "value": step_s, "unit": "s",
+                      "num_envs": int(cfg.budget.num_envs), "updates_per_step": su.updates_per_step}))  # fmt: skip
+    rows = [("pf_source", cfg.budget.pf_frames, pf_s, step_s), ("pf_target", cfg.budget.pf_transfer_frames, pf_s, step_s)]
+    if not quick:  # the formation stage: the shipped PFACN steers, an untrained FACN
+        f_step_s, fsu = step_time(f_stage, n)
+        form = FormationLiveEval(cfg, fsu.pf_heading)
+        form_s = timed(lambda: form(fsu.agent.actor))
+        out.append(_emit({"name": "live_eval_formation_s", "value": form_s, "unit": "s",
+                          "duration_s": float(cfg.eval_formation.duration), "vs_training_step": form_s / f_step_s}))  # fmt: skip
+        out.append(_emit({"name": "training_step_s", "stage": "formation", "value": f_step_s, "unit": "s",
+                          "num_envs": int(cfg.budget.num_envs), "updates_per_step": fsu.updates_per_step}))  # fmt: skip
+        followers = len(cfg.env.formation_followers)
+        rows.append(("formation", cfg.budget.formation_frames // followers, form_s, f_step_s))
+    points = int(cfg.live_eval.points)
+    for name, frames, ev_s, st_s in rows:
+        train_s = frames / cfg.budget.num_envs * st_s
+        out.append(_emit({"name": "live_eval_share_projected", "stage": name, "value": points * ev_s / (points * ev_s + train_s),
+                          "points": points, "unit": "fraction of the stage's wall-clock"}))  # fmt: skip
+    return out
+
+
+GROUPS = {"core": bench_core, "ddpg": bench_ddpg, "finite_check": bench_finite_check, "live_eval": bench_live_eval}
 OPT_IN = {  # minutes each: only with --only
     "curriculum": bench_curriculum,
     "curriculum_formation": lambda quick=False, device="cpu": bench_curriculum(quick, device, "formation"),

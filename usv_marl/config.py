@@ -287,7 +287,6 @@ class BudgetConfig:
     formation_updates_per_step: Optional[int] = None  # the formation stage's; None: updates_per_step
     n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
     tau: Optional[float] = None  # soft-update rate for this budget; None: algorithm.tau
-    eval_every_frames: int = 30_000
     checkpoint_every_frames: int = 10_000
     # stages with select: best score the deterministic actor on these held-out episodes of the
     # training distribution (cfg.env), the same episodes every time (their own seed)
@@ -354,6 +353,16 @@ class CurriculumConfig:
 
 
 @dataclass
+class LiveEvalConfig:
+    """live_eval (conf/train.yaml): the evaluation every stage runs while it trains (values in YAML)."""
+
+    points: int = MISSING  # evaluations per stage, evenly spaced in frames, the last at the end
+    episodes: int = MISSING  # path following: fixed training-distribution episodes beside the scenario
+    seed: int = MISSING  # ... drawn with this seed
+    gif: bool = MISSING  # fleet.gif of the final evaluation in the stage folder
+
+
+@dataclass
 class TrainConfig:
     """Primary config of ``python -m usv_marl.train`` (conf/train.yaml)."""
 
@@ -367,10 +376,12 @@ class TrainConfig:
     env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
     eval_formation: FormationScenarioConfig = field(default_factory=FormationScenarioConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    live_eval: LiveEvalConfig = field(default_factory=LiveEvalConfig)
     seed: int = 0
     device: str = "cpu"
     threads: int = 0
-    runs_dir: str = "runs"  # TensorBoard logs and stage checkpoints live under here
+    runs_dir: str = "runs"  # stage checkpoints live under here
+    tensorboard_dir: str = MISSING  # one TensorBoard run per stage under here (usv_marl/dashboard.py)
     cache: bool = True  # skip a stage whose checkpoint for the same stage config exists
     resume: bool = True  # continue an interrupted stage from its last checkpoint (stage_last.pt)
     progress: bool = True
@@ -559,7 +570,9 @@ def validate_train(c) -> None:
     fu = b.get("formation_updates_per_step")
     check(fu is None or fu >= 0, "budget.formation_updates_per_step", f"must be >= 0 or null, got {fu}")
     check(b.tau is None or 0 < b.tau <= 1, "budget.tau", f"must be null or in (0, 1], got {b.tau}")
-    for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "eval_every_frames", "checkpoint_every_frames",
+    check(c.live_eval.points >= 1, "live_eval.points", f"must be >= 1 evaluation per stage, got {c.live_eval.points}")
+    check(c.live_eval.episodes >= 0, "live_eval.episodes", f"must be >= 0, got {c.live_eval.episodes}")
+    for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "checkpoint_every_frames",
               "validation_every_frames", "validation_episodes"):
         check(getattr(b, k) > 0, f"budget.{k}", f"must be > 0, got {getattr(b, k)}")
     check(len(c.curriculum.stages) > 0, "curriculum.stages", "is empty: choose an experiment, e.g. +experiment=pf_target")

@@ -189,7 +189,7 @@ def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CO
     settle = [settling_time(series["t"][:, i], series["y_e"][:, i], band) for i in range(n)]
     for m, t in zip(per, settle):
         m["settling_time_s"] = t
-    rmse = np.array([m["cross_track_rmse_after_25s"] for m in per])
+    rmse = np.array([m["cross_track_rmse_after_25s"] for m in per if m["cross_track_rmse_after_25s"] is not None])
     converged_ = [converged(t, by) for t in settle]
     times = [t for t, c in zip(settle, converged_) if c]
     return {
@@ -197,8 +197,8 @@ def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CO
         "converged": int(sum(converged_)),
         "converged_fraction": float(np.mean(converged_)),
         "settling_time_median_s": float(np.median(times)) if times else None,
-        "rmse_after_25s_median": float(np.median(rmse)),
-        "rmse_after_25s_p90": float(np.percentile(rmse, 90)),
+        "rmse_after_25s_median": float(np.median(rmse)) if rmse.size else None,  # None: runs of 25 s or less
+        "rmse_after_25s_p90": float(np.percentile(rmse, 90)) if rmse.size else None,
         "runaway": int(sum(abs(m["final_cross_track_m"]) > runaway for m in per)),
         "per_episode": [{k: m[k] for k in ("cross_track_rmse_after_25s", "settling_time_s", "final_cross_track_m")}
                         for m in per],

@@ -77,6 +77,9 @@ def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 
         renderer.close()
     series = {k: torch.stack(v).numpy() for k, v in rec.items()}
     series["communication_events"] = task.communication_events[0, 1:].cpu().numpy()
+    # every vehicle's path (A, 2, 2: start and end points) and desired bearing alpha_d (A,), for figures
+    series["paths"] = torch.stack([task.scen.start[0], task.scen.end[0]], 1).double().cpu().numpy()
+    series["alpha_d"] = task.scen.alpha_d[0].double().cpu().numpy()
     return series
 
 

@@ -71,3 +71,42 @@ def plot_overlay(runs: dict[str, dict], start, end, path: str | Path, title: str
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def pf_trajectory_figure(s: dict, start, end, title: str = ""):
+    """The dashboard's path-following figure: one large trajectory with the path, the start and
+    the vessel's pose every 10 s (a matplotlib Figure; the caller closes it)."""
+    fig, ax = plt.subplots(figsize=(8, 6), dpi=80)
+    _path_line(ax, start, end, label="path")
+    ax.plot(s["y"], s["x"], lw=1.8, label="vessel")
+    ax.plot(s["y"][0], s["x"][0], "o", color="C0", label="start")
+    every = max(1, int(round(10.0 / max(float(s["t"][1] - s["t"][0]), 1e-9)))) if len(s["t"]) > 1 else 1
+    for k in range(0, len(s["t"]), every):
+        ax.annotate(f"{s['t'][k]:.0f} s", (s["y"][k], s["x"][k]), textcoords="offset points", xytext=(5, -10), fontsize=8)
+        ax.plot(s["y"][k], s["x"][k], ".", color="C0")
+    ax.grid(alpha=0.3)
+    _ned_axes(ax, title)
+    fig.tight_layout()
+    return fig
+
+
+def formation_figure(s: dict, title: str = ""):
+    """The dashboard's formation figure: every vehicle's track, and alpha_e per follower with
+    the +-1 deg band (a matplotlib Figure; the caller closes it)."""
+    N = s["alpha_e"].shape[1]
+    names = ["leader"] + [f"follower_{i}" for i in range(N)]
+    fig, ax = plt.subplots(1, 2, figsize=(12, 5), dpi=80, gridspec_kw={"width_ratios": [1, 1.3]})
+    for i, n in enumerate(names):
+        ax[0].plot(s["y"][:, i], s["x"][:, i], color=f"C{i}", label=n)
+        ax[0].plot(s["y"][0, i], s["x"][0, i], "o", color=f"C{i}")
+    for i in range(N):
+        ax[1].plot(s["t"], s["alpha_e"][:, i] * DEG, color=f"C{i + 1}", label=names[i + 1])
+    ax[1].axhspan(-1, 1, color="0.9")
+    ax[1].set_ylim(-10, 10)
+    ax[1].set(xlabel="t (s)", ylabel="alpha_e (deg)", title="bearing error alpha_e, band +-1 deg")
+    ax[1].legend(fontsize=8), ax[1].grid(alpha=0.3)
+    ax[0].grid(alpha=0.3)
+    _ned_axes(ax[0], "tracks (NED)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -5,7 +5,8 @@ stages; each names its task, its reward and what it is initialised from (an earl
 stage, whose every network parameter is transferred, or a checkpoint file). A stage
 whose checkpoint for the same stage config (and everything it depends on) already exists
 is skipped (``cache=false`` retrains). Stage folders live under
-``runs_dir/stages/<name>-<hash>/`` (checkpoints, metrics.json, TensorBoard events);
+``runs_dir/stages/<name>-<hash>/`` (checkpoints, metrics.json, fleet.gif), and its TensorBoard
+run under ``tensorboard_dir`` (``usv_marl/dashboard.py``);
 the Hydra run folder gets ``train_summary.json``.
 """
 
@@ -26,13 +27,16 @@ from omegaconf import DictConfig, OmegaConf
 from usv_marl.agents.checkpoint import atomic_save, safe_load
 from usv_marl.cli import guarded
 from usv_marl.config import register_configs, validate_train
+from usv_marl.dashboard import LEAD, flatten, run_name
 from usv_marl.training import Interrupted
 
 register_configs()
 
+TB_RUN_FILE = "tensorboard_run.txt"  # in a stage folder: the TensorBoard run that trained it
+
 
 # Keys that change how fast a stage runs or what it checks, never its result
-_NEVER = {"algorithm": ("compile",), "sim": ("compile", "check_finite")}
+_NEVER = {"algorithm": ("compile",), "sim": ("compile", "check_finite"), "live_eval": ("points", "gif")}
 # Config keys that cannot change a stage of the given task (so changing them keeps its cache)
 _NOT_FOR = {
     "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
@@ -42,7 +46,8 @@ _NOT_FOR = {
                           "pf_integral"),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
                   "algorithm": ("pf_int_scale",),
                   # followers leaving only changes whom the periodic evaluation judges
-                  "eval_formation": ("leaves",)},
+                  "eval_formation": ("leaves",),
+                  "live_eval": ("episodes", "seed")},
 }  # fmt: skip
 
 
@@ -66,7 +71,8 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
         if not cfg[group].get(switch, False):
             for k, v in keys.items():
                 drop[k] = drop.get(k, ()) + v
-    groups = ["algorithm", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim"]
+    groups = ["algorithm", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim",
+              "live_eval"]  # fmt: skip
     parts = {
         "stage": st,
         "parent": parent_key,
@@ -81,8 +87,7 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
 
 
 def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
-    from torchrl.record.loggers import TensorboardLogger
-
+    from usv_marl.dashboard import StageBoard, copy_run
     from usv_marl.training import StageResult, train_stage
 
     validate_train(cfg)
@@ -111,15 +116,20 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
         d = Path(cfg.runs_dir) / "stages" / f"{stage.name}-{key}"
         done = d / "stage.pt"
         d.mkdir(parents=True, exist_ok=True)
+        name = run_name(cfg.experiment, cfg.algorithm.name, cfg.seed, stage.name, _overrides())
         with _stage_lock(d):  # two jobs of one sweep with the same stage config: one trains, one waits
             if cfg.cache and done.is_file():
                 ck = safe_load(done)
                 res = StageResult(stage.name, d, done, d / "actor.pt", json.loads(ck.get("metrics", "{}")), skipped=True)
                 print(f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr)
+                trained_in = d / TB_RUN_FILE  # the stage's run shows under this experiment's name too
+                if trained_in.is_file():
+                    copy_run(Path(trained_in.read_text().strip()), Path(cfg.tensorboard_dir) / name)
             else:
-                logger = TensorboardLogger(exp_name=f"{stage.name}-{key}", log_dir=str(d / "tb"))
-                res = train_stage(cfg, stage, d, init, logger, pf_checkpoint=pf_actor)
-                _log_hparams(logger, cfg)
+                fresh = not (cfg.resume and (d / "stage_last.pt").is_file())
+                board = StageBoard(cfg.tensorboard_dir, name, fresh, stage_hparams(cfg, stage, key))
+                (d / TB_RUN_FILE).write_text(str(board.dir))
+                res = train_stage(cfg, stage, d, init, board, pf_checkpoint=pf_actor)
         results[stage.name] = res
         if stage.task == "path_following" and not cfg.curriculum.pf_checkpoint:
             pf_actor, pf_key = res.actor_checkpoint, key
@@ -170,12 +180,17 @@ def _stage_lock(d: Path):
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _log_hparams(logger, cfg) -> None:
-    flat = _flatten(OmegaConf.to_container(cfg, resolve=True))
-    try:
-        logger.log_hparams({k: v for k, v in flat.items() if isinstance(v, (int, float, str, bool))})
-    except Exception:  # hparams are a convenience of TensorBoard; never fail a finished stage on them
-        pass
+def stage_hparams(cfg, stage, key: str) -> dict:
+    """A stage's hparams for TensorBoard: experiment, algorithm, seed and stage first (the
+    HPARAMS table sorts by name, hence the numbers), then its config hash, the command-line
+    overrides, and the algorithm's, budget's and reward's values."""
+    hp = dict(zip(LEAD, (cfg.experiment, cfg.algorithm.name, int(cfg.seed), stage.name)))
+    hp["5_stage_key"] = key
+    hp["overrides"] = " ".join(_overrides())
+    for group in ("algorithm", "budget"):
+        hp.update(flatten(OmegaConf.to_container(cfg[group], resolve=True), group + "."))
+    hp.update(flatten(OmegaConf.to_container(stage.reward, resolve=True), "reward."))
+    return {k: v for k, v in hp.items() if isinstance(v, (int, float, str, bool))}
 
 
 def _overrides() -> list[str]:
@@ -193,19 +208,6 @@ def _git_commit() -> str:
         return r.stdout.strip() or "unknown"
     except OSError:
         return "unknown"
-
-
-def _flatten(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
-        elif isinstance(v, list):
-            out[key] = str(v)
-        else:
-            out[key] = v
-    return out
 
 
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")

@@ -34,13 +34,11 @@ from tqdm import tqdm
 
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
 from usv_marl.agents.actor_critic import ActorCriticAgent
-from usv_marl.agents.guidance import ActorGuidance
 from usv_marl.cli import check_finite_metrics
-from usv_marl.core import make_core
-from usv_marl.evaluation import pf_metrics, pose_from_config, simulate_pf, take
+from usv_marl.dashboard import Stopwatch
+from usv_marl.episodes import GROUP, make_train_env, pf_integral, zero_other_groups
 from usv_marl.rewards import PFRewardParams, pf_reward
-
-GROUP = {"path_following": "leader", "formation": "follower"}
+from usv_marl.stage_eval import FormationLiveEval, PFLiveEval, validate_actor
 
 
 @dataclass
@@ -117,133 +115,6 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
-def _pf_integral(cfg) -> bool:
-    """Whether the path-following stages' X_PF carries y_int (env.pf_integral)."""
-    return bool(cfg.env.get("pf_integral", False))
-
-
-def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None = None):
-    """The batched env of a stage, with the training distribution of cfg.env."""
-    from usv_marl.envs import UsvFleetEnv
-
-    e = cfg.env
-    common = dict(
-        num_envs=int(num_envs or cfg.budget.num_envs), device=cfg.device, seed=seed, max_steps=e.max_steps,
-        path_start=(0.0, 0.0), path_end=(float(e.path_length), 0.0),
-        lambda_x=stage.reward.lambda_x, lambda_y=stage.reward.lambda_y, c=stage.reward.c,
-        sim=OmegaConf.to_object(cfg.sim), vessel=OmegaConf.to_object(cfg.vessel),
-        controller=OmegaConf.to_object(cfg.controller),
-        disturbance=bool(e.disturbance), uncertainty=bool(e.uncertainty),
-        random_time_offset=tuple(e.random_time_offset),
-    )  # fmt: skip
-    if stage.task == "path_following":
-        return UsvFleetEnv(
-            task="path_following", num_followers=0, initial_y_e=0.0,
-            random_speed=tuple(e.random_speed), random_y_e=tuple(e.random_y_e),
-            random_psi_deg=tuple(e.random_psi_deg), random_path_angle_deg=tuple(e.random_path_angle_deg),
-            random_path_length=None if e.random_path_length is None else tuple(e.random_path_length),
-            pf_integral=_pf_integral(cfg),
-            **common,
-        )  # fmt: skip
-    if stage.task == "formation":
-        return UsvFleetEnv(
-            task="formation", num_followers=len(e.formation_followers),
-            followers=[dict(f) for f in e.formation_followers],
-            random_start_along=tuple(e.random_start_along), speed=float(e.formation_speed),
-            heading_policy=pf_heading, potential_field=False, corridor=1e9,
-            **common,
-        )  # fmt: skip
-    raise ValueError(f"unknown task {stage.task!r}")
-
-
-def evaluate_formation_actor(cfg, actor, pf_heading) -> dict:
-    """FACN alone (no potential) on the evaluation formation scenario."""
-    from usv_marl.agents.guidance import FACNSpeed
-    from usv_marl.formation import formation_metrics, simulate_formation
-
-    ecfg = OmegaConf.create({"scenario": OmegaConf.to_container(cfg.eval_formation), "sim": cfg.sim,
-                             "vessel": cfg.vessel, "controller": cfg.controller})  # fmt: skip
-    s = simulate_formation(ecfg, FACNSpeed(actor), pf_heading, potential=False)
-    m = formation_metrics(s, ecfg)
-    a = abs(s["alpha_e"][s["t"] >= 15.0]) * 57.29577951308232
-    return {**m, "alpha_error_mean_after_15s_deg": float(a.mean())}
-
-
-def evaluate_pf_actor(cfg, actor) -> dict:
-    """Deterministic run of the actor on the evaluation scenario (cfg.scenario)."""
-    sc = cfg.scenario
-    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
-    s = simulate_pf(
-        core, ActorGuidance(actor, _pf_integral(cfg)), torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
-        pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
-        time_offset=float(sc.disturbance.time_offset),
-    )  # fmt: skip
-    one = take(s, 0)
-    return {**pf_metrics(one, cfg.sim.dt), "_series": one}
-
-
-def _zero_other_groups(env, td: TensorDict, g: str) -> None:
-    """Zero actions for the groups a stage does not learn (the scripted formation leader)."""
-    for other in env.groups:
-        if other != g:
-            td[other, "action"] = env.full_action_spec[other, "action"].zero()
-
-
-def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
-    """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
-
-    The episodes are drawn from the training distribution (cfg.env) with their own seed,
-    ``budget.validation_seed``, so every call sees the same ones: not the training episodes
-    (unless ``seed`` equals that seed) and never an evaluation scenario. Returns the mean
-    episode return under the stage's reward (what ``select: best`` maximises) and, for path
-    following, the RMS of y_e after 25 s over those episodes (logged, not used to choose).
-    """
-    g, b = GROUP[stage.task], cfg.budget
-    E = int(b.validation_episodes)
-    env = make_train_env(cfg, stage, int(b.validation_seed), pf_heading, num_envs=E)
-    td = env.reset()
-    ret = torch.zeros(E, device=env.device)
-    alive = torch.ones(E, dtype=torch.bool, device=env.device)
-    sq, n = torch.zeros(E, device=env.device), torch.zeros(E, device=env.device)
-    t_late = int(round(25.0 / cfg.sim.dt))
-    with torch.no_grad():
-        for k in range(int(cfg.env.max_steps)):
-            td[g] = actor(td[g].exclude("action"))
-            _zero_other_groups(env, td, g)
-            td, td_next = env.step_and_maybe_reset(td)  # finished episodes restart: masked out by alive
-            ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
-            if stage.task == "path_following" and k + 1 >= t_late:
-                y_e = td["next", g, "observation"][:, 0, 2]
-                sq += alive * y_e**2
-                n += alive
-            alive &= ~td["next", "done"].reshape(E)
-            if not alive.any():
-                break
-            td = td_next
-    out = {"return": float(ret.mean())}
-    if stage.task == "path_following":
-        out["cross_track_rms_after_25s"] = float((sq.sum() / n.sum().clamp(min=1)).sqrt())
-    return out
-
-
-def draw_pf_episodes(cfg, n: int, seed: int, path_length: float | None = None) -> dict:
-    """``n`` path-following episodes of the training distribution (``cfg.env``), drawn by the
-    training env's own reset with their own ``seed``: path ``start`` and ``end`` (n, 2), initial
-    ``pose`` (x, y, psi) and ``speed`` u_d (n,), and ``time_offset``, the phase of omega(t) (n,);
-    every vessel starts at rest. ``path_length`` (m) fixes the length instead of drawing it (a
-    60 s run at 1.5 m/s passes the end of the shortest training path, 50 m)."""
-    if int(n) < 1:
-        raise ValueError(f"draw_pf_episodes: n must be >= 1 episode, got {n}")
-    if path_length is not None:
-        cfg = OmegaConf.merge(cfg, {"env": {"random_path_length": None, "path_length": float(path_length)}})
-    stage = OmegaConf.create({"task": "path_following", "reward": {"lambda_x": 1.0, "lambda_y": 1.0, "c": 0.0}})
-    env = make_train_env(cfg, stage, seed, num_envs=n)
-    env.reset()
-    sc, st = env.task.scen, env.task.core.state
-    return {"start": sc.start[:, 0], "end": sc.end[:, 0], "pose": (st.x[:, 0], st.y[:, 0], st.psi[:, 0]),
-            "speed": sc.speed, "time_offset": env.task.core.time_offset[:, 0]}  # fmt: skip
-
-
 def _transitions(td: TensorDict, g: str) -> TensorDict:
     """Per-agent transitions of group g, flattened over (envs, agents)."""
     nxt = td["next", g]
@@ -301,13 +172,32 @@ class NStep:
         return out[keep]
 
 
-def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_checkpoint: Path | None = None) -> StageResult:
-    """Train one stage; returns where its checkpoints are and its final evaluation."""
-    task, g = stage.task, GROUP[stage.task]
-    frames_total = int(stage.frames or (cfg.budget.pf_frames if task == "path_following" else cfg.budget.formation_frames))
-    b = cfg.budget
-    a = OmegaConf.merge(cfg.algorithm, {"annealing_frames": cfg.algorithm.annealing_frames or frames_total,
-                                    "tau": b.tau if b.tau is not None else cfg.algorithm.tau})  # fmt: skip
+LOG_EVERY_STEPS = 50  # batched env steps between two points of the loss and throughput curves
+
+
+@dataclass
+class StageSetup:
+    """What ``train_stage`` builds before its loop: the env, the agent and its replay buffer."""
+
+    env: object
+    agent: ActorCriticAgent
+    rb: TensorDictReplayBuffer
+    nstep: NStep
+    algo: object  # the stage's algorithm config (cfg.algorithm with the stage's overrides)
+    frames_total: int
+    random_frames: int
+    learn_after: int
+    updates_per_step: int
+    obs_dim: int
+    obs_scale: list
+    pf_heading: object = None
+
+
+def _setup(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
+    task, b = stage.task, cfg.budget
+    frames_total = int(stage.frames or (b.pf_frames if task == "path_following" else b.formation_frames))
+    algo = OmegaConf.merge(cfg.algorithm, {"annealing_frames": cfg.algorithm.annealing_frames or frames_total,
+                                           "tau": b.tau if b.tau is not None else cfg.algorithm.tau})  # fmt: skip
     # the first update waits for init_random_frames of experience, in a transferred stage too
     random_frames = learn_after = b.init_random_frames
     fu = b.get("formation_updates_per_step")
@@ -315,69 +205,81 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
     if init is not None:
         # a transferred stage continues where its source ended: no random warm-up, and
         # exploration at the source's final scale (a fresh, large noise would undo the
-        # source policy while the critic learns the new reward)
-        a.sigma_init = a.sigma_end
+        # source policy while the critic learns the new reward); learn_after stays, so the
+        # critic does not fit the first few steps of the transferred policy (docs/training.md)
+        algo.sigma_init = algo.sigma_end
         random_frames = 0
-        # but learn_after stays: its experience is collected with the transferred policy, and
-        # updating from the first 128 transitions overfits the critic to a few steps of a few
-        # episodes and can wreck the policy it was given (measured: one of three seeds went
-        # from 0.04 m to 13 m RMSE on paper_pf without this wait)
     torch.manual_seed(cfg.seed)
     pf_heading = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
         from usv_marl.agents.guidance import ActorHeading, load_pf_actor, reads_integral
 
         pf_actor, pf_ck = load_pf_actor(pf_checkpoint, cfg.device)
-        for p_ in pf_actor.parameters():
-            p_.requires_grad_(False)
+        for p in pf_actor.parameters():
+            p.requires_grad_(False)
         pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
     env = make_train_env(cfg, stage, cfg.seed, pf_heading)
+    g = GROUP[task]
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
     obs_dim = env.full_observation_spec[g, "observation"].shape[-1]
-    obs_scale = list(a.pf_obs_scale if task == "path_following" else a.formation_obs_scale)
-    if task == "path_following" and _pf_integral(cfg):
-        obs_scale.append(float(a.pf_int_scale))
-    agent = ActorCriticAgent(a, obs_dim, low, high, obs_scale, cfg.device)
-    nstep = NStep(int(b.n_step), a.gamma)
-    agent.loss.make_value_estimator(gamma=a.gamma ** int(b.n_step))
+    obs_scale = list(algo.pf_obs_scale if task == "path_following" else algo.formation_obs_scale)
+    if task == "path_following" and pf_integral(cfg):
+        obs_scale.append(float(algo.pf_int_scale))
+    agent = ActorCriticAgent(algo, obs_dim, low, high, obs_scale, cfg.device)
+    nstep = NStep(int(b.n_step), algo.gamma)
+    agent.loss.make_value_estimator(gamma=algo.gamma ** int(b.n_step))
     if init is not None:  # transfer: every network parameter (actor, critic(s) and their targets)
         ck = safe_load(init)
         src = ck.get("algorithm", "ddpg")  # stage checkpoints before the algorithm group were DDPG's
-        if src != a.name:
-            raise CheckpointError(f"{init} is a {src} stage and this stage runs {a.name}: its critic does not transfer "
-                                  f"to {a.name}'s ({src} and {a.name} have different critics); train the source stage "
-                                  f"with algorithm={a.name}")  # fmt: skip
+        if src != algo.name:
+            raise CheckpointError(f"{init} is a {src} stage and this stage runs {algo.name}: its critic does not "
+                                  f"transfer to {algo.name}'s ({src} and {algo.name} have different critics); train the "
+                                  f"source stage with algorithm={algo.name}")  # fmt: skip
         agent.loss.load_state_dict(ck["agent"]["loss"])
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(min(a.buffer_size, frames_total), device=cfg.device), batch_size=a.batch_size
+        storage=LazyTensorStorage(min(algo.buffer_size, frames_total), device=cfg.device), batch_size=algo.batch_size
     )
+    return StageSetup(env, agent, rb, nstep, algo, frames_total, random_frames, learn_after, updates_per_step, obs_dim,
+                      obs_scale, pf_heading)  # fmt: skip
+
+
+def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_checkpoint: Path | None = None) -> StageResult:
+    """Train one stage; returns where its checkpoints are and its final evaluation. ``board``
+    (a ``usv_marl.dashboard.StageBoard``) receives its TensorBoard scalars, figures and hparams."""
+    task, g, b = stage.task, GROUP[stage.task], cfg.budget
+    su = _setup(cfg, stage, init, pf_checkpoint)
+    env, agent, rb, nstep, frames_total = su.env, su.agent, su.rb, su.nstep, su.frames_total
+    spec = env.full_action_spec[g, "action"]
+    live = PFLiveEval(cfg) if task == "path_following" else FormationLiveEval(cfg, su.pf_heading)
+    eval_every = -(-frames_total // int(cfg.live_eval.points))  # ceil: the last evaluation is at the end
     rp = PFRewardParams(stage.reward.lambda_x, stage.reward.lambda_y, stage.reward.c)
 
     td = env.reset()
-    E = cfg.budget.num_envs
-    loop = LoopState(next_eval=b.eval_every_frames, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E),
+    E = b.num_envs
+    loop = LoopState(next_eval=eval_every, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E),
                      ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E), next_val=b.validation_every_frames)  # fmt: skip
     select_best = stage.select == "best"
     resume_ck = stage_dir / "stage_last.pt"
-    if getattr(cfg, "resume", True) and resume_ck.is_file():
+    if cfg.resume and resume_ck.is_file():
         td = _restore(resume_ck, agent, env, rb, nstep, loop)
         print(f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)", file=sys.stderr)
-    frames, updates, next_eval, next_ckpt = loop.frames, loop.updates, loop.next_eval, loop.next_ckpt
-    ep_ret, ep_parts, a_prev, history, last_eval = loop.ep_ret, loop.ep_parts, loop.a_prev, loop.history, loop.last_eval
+    frames, updates = loop.frames, loop.updates
     t0 = time.perf_counter() - loop.wall_s
-    tty = sys.stderr.isatty()
+    watch = Stopwatch()
     bar = tqdm(total=frames_total, initial=frames, desc=stage.name, unit="fr", disable=not cfg.progress,
-               dynamic_ncols=True, mininterval=0.5 if tty else 15.0)  # fmt: skip
+               dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 15.0)  # fmt: skip
+    steps = 0
     with StopSignals() as stop:
         while frames < frames_total:
+            tic = time.perf_counter()
             # 1. act: uniform random first, then the actor plus annealed exploration noise
             with torch.no_grad():
-                if frames < random_frames:
+                if frames < su.random_frames:
                     td[g, "action"] = spec.rand()
                 else:
                     td[g] = agent.explore(td[g].exclude("action"))
-                _zero_other_groups(env, td, g)
+                zero_other_groups(env, td, g)
             # 2. step every env; finished episodes are reset in td_next
             td, td_next = env.step_and_maybe_reset(td)
             tr = nstep.push(_transitions(td, g))
@@ -385,103 +287,153 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, logger=None, pf_
                 rb.extend(tr)
             n_new = td[g].batch_size.numel()
             frames += n_new
+            steps += 1
             agent.noise.step(n_new)
             bar.update(n_new)
-            # episode bookkeeping: returns and, for PF, the reward's parts
-            if task == "path_following":
-                obs1 = td["next", g, "observation"][:, 0]
-                act = td[g, "action"][:, 0, 0]
-                terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - a_prev) / cfg.sim.dt, rp)
-                ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
-                a_prev = act
-            ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
-            done = td["next", "done"].reshape(E)
-            if done.any():
-                for i in done.nonzero().flatten().tolist():
-                    history.append(float(ep_ret[i]))
-                    if logger is not None:
-                        logger.log_scalar(f"{stage.name}/episode_reward", float(ep_ret[i]), step=frames)
-                        if task == "path_following":
-                            for k, name in enumerate(("r_xe", "r_ye", "r_psi_e", "action_rate_penalty")):
-                                logger.log_scalar(f"{stage.name}/episode_{name}", float(ep_parts[i, k]), step=frames)
-                ep_ret[done] = 0.0
-                ep_parts[done] = 0.0
-                a_prev[done] = 0.0
+            _episode_bookkeeping(loop, td, g, task, rp, cfg.sim.dt, board, frames)
+            watch.add("env", time.perf_counter() - tic)
             # 3. learn
-            if frames >= learn_after and len(rb) >= a.batch_size:
-                for _ in range(updates_per_step):
+            if frames >= su.learn_after and len(rb) >= su.algo.batch_size:
+                tic = time.perf_counter()
+                for _ in range(su.updates_per_step):
                     losses = agent.update(rb.sample())
                     updates += 1
-                if logger is not None and updates % 200 < updates_per_step:
-                    logger.log_scalar(f"{stage.name}/loss_actor", float(losses["loss_actor"].detach()), step=frames)
-                    logger.log_scalar(f"{stage.name}/loss_critic", float(losses["loss_critic"].detach()), step=frames)
-                    logger.log_scalar(f"{stage.name}/q_value", float(losses["q_value"].detach().mean()), step=frames)
-                    logger.log_scalar(f"{stage.name}/exploration_sigma", agent.exploration_scale(), step=frames)
+                watch.add("update", time.perf_counter() - tic)
+                if board is not None and steps % LOG_EVERY_STEPS == 0:
+                    board.scalars("loss", {"actor": float(losses["loss_actor"].detach()),
+                                           "critic": float(losses["loss_critic"].detach()),
+                                           "q_value": float(losses["q_value"].detach().mean())}, frames)  # fmt: skip
+                    board.scalar("train/exploration_sigma", agent.exploration_scale(), frames)
             td = td_next
-            # 4. evaluate and checkpoint
-            if frames >= next_eval or frames >= frames_total:
-                next_eval += b.eval_every_frames
-                if task == "formation":
-                    last_eval = evaluate_formation_actor(cfg, agent.actor, pf_heading)
-                    bar.set_postfix(alpha=f"{last_eval['alpha_error_mean_after_15s_deg']:.2f}", ret=_mean(history[-20:]))
-                    if logger is not None:
-                        logger.log_scalar(f"{stage.name}/eval_alpha_error_mean_after_15s_deg",
-                                          last_eval["alpha_error_mean_after_15s_deg"], step=frames)  # fmt: skip
-                if task == "path_following":
-                    last_eval = evaluate_pf_actor(cfg, agent.actor)
-                    bar.set_postfix(rmse25=last_eval["cross_track_rmse_after_25s"], ret=_mean(history[-20:]))
-                    if logger is not None:
-                        for k in ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target"):
-                            if last_eval[k] is not None:  # None: the scenario is shorter than the metric's window
-                                logger.log_scalar(f"{stage.name}/eval_{k}", float(last_eval[k]), step=frames)
-                        _log_trajectory(logger, stage.name, last_eval["_series"], cfg, frames)
+            # 4. the live evaluation
+            if frames >= loop.next_eval or frames >= frames_total:
+                loop.next_eval += eval_every
+                tic = time.perf_counter()
+                loop.last_eval = live(agent.actor)
+                watch.add("eval", time.perf_counter() - tic)
+                _log_eval(board, task, loop.last_eval, frames, stage.name, cfg)
+                key = "cross_track_rmse_after_25s" if task == "path_following" else "alpha_error_mean_after_15s_deg"
+                bar.set_postfix({key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])})
             # 4b. select: best: score the actor on the held-out validation episodes, keep the best
             if select_best and (frames >= loop.next_val or frames >= frames_total):
                 loop.next_val += b.validation_every_frames
-                v = {**validate_actor(cfg, stage, agent.actor, pf_heading), "frames": frames}
+                tic = time.perf_counter()
+                v = {**validate_actor(cfg, stage, agent.actor, su.pf_heading), "frames": frames}
+                watch.add("eval", time.perf_counter() - tic)
                 loop.validations.append(v)
                 if loop.best_validation() is v:
                     loop.best_state = copy.deepcopy(agent.state_dict())
-                if logger is not None:
-                    for k, x in v.items():
-                        if k != "frames":
-                            logger.log_scalar(f"{stage.name}/validation_{k}", x, step=frames)
+                if board is not None:
+                    board.scalars("validation", {k: x for k, x in v.items() if k != "frames"}, frames)
+            if board is not None and (steps % LOG_EVERY_STEPS == 0 or frames >= frames_total):
+                board.scalars("throughput", watch.interval(frames, updates), frames)
             # 5. periodic checkpoint, and the one a signal asks for: everything to continue exactly
             interrupted = stop.received is not None
-            if (frames >= next_ckpt or interrupted) and frames < frames_total:
-                if frames >= next_ckpt:
-                    next_ckpt += b.checkpoint_every_frames
-                state = replace(loop, frames=frames, updates=updates, next_eval=next_eval, next_ckpt=next_ckpt,
-                                ep_ret=ep_ret, ep_parts=ep_parts, a_prev=a_prev, history=history,
-                                last_eval=_public(last_eval), wall_s=time.perf_counter() - t0)  # fmt: skip
-                _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=False,
+            if (frames >= loop.next_ckpt or interrupted) and frames < frames_total:
+                if frames >= loop.next_ckpt:
+                    loop.next_ckpt += b.checkpoint_every_frames
+                state = replace(loop, frames=frames, updates=updates, last_eval=_public(loop.last_eval),
+                                wall_s=time.perf_counter() - t0)  # fmt: skip
+                _save_stage(stage_dir, agent, task, su.obs_dim, su.obs_scale, cfg, stage, frames, updates, final=False,
                             resume=_resume_payload(state, td, env, rb, nstep))  # fmt: skip
                 if interrupted:
                     raise Interrupted(stop.received, resume_ck, frames)
     bar.close()
     wall = time.perf_counter() - t0
-    selection = {}
+    last_eval, selection = loop.last_eval, {}
     if select_best:
         # hand on the best-validated policy (all of the agent: the next stage transfers its networks)
         best = loop.best_validation()
         selection = {"selected_frames": best["frames"], "validation_selected": best, "validations": loop.validations}
         if best["frames"] != frames:
             agent.load_state_dict(loop.best_state)
-            last_eval = (evaluate_formation_actor(cfg, agent.actor, pf_heading) if task == "formation"
-                         else evaluate_pf_actor(cfg, agent.actor))  # fmt: skip
+            last_eval = live(agent.actor)
         print(f"[{stage.name}] selected the policy of {best['frames']} frames "
               f"(validation return {best['return']:.2f})", file=sys.stderr)  # fmt: skip
     metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
     metrics.update(selection)
     if task == "formation":
         metrics["pf_checkpoint"] = str(pf_checkpoint)
-    metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(history[-20:]))
+    shares = {k: v / max(wall, 1e-9) for k, v in watch.total.items()}
+    metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(loop.history[-20:]),
+                   time_share=shares)  # fmt: skip
     check_finite_metrics(metrics)
-    ck, actor_ck = _save_stage(stage_dir, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final=True,
+    ck, actor_ck = _save_stage(stage_dir, agent, task, su.obs_dim, su.obs_scale, cfg, stage, frames, updates, final=True,
                                metrics=metrics, actor_frames=selection.get("selected_frames"))  # fmt: skip
     (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    gif = _stage_gif(stage_dir, task, last_eval, cfg) if cfg.live_eval.gif and last_eval else None
+    if board is not None:
+        final = {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        final.update({f"time_share_{k}": v for k, v in shares.items()})
+        board.finish(final, frames, {"gif": str(gif) if gif else "", "stage_dir": str(stage_dir)})
     resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
     return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
+
+
+def _episode_bookkeeping(loop: LoopState, td, g: str, task: str, rp, dt: float, board, frames: int) -> None:
+    """Episode returns (and, for path following, the reward's parts), logged as episodes end."""
+    E = loop.ep_ret.shape[0]
+    if task == "path_following":
+        obs1 = td["next", g, "observation"][:, 0]
+        act = td[g, "action"][:, 0, 0]
+        terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - loop.a_prev) / dt, rp)
+        loop.ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
+        loop.a_prev = act
+    loop.ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
+    done = td["next", "done"].reshape(E)
+    if done.any():
+        for i in done.nonzero().flatten().tolist():
+            loop.history.append(float(loop.ep_ret[i]))
+            if board is not None:
+                board.scalar("train/episode_reward", float(loop.ep_ret[i]), frames)
+                if task == "path_following":
+                    for k, name in enumerate(("r_xe", "r_ye", "r_psi_e", "action_rate_penalty")):
+                        board.scalar(f"train/episode_{name}", float(loop.ep_parts[i, k]), frames)
+        loop.ep_ret[done] = 0.0
+        loop.ep_parts[done] = 0.0
+        loop.a_prev[done] = 0.0
+
+
+PF_EVAL_SCALARS = ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target",
+                   "episodes_converged_fraction", "episodes_rmse_after_25s_median")  # fmt: skip
+FORMATION_EVAL_SCALARS = ("alpha_error_mean_after_15s_deg", "formation_time_s", "recovery_time_s",
+                          "max_alpha_error_after_formed_deg")  # fmt: skip
+
+
+def _log_eval(board, task: str, ev: dict, frames: int, name: str, cfg) -> None:
+    """The live evaluation's scalars (``eval/``) and its figure."""
+    if board is None:
+        return
+    from usv_marl import plotting
+
+    keys = PF_EVAL_SCALARS if task == "path_following" else FORMATION_EVAL_SCALARS
+    board.scalars("eval", {k: ev.get(k) for k in keys if ev.get(k) is not None}, frames)
+    s = ev["_series"]
+    if task == "path_following":
+        sc = cfg.scenario.path
+        board.figure("eval/trajectory", plotting.pf_trajectory_figure(s, list(sc.start), list(sc.end),
+                                                                       f"{name}: {cfg.scenario.name} at {frames} frames"), frames)  # fmt: skip
+    else:
+        board.figure("eval/formation", plotting.formation_figure(s, f"{name}: {cfg.eval_formation.name} at {frames} frames"), frames)
+
+
+def _stage_gif(stage_dir: Path, task: str, ev: dict, cfg) -> Path:
+    """``fleet.gif`` of the stage's final evaluation, one frame a second of simulated time."""
+    import numpy as np
+
+    from usv_marl.envs.render import frames_of_series, save_gif
+
+    s = ev["_series"]
+    every = max(1, int(round(1.0 / cfg.sim.dt)))
+    if task == "path_following":
+        sc = cfg.scenario.path
+        paths = np.array([[list(sc.start), list(sc.end)]], dtype=float)
+        frames = frames_of_series(s, paths, ["vessel"], every, title=cfg.scenario.name)
+    else:
+        N = s["alpha_e"].shape[1]
+        frames = frames_of_series(s, s["paths"], ["leader"] + [f"follower_{i}" for i in range(N)], every,
+                                  alpha_d=s["alpha_d"], title=cfg.eval_formation.name)  # fmt: skip
+    return Path(save_gif(frames, stage_dir / "fleet.gif", fps=10))
 
 
 def _public(ev: dict | None) -> dict | None:
@@ -564,19 +516,3 @@ def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, up
     ck = atomic_save(payload, d / ("stage.pt" if final else "stage_last.pt"))
     actor_ck = atomic_save(actor, d / "actor.pt") if final else None
     return ck, actor_ck
-
-
-def _log_trajectory(logger, name, s, cfg, step) -> None:
-    from usv_marl.plotting import plot_pf_run
-
-    try:
-        import matplotlib.pyplot as plt
-        from PIL import Image
-
-        path = Path(logger.log_dir) / f"_traj_{name}.png"
-        plot_pf_run(s, list(cfg.scenario.path.start), list(cfg.scenario.path.end), path, f"{name} @ {step} frames")
-        img = torch.from_numpy(__import__("numpy").array(Image.open(path).convert("RGB"))).permute(2, 0, 1)
-        logger.experiment.add_image(f"{name}/eval_trajectory", img, global_step=step)
-        plt.close("all")
-    except Exception:  # figures are a convenience; never let them stop training
-        pass

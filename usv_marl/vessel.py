@@ -24,6 +24,11 @@ import torch
 from torch import Tensor
 
 
+# Main dimensions of CyberShip II (Skjetne, Smogeli and Fossen 2004), m: drawn, never simulated
+LENGTH = 1.255
+BEAM = 0.29
+
+
 @dataclass
 class CyberShip2:
     """Rigid-body, added-mass and damping coefficients of CyberShip II (SI units)."""

@@ -16,7 +16,6 @@ formation_updates_per_step: 4   # 4 per step = 0.125 per follower transition: th
                                 # (measured, docs/training.md) at half the updates
 n_step: 10
 tau: 0.005                 # the letter's 0.001 is for its 1.8M-frame budget
-eval_every_frames: 30000
 checkpoint_every_frames: 10000
 validation_every_frames: 7500   # stages with select: best: held-out validation episodes (docs/training.md)
 validation_episodes: 32

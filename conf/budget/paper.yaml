@@ -13,7 +13,6 @@ init_random_frames: 10000
 updates_per_step: 16         # = num_envs: one update per transition
 n_step: 1
 tau: null                    # algorithm.tau = 0.001
-eval_every_frames: 100000
 checkpoint_every_frames: 100000
 validation_every_frames: 100000
 validation_episodes: 32

@@ -1,0 +1,130 @@
+"""How a training stage judges its deterministic actor while it trains.
+
+* The **live evaluation** (``PFLiveEval``, ``FormationLiveEval``), ``live_eval.points`` times
+  per stage, the last at its end (its metrics are the stage's ``metrics.json``). Path
+  following: one batched ``simulate_pf`` on the batched core, row 0 the evaluation scenario
+  (``cfg.scenario``, ``paper_pf`` by default) and the other rows ``live_eval.episodes`` fixed
+  episodes of the training distribution (``draw_pf_episodes`` with ``live_eval.seed``, paths of
+  150 m, at rest, with their own phase of omega(t)), all for ``scenario.duration``. It reports
+  the scenario's ``pf_metrics`` and how many of the episodes converge (|y_e| < 0.5 m held from
+  40 s at the latest, or to the end of a shorter run). Formation: the FACN alone (no potential)
+  on ``cfg.eval_formation`` with ``FleetTask``, with the formation and recovery times and the
+  mean |alpha_e| after 15 s. Neither touches the global torch RNG, so how often they run never
+  changes what a stage learns.
+* The **validation** of ``select: best`` (``validate_actor``): the mean return under the
+  stage's reward on held-out episodes of the training distribution.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from usv_marl.agents.guidance import ActorGuidance
+from usv_marl.core import make_core
+from usv_marl.episodes import GROUP, draw_pf_episodes, make_train_env, pf_integral, zero_other_groups
+from usv_marl.evaluation import pf_episodes_summary, pf_metrics, pose_from_config, simulate_pf, take
+from usv_marl.rewards import DEG
+
+# the training-distribution episodes of the live evaluation run on paths of this length (m):
+# at the fastest training speed (1.5 m/s) a 60 s run stays short of the end
+LIVE_PATH_LENGTH = 150.0
+
+
+class PFLiveEval:
+    """The evaluation scenario and ``live_eval.episodes`` training-distribution episodes as one
+    batch of the core, built once per stage; ``__call__(actor)`` runs them all."""
+
+    def __init__(self, cfg):
+        sc, le = cfg.scenario, cfg.live_eval
+        self.dt, self.duration, self.integral = float(cfg.sim.dt), float(sc.duration), pf_integral(cfg)
+        n = int(le.episodes)
+        ep = draw_pf_episodes(cfg, n, int(le.seed), LIVE_PATH_LENGTH) if n else None
+
+        def rows(first, drawn):  # the scenario's value, then the episodes'
+            first = torch.as_tensor(first, dtype=torch.float64).reshape(1, *torch.as_tensor(first).shape)
+            return first if drawn is None else torch.cat([first, drawn.double().reshape(n, *first.shape[1:])])
+
+        self.start = rows(list(sc.path.start), None if ep is None else ep["start"])
+        self.end = rows(list(sc.path.end), None if ep is None else ep["end"])
+        pose = pose_from_config(sc.initial_pose)
+        self.pose = tuple(rows(p, None if ep is None else q) for p, q in zip(pose, ep["pose"] if ep else (None,) * 3))
+        self.speed = rows(float(sc.speed), None if ep is None else ep["speed"])
+        self.time_offset = rows(float(sc.disturbance.time_offset), None if ep is None else ep["time_offset"])
+        zeros = torch.zeros(n, dtype=torch.float64)
+        self.velocity = tuple(rows(float(v), None if ep is None else zeros) for v in sc.initial_velocity)
+        self.core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1 + n,), sc.disturbance, sc.uncertainty)
+        self.episodes = n
+
+    def __call__(self, actor) -> dict:
+        s = simulate_pf(self.core, ActorGuidance(actor, self.integral), self.start, self.end, self.pose, self.speed,
+                        self.duration, self.velocity, time_offset=self.time_offset)  # fmt: skip
+        one = take(s, 0)
+        out = {**pf_metrics(one, self.dt), "_series": one}
+        if self.episodes:
+            rest = {k: (v[:, 1:] if v.ndim > 1 else v) for k, v in s.items()}
+            d = pf_episodes_summary(rest, self.dt)
+            out.update(episodes_converged_fraction=d["converged_fraction"],
+                       episodes_rmse_after_25s_median=d["rmse_after_25s_median"])  # fmt: skip
+        return out
+
+
+class FormationLiveEval:
+    """The FACN alone (no potential) on ``cfg.eval_formation``; ``frames_every`` > 0 also
+    renders the fleet every that many steps into ``"_frames"`` (the stage's GIF)."""
+
+    def __init__(self, cfg, pf_heading):
+        self.cfg = OmegaConf.create({"scenario": OmegaConf.to_container(cfg.eval_formation), "sim": cfg.sim,
+                                     "vessel": cfg.vessel, "controller": cfg.controller})  # fmt: skip
+        self.pf_heading = pf_heading
+
+    def __call__(self, actor, frames_every: int = 0) -> dict:
+        from usv_marl.agents.guidance import FACNSpeed
+        from usv_marl.formation import formation_metrics, simulate_formation
+
+        frames = [] if frames_every > 0 else None
+        s = simulate_formation(self.cfg, FACNSpeed(actor), self.pf_heading, False, frames_every, frames)
+        m = formation_metrics(s, self.cfg)
+        a = np.abs(s["alpha_e"][s["t"] >= 15.0]) * DEG
+        out = {**m, "alpha_error_mean_after_15s_deg": float(a.mean()) if a.size else None, "_series": s}
+        if frames is not None:
+            out["_frames"] = frames
+        return out
+
+
+def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
+    """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
+
+    The episodes are drawn from the training distribution (cfg.env) with their own seed,
+    ``budget.validation_seed``, so every call sees the same ones: not the training episodes
+    (unless ``seed`` equals that seed) and never an evaluation scenario. Returns the mean
+    episode return under the stage's reward (what ``select: best`` maximises) and, for path
+    following, the RMS of y_e after 25 s over those episodes (logged, not used to choose).
+    """
+    g, b = GROUP[stage.task], cfg.budget
+    E = int(b.validation_episodes)
+    env = make_train_env(cfg, stage, int(b.validation_seed), pf_heading, num_envs=E)
+    td = env.reset()
+    ret = torch.zeros(E, device=env.device)
+    alive = torch.ones(E, dtype=torch.bool, device=env.device)
+    sq, n = torch.zeros(E, device=env.device), torch.zeros(E, device=env.device)
+    t_late = int(round(25.0 / cfg.sim.dt))
+    with torch.no_grad():
+        for k in range(int(cfg.env.max_steps)):
+            td[g] = actor(td[g].exclude("action"))
+            zero_other_groups(env, td, g)
+            td, td_next = env.step_and_maybe_reset(td)  # finished episodes restart: masked out by alive
+            ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
+            if stage.task == "path_following" and k + 1 >= t_late:
+                y_e = td["next", g, "observation"][:, 0, 2]
+                sq += alive * y_e**2
+                n += alive
+            alive &= ~td["next", "done"].reshape(E)
+            if not alive.any():
+                break
+            td = td_next
+    out = {"return": float(ret.mean())}
+    if stage.task == "path_following":
+        out["cross_track_rms_after_25s"] = float((sq.sum() / n.sum().clamp(min=1)).sqrt())
+    return out
