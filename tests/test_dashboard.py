@@ -48,15 +48,17 @@ def _runs(root: Path) -> dict:
 def _hparams(acc) -> dict:
     from tensorboard.plugins.hparams import plugin_data_pb2
 
-    hp, metrics = {}, []
+    hp, kinds = {}, set()
     for content in acc.PluginTagToContent("hparams").values():
         d = plugin_data_pb2.HParamsPluginData.FromString(content)
+        kinds.add(d.WhichOneof("data"))
         if d.HasField("session_start_info"):
             for k, v in d.session_start_info.hparams.items():
                 hp[k] = v.string_value or v.number_value or v.bool_value
-        if d.HasField("experiment"):
-            metrics = [m.name.tag for m in d.experiment.metric_infos]
-    return {"hparams": hp, "metrics": metrics}
+    # a session's start and end, and no experiment summary of its own (TensorBoard builds the
+    # table from every run's hparams and scalars)
+    assert kinds == {"session_start_info", "session_end_info"}, kinds
+    return hp
 
 
 @pytest.fixture(scope="module")
@@ -97,16 +99,17 @@ def test_one_readable_run_per_stage_with_live_eval_figures_and_hparams(curriculu
         assert all(0 <= s <= 1 for s in shares) and sum(shares) <= 1.0 + 1e-6
         # hparams: the lead keys, seed and stage, and the final metrics as metrics and scalars
         h = _hparams(acc)
-        assert h["hparams"]["1_experiment"] == "formation" and h["hparams"]["2_algorithm"] == "ddpg"
-        assert h["hparams"]["4_stage"] == stage["name"] and "3_seed" in h["hparams"]
-        assert Path(h["hparams"]["stage_dir"]).name == Path(stage["dir"]).name  # the config hash lives there
+        assert h["1_experiment"] == "formation" and h["2_algorithm"] == "ddpg"
+        assert h["4_stage"] == stage["name"] and "3_seed" in h
+        assert Path(h["stage_dir"]).name == Path(stage["dir"]).name  # the config hash lives there
+        assert h["5_stage_key"] == Path(stage["dir"]).name.rsplit("-", 1)[1]
         key = "final/cross_track_rmse_after_25s" if pf else "final/alpha_error_mean_after_15s_deg"
-        assert key in h["metrics"] and key in scalars
         want = stage["metrics"][key.split("/", 1)[1]]
-        assert acc.Scalars(key)[-1].value == pytest.approx(want, rel=1e-6)
+        assert key in scalars and acc.Scalars(key)[-1].value == pytest.approx(want, rel=1e-6)
+        assert "final/wall_s" in scalars and "final/time_share_eval" in scalars
         # the GIF of the final evaluation, linked from the hparams
         gif = Path(stage["dir"]) / "fleet.gif"
-        assert gif.is_file() and h["hparams"]["gif"] == str(gif)
+        assert gif.is_file() and h["gif"] == str(gif)
         assert 0 <= stage["metrics"]["time_share"]["eval"] <= 1
 
 
@@ -119,6 +122,14 @@ def test_cached_stages_show_under_the_experiment_that_reuses_them(curriculum, tm
     assert all(st["skipped"] for st in summary["stages"])
     runs = _runs(Path(again.tensorboard_dir))
     assert {"pf_target/ddpg/seed0/pf_source", "pf_target/ddpg/seed0/pf_target"} <= set(runs)
+    src, dst = runs["formation/ddpg/seed0/pf_source"], runs["pf_target/ddpg/seed0/pf_source"]
+    tag = "eval/cross_track_rmse_after_25s"
+    assert [e.value for e in dst.Scalars(tag)] == [e.value for e in src.Scalars(tag)]
+    # a stage of another key trained under that name later is not overwritten by the cached copy
+    from usv_marl.dashboard import copy_run
+
+    root = Path(again.tensorboard_dir)
+    assert not copy_run(root / "formation/ddpg/seed0/pf_source", root / "pf_target/ddpg/seed0/pf_source", "other-key")
 
 
 def test_live_eval_cadence_does_not_change_what_is_learned(curriculum, tmp_path):

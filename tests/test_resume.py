@@ -99,6 +99,17 @@ def test_killed_twice_and_resumed_equals_uninterrupted(uninterrupted, tmp_path):
     assert not ck.exists()  # a finished stage keeps stage.pt, not the resume checkpoint
     a, b = stage_metrics(uninterrupted), stage_metrics(tmp_path)
     assert same(a, b), {k: (a[k], b.get(k)) for k in a if not same({k: a[k]}, {k: b.get(k)})}
+    # TensorBoard: one run, whose episode returns are those of the uninterrupted run (what the
+    # killed runs logged after their last checkpoint is purged on resume)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    def returns(runs):
+        (d,) = {e.parent for e in (runs / "tb").rglob("events.out.tfevents.*")}
+        acc = EventAccumulator(str(d), size_guidance={"scalars": 0})
+        acc.Reload()
+        return [(e.step, e.value) for e in acc.Scalars("train/episode_reward")]
+
+    assert returns(tmp_path) == returns(uninterrupted)
 
 
 def test_resume_false_starts_over_deterministically_and_old_checkpoints_are_refused(uninterrupted, tmp_path):

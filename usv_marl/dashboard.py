@@ -26,7 +26,7 @@ import numpy as np
 # command-line keys (and hydra.*) that never change what a stage learns, or are already in the run's name
 _NOT_IN_NAME = ("experiment", "algorithm", "seed", "runs_dir", "tensorboard_dir", "progress", "threads", "cache",
                 "resume", "export", "device", "live_eval.points", "live_eval.gif", "sim.compile",
-                "sim.check_finite", "algorithm.compile", "curriculum.pf_checkpoint")  # fmt: skip
+                "sim.check_finite", "sim.device", "algorithm.compile")  # fmt: skip
 # the hparams that lead the HPARAMS table (TensorBoard sorts hparams by name, so they are numbered)
 LEAD = ("1_experiment", "2_algorithm", "3_seed", "4_stage")
 
@@ -57,14 +57,20 @@ def _number(v) -> float:
 
 
 class Stopwatch:
-    """Wall-clock per activity (env steps, updates, evaluation), for the throughput scalars."""
+    """Wall-clock per activity (env steps, updates, evaluation) since it started (a resumed
+    stage starts it at its resumed ``frames`` and ``updates``), for the throughput scalars."""
 
-    def __init__(self):
+    def __init__(self, frames: int = 0, updates: int = 0):
         self.total = {"env": 0.0, "update": 0.0, "eval": 0.0}
         self._since = dict(self.total)
-        self._t_since = time.perf_counter()
-        self._frames_since = 0
-        self._updates_since = 0
+        self.start = self._t_since = time.perf_counter()
+        self._frames_since = frames
+        self._updates_since = updates
+
+    def shares(self) -> dict:
+        """Each activity's share of the wall-clock since the start."""
+        wall = max(time.perf_counter() - self.start, 1e-9)
+        return {k: v / wall for k, v in self.total.items()}
 
     def add(self, what: str, seconds: float) -> None:
         self.total[what] += seconds
@@ -88,16 +94,25 @@ class StageBoard:
     a stage with the same run name left there, so a run never shows two trainings at once; a
     resumed stage appends to its run."""
 
-    def __init__(self, root: str | Path, name: str, fresh: bool = True, hparams: dict | None = None):
+    def __init__(self, root: str | Path, name: str, key: str, hparams: dict | None = None):
+        self.name, self.key, self.base_hparams = name, key, dict(hparams or {})
+        self.dir = (Path(root) / name).resolve()
+        self.writer = None
+
+    def start(self, resumed_frames: int | None = None) -> "StageBoard":
+        """Open the run: a stage trained from the start (``resumed_frames`` None) replaces the
+        events an earlier training left under its name; a resumed one appends, and drops the
+        points at and after ``resumed_frames`` that the interrupted run wrote after its last
+        checkpoint (``purge_step``)."""
         from torch.utils.tensorboard import SummaryWriter
 
-        self.name, self.base_hparams = name, dict(hparams or {})
-        self.dir = Path(root) / name
-        if fresh and self.dir.is_dir():
-            for f in self.dir.glob("events.out.tfevents.*"):
-                f.unlink()
+        if resumed_frames is None or _key_of(self.dir) != self.key:
+            _clear(self.dir)
+            resumed_frames = None
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.writer = SummaryWriter(log_dir=str(self.dir))
+        (self.dir / KEY_FILE).write_text(self.key)
+        self.writer = SummaryWriter(log_dir=str(self.dir), purge_step=resumed_frames)
+        return self
 
     def scalar(self, tag: str, value, step: int) -> None:
         if value is not None and math.isfinite(float(value)):
@@ -124,8 +139,12 @@ class StageBoard:
 
         hp = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in hparams.items()}
         mt = {f"final/{k}": _number(v) for k, v in metrics.items()}
-        for summary in hparams_summary(hp, mt):
-            self.writer.file_writer.add_summary(summary)
+        # the session's start and end only: with no experiment summary of its own in any run,
+        # TensorBoard builds the HPARAMS table from every run's hparams and scalars (it would
+        # otherwise take the columns of the first run it finds)
+        _, start, end = hparams_summary(hp, mt)
+        self.writer.file_writer.add_summary(start)
+        self.writer.file_writer.add_summary(end)
         for k, v in mt.items():
             self.scalar(k, v, step)
 
@@ -136,15 +155,34 @@ class StageBoard:
         self.close()
 
     def close(self) -> None:
-        self.writer.flush()
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
+            self.writer = None
 
 
-def copy_run(src: Path, dst: Path) -> bool:
-    """Copy a cached stage's run to the run name of the experiment that reuses it (once)."""
-    if not src.is_dir() or src.resolve() == dst.resolve() or any(dst.glob("events.out.tfevents.*")):
+KEY_FILE = "stage_key.txt"  # in a run folder: the key of the stage whose events it holds
+
+
+def _key_of(d: Path) -> str | None:
+    f = d / KEY_FILE
+    return f.read_text().strip() if f.is_file() else None
+
+
+def _clear(d: Path) -> None:
+    for f in d.glob("events.out.tfevents.*"):
+        f.unlink()
+    (d / KEY_FILE).unlink(missing_ok=True)
+
+
+def copy_run(src: Path, dst: Path, key: str) -> bool:
+    """Copy a cached stage's run (``src``, which must still hold stage ``key``) to the run name
+    of the experiment that reuses it, unless ``dst`` already shows that stage. The copy keeps
+    its hparams: ``1_experiment`` names the experiment that trained it."""
+    src, dst = src.resolve(), dst.resolve()
+    if src == dst or _key_of(src) != key or _key_of(dst) == key:
         return False
-    dst.mkdir(parents=True, exist_ok=True)
+    _clear(dst) if dst.is_dir() else dst.mkdir(parents=True)
     for f in src.glob("*"):
         if f.is_file():
             shutil.copy2(f, dst / f.name)

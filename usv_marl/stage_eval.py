@@ -5,7 +5,8 @@
   following: one batched ``simulate_pf`` on the batched core, row 0 the evaluation scenario
   (``cfg.scenario``, ``paper_pf`` by default) and the other rows ``live_eval.episodes`` fixed
   episodes of the training distribution (``draw_pf_episodes`` with ``live_eval.seed``, paths of
-  150 m, at rest, with their own phase of omega(t)), all for ``scenario.duration``. It reports
+  150 m, at rest, with their own phase of omega(t)), all for ``scenario.duration`` and under the
+  scenario's disturbance and uncertainty switches (both on in ``paper_pf``, as in training). It reports
   the scenario's ``pf_metrics`` and how many of the episodes converge (|y_e| < 0.5 m held from
   40 s at the latest, or to the end of a shorter run). Formation: the FACN alone (no potential)
   on ``cfg.eval_formation`` with ``FleetTask``, with the formation and recovery times and the
@@ -27,8 +28,8 @@ from usv_marl.episodes import GROUP, draw_pf_episodes, make_train_env, pf_integr
 from usv_marl.evaluation import pf_episodes_summary, pf_metrics, pose_from_config, simulate_pf, take
 from usv_marl.rewards import DEG
 
-# the training-distribution episodes of the live evaluation run on paths of this length (m):
-# at the fastest training speed (1.5 m/s) a 60 s run stays short of the end
+# the training-distribution episodes of the live evaluation run on paths of at least this length
+# (m; longer when the fastest training speed would reach the end within the scenario's duration)
 LIVE_PATH_LENGTH = 150.0
 
 
@@ -40,11 +41,13 @@ class PFLiveEval:
         sc, le = cfg.scenario, cfg.live_eval
         self.dt, self.duration, self.integral = float(cfg.sim.dt), float(sc.duration), pf_integral(cfg)
         n = int(le.episodes)
-        ep = draw_pf_episodes(cfg, n, int(le.seed), LIVE_PATH_LENGTH) if n else None
+        # long enough that the fastest training speed stays short of the end for the whole run
+        length = max(LIVE_PATH_LENGTH, 1.1 * float(cfg.env.random_speed[1]) * float(sc.duration))
+        ep = draw_pf_episodes(cfg, n, int(le.seed), length) if n else None
 
         def rows(first, drawn):  # the scenario's value, then the episodes'
             first = torch.as_tensor(first, dtype=torch.float64).reshape(1, *torch.as_tensor(first).shape)
-            return first if drawn is None else torch.cat([first, drawn.double().reshape(n, *first.shape[1:])])
+            return first if drawn is None else torch.cat([first, drawn.double().cpu().reshape(n, *first.shape[1:])])
 
         self.start = rows(list(sc.path.start), None if ep is None else ep["start"])
         self.end = rows(list(sc.path.end), None if ep is None else ep["end"])

@@ -124,12 +124,14 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
                 print(f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr)
                 trained_in = d / TB_RUN_FILE  # the stage's run shows under this experiment's name too
                 if trained_in.is_file():
-                    copy_run(Path(trained_in.read_text().strip()), Path(cfg.tensorboard_dir) / name)
+                    copy_run(Path(trained_in.read_text().strip()), Path(cfg.tensorboard_dir) / name, key)
             else:
-                fresh = not (cfg.resume and (d / "stage_last.pt").is_file())
-                board = StageBoard(cfg.tensorboard_dir, name, fresh, stage_hparams(cfg, stage, key))
+                board = StageBoard(cfg.tensorboard_dir, name, key, stage_hparams(cfg, stage, key))
                 (d / TB_RUN_FILE).write_text(str(board.dir))
-                res = train_stage(cfg, stage, d, init, board, pf_checkpoint=pf_actor)
+                try:
+                    res = train_stage(cfg, stage, d, init, board, pf_checkpoint=pf_actor)
+                finally:  # an interrupted or failed stage keeps what it logged
+                    board.close()
         results[stage.name] = res
         if stage.task == "path_following" and not cfg.curriculum.pf_checkpoint:
             pf_actor, pf_key = res.actor_checkpoint, key

@@ -256,17 +256,21 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
     rp = PFRewardParams(stage.reward.lambda_x, stage.reward.lambda_y, stage.reward.c)
 
     td = env.reset()
-    E = b.num_envs
-    loop = LoopState(next_eval=eval_every, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E),
-                     ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E), next_val=b.validation_every_frames)  # fmt: skip
+    E, dev = b.num_envs, env.device
+    loop = LoopState(next_eval=eval_every, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E, device=dev),
+                     ep_parts=torch.zeros(E, 4, device=dev), a_prev=torch.zeros(E, device=dev),
+                     next_val=b.validation_every_frames)  # fmt: skip
     select_best = stage.select == "best"
     resume_ck = stage_dir / "stage_last.pt"
-    if cfg.resume and resume_ck.is_file():
+    resumed = cfg.resume and resume_ck.is_file()
+    if resumed:
         td = _restore(resume_ck, agent, env, rb, nstep, loop)
         print(f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)", file=sys.stderr)
     frames, updates = loop.frames, loop.updates
+    if board is not None:
+        board.start(frames if resumed else None)
     t0 = time.perf_counter() - loop.wall_s
-    watch = Stopwatch()
+    watch = Stopwatch(frames, updates)
     bar = tqdm(total=frames_total, initial=frames, desc=stage.name, unit="fr", disable=not cfg.progress,
                dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 15.0)  # fmt: skip
     steps = 0
@@ -311,7 +315,7 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
                 tic = time.perf_counter()
                 loop.last_eval = live(agent.actor)
                 watch.add("eval", time.perf_counter() - tic)
-                _log_eval(board, task, loop.last_eval, frames, stage.name, cfg)
+                _convenience(_log_eval, board, task, loop.last_eval, frames, stage.name, cfg)
                 key = "cross_track_rmse_after_25s" if task == "path_following" else "alpha_error_mean_after_15s_deg"
                 bar.set_postfix({key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])})
             # 4b. select: best: score the actor on the held-out validation episodes, keep the best
@@ -354,20 +358,31 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
     metrics.update(selection)
     if task == "formation":
         metrics["pf_checkpoint"] = str(pf_checkpoint)
-    shares = {k: v / max(wall, 1e-9) for k, v in watch.total.items()}
+    shares = watch.shares()  # of the wall-clock since this run (re)started the stage
     metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(loop.history[-20:]),
                    time_share=shares)  # fmt: skip
     check_finite_metrics(metrics)
     ck, actor_ck = _save_stage(stage_dir, agent, task, su.obs_dim, su.obs_scale, cfg, stage, frames, updates, final=True,
                                metrics=metrics, actor_frames=selection.get("selected_frames"))  # fmt: skip
     (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    gif = _stage_gif(stage_dir, task, last_eval, cfg) if cfg.live_eval.gif and last_eval else None
+    resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
+    gif = _convenience(_stage_gif, stage_dir, task, last_eval, cfg) if cfg.live_eval.gif and last_eval else None
     if board is not None:
         final = {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
         final.update({f"time_share_{k}": v for k, v in shares.items()})
         board.finish(final, frames, {"gif": str(gif) if gif else "", "stage_dir": str(stage_dir)})
-    resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
     return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
+
+
+def _convenience(fn, *args):
+    """Run a figure or GIF maker; a failure (matplotlib, Pillow) is one warning line, never the
+    end of a stage."""
+    try:
+        return fn(*args)
+    except Exception as e:  # noqa: BLE001 (figures are a convenience)
+        print(f"usv_marl.train: warning: {fn.__name__.strip('_')} failed ({type(e).__name__}: {e}); "
+              "the stage's results are unaffected", file=sys.stderr)  # fmt: skip
+        return None
 
 
 def _episode_bookkeeping(loop: LoopState, td, g: str, task: str, rp, dt: float, board, frames: int) -> None:

@@ -139,8 +139,8 @@ class FleetRenderer:
             self.ins = ins
 
     def draw_frame(self, f: FleetFrame):
-        if self.history and f.t < self.history[-1][0]:
-            self.history = []  # a new episode
+        if self.history and (f.t < self.history[-1][0] or self.history[-1][1].shape != f.pose[:, :2].shape):
+            self.history = []  # a new episode (or another fleet)
         self.history.append((f.t, f.pose[:, :2].copy()))
         ts = np.array([h[0] for h in self.history])
         track = np.stack([h[1] for h in self.history])  # (T, A, 2)
@@ -175,6 +175,7 @@ class FleetRenderer:
         ax.set_xlim(centre[1] - half, centre[1] + half)
         ax.set_ylim(centre[0] - half, centre[0] + half)
         self.title.set_text(f.title)
+        ax.apply_aspect()
         self._labels(ax, f, on, self.a_label)
         if self.ins is not None:
             for i in range(A):
@@ -205,13 +206,21 @@ class FleetRenderer:
                       (14, 10 + 2 * h), (14, -10 - 3 * h)]  # fmt: skip
         for i in range(f.pose.shape[0]):
             px, py = ax.transData.transform((f.pose[i, 1], f.pose[i, 0])) * scale  # points
+            if not (ax0 <= px <= ax1 and ay0 <= py <= ay1):  # the vessel is out of view: so is its name
+                artists[i].set_visible(False)
+                continue
+            artists[i].set_visible(True)
             w = w_char * len(f.names[i])
+            first = None
             for dx, dy in candidates + [(s * 8, d * (6 + k * h)) for k in range(2, 40) for s in (1, -1) for d in (1, -1)]:
                 x0 = px + dx if dx > 0 else px + dx - w
                 box = (x0, py + dy, x0 + w, py + dy + h)
                 inside = ax0 <= box[0] and box[2] <= ax1 and ay0 <= box[1] and box[3] <= ay1
+                first = first or box
                 if inside and all(box[2] <= b[0] or box[0] >= b[2] or box[3] <= b[1] or box[1] >= b[3] for b in placed):
                     break
+            else:  # no free place: the nearest one
+                box = first
             placed.append(box)
             artists[i].xy = (f.pose[i, 1], f.pose[i, 0])
             artists[i].set_position((box[0] - px, box[1] - py))
