@@ -6,7 +6,7 @@ TORCH  ?= torch==2.13.0
 # A GPU user: make install TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 # (or install torch first by hand, then `make install`; a torch already in .venv is kept).
 
-.PHONY: install install-ray test bench evaluate compare train pretrained pretrained-formation reproduce reproduce-pf reproduce-formation sweep-timing tensorboard clean
+.PHONY: install install-ray test bench evaluate compare train pretrained pretrained-formation reproduce reproduce-pf reproduce-formation reproduce-routes sweep-timing tensorboard clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -59,6 +59,11 @@ reproduce-pf: install
 # The letter's Figs. 4 and 5, and plug-and-play fleets of 4 and 6 followers.
 reproduce-formation: install
 	$(PY) experiments/reproduce_formation.py --out experiments/results/formation
+
+# Every guidance law on the default route and 32 random routes, and the survey in formation
+# (2 and 4 followers), with the shipped policies (docs/model.md "Waypoint routes").
+reproduce-routes: install
+	$(PY) experiments/reproduce_routes.py --out experiments/results/routes
 
 # Everything end to end over 3 seeds: the curriculum per seed (one after the other; --jobs N runs N
 # at once on joblib; stages cached under runs/),

@@ -176,6 +176,32 @@ class ScenarioConfig:
 
 
 @dataclass
+class RouteConfig:
+    """A waypoint route (usv_marl/route.py): waypoints [[x, y], ...] (NED, m), the acceptance
+    radius R (m) and the switching rule (circle | along_track)."""
+
+    waypoints: list = MISSING
+    acceptance_radius: float = MISSING
+    switching: str = MISSING
+
+
+@dataclass
+class RouteScenarioConfig:
+    """conf/scenario/route.yaml: one vessel along a waypoint route."""
+
+    name: str = MISSING
+    task: str = "path_following"
+    route: RouteConfig = MISSING
+    initial_pose: list = MISSING  # x, y (m), psi (deg)
+    initial_velocity: list = MISSING  # u, v (m/s), r (rad/s)
+    speed: float = MISSING  # u_d, m/s
+    duration: Optional[float] = None  # s; None: long enough for the route (usv_marl.route.route_duration)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+    measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
+
+
+@dataclass
 class FollowerSlot:
     """One follower: its path offset (m to starboard of the leader's path, negative to port),
     its desired bearing alpha_d (deg, in (-180, 0) or (0, 180)) and where it starts
@@ -215,6 +241,36 @@ class FormationScenarioConfig:
     )
     leader_burst: Optional[BurstConfig] = field(default_factory=BurstConfig)
     leaves: list[FollowerLeave] = field(default_factory=list)  # followers that leave mid-run
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
+
+
+@dataclass
+class TurnSpeedConfig:
+    """With ``enabled``, the leader's speed near each turn of its route: ``speed`` (m/s) within
+    ``before`` m of the end of every leg but the last and ``after`` m of the start of every leg
+    but the first."""
+
+    enabled: bool = MISSING
+    speed: float = MISSING
+    before: float = MISSING
+    after: float = MISSING
+
+
+@dataclass
+class SurveyScenarioConfig:
+    """conf/scenario/survey.yaml: a leader and followers in formation along a waypoint route
+    (alpha_d relative to the leader's current leg)."""
+
+    name: str = MISSING
+    task: str = "formation"
+    route: RouteConfig = MISSING
+    speed: float = MISSING  # u_c, m/s
+    duration: Optional[float] = None  # s; None: long enough for the route
+    followers: list[FollowerSlot] = MISSING
+    leader_burst: Optional[BurstConfig] = None
+    turn_speed: TurnSpeedConfig = MISSING
+    leaves: list[FollowerLeave] = field(default_factory=list)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
@@ -396,6 +452,8 @@ def register_configs() -> None:
     cs.store(group="guidance", name="guidance_schema", node=GuidanceConfig)
     cs.store(group="scenario", name="pf_scenario_schema", node=ScenarioConfig)
     cs.store(group="scenario", name="formation_scenario_schema", node=FormationScenarioConfig)
+    cs.store(group="scenario", name="route_scenario_schema", node=RouteScenarioConfig)
+    cs.store(group="scenario", name="survey_scenario_schema", node=SurveyScenarioConfig)
     cs.store(name="evaluate_schema", node=EvaluateConfig)
     cs.store(group="algorithm", name="algorithm_schema", node=AlgorithmConfig)
     cs.store(group="budget", name="budget_schema", node=BudgetConfig)
@@ -493,12 +551,55 @@ def _point(v, key: str, n: int = 2) -> list[float]:
     return [float(a) for a in v]
 
 
+def validate_route(r, key: str = "scenario.route") -> None:
+    """A waypoint route: >= 2 finite waypoints, no two consecutive equal, 0 < R <= half the
+    shortest leg, a known switching rule."""
+    from usv_marl.route import SWITCHING, check_waypoints
+
+    try:
+        wp = [list(p) for p in r.waypoints]
+    except TypeError:
+        raise ConfigError(f"{key}.waypoints: must be a list of [x, y] points, got {r.waypoints}") from None
+    try:
+        check_waypoints(wp, r.acceptance_radius, key)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    check(r.switching in SWITCHING, f"{key}.switching", f"must be one of {', '.join(SWITCHING)}, got {r.switching!r}")
+
+
+def resolve_route_duration(c) -> float:
+    """``scenario.duration`` of a route scenario, filled in when it is null (route length at
+    the scenario speed, plus margin: usv_marl.route.route_duration)."""
+    from usv_marl.route import route_duration
+
+    if c.duration is None:
+        check(_finite(c.speed) and c.speed > 0, "scenario.speed", f"must be > 0 m/s for a route without a duration, got {c.speed}")
+        c.duration = route_duration([list(p) for p in c.route.waypoints], float(c.speed))
+    return float(c.duration)
+
+
 def validate_formation_scenario(c) -> None:
-    s = _point(c.path.start, "scenario.path.start")
-    e = _point(c.path.end, "scenario.path.end")
-    check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
+    if c.get("route") is not None:
+        validate_route(c.route)
+        resolve_route_duration(c)
+    else:
+        s = _point(c.path.start, "scenario.path.start")
+        e = _point(c.path.end, "scenario.path.end")
+        check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
     check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")
     check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
+    ts = c.get("turn_speed")
+    if ts is not None and ts.enabled:
+        for k in ("speed", "before", "after"):
+            check(_finite(ts[k]) and ts[k] >= 0, f"scenario.turn_speed.{k}", f"must be a finite number >= 0, got {ts[k]}")
+    if c.get("route") is not None:
+        from usv_marl.route import check_offset_routes
+
+        try:
+            check_offset_routes(c.route.waypoints, float(c.route.acceptance_radius), [float(f.offset) for f in c.followers],
+                                "scenario.followers")  # fmt: skip
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
     check(len(c.followers) > 0, "scenario.followers", "is empty: the formation task needs at least one follower")
     slots = []
     for i, f in enumerate(c.followers):
@@ -521,9 +622,13 @@ def validate_formation_scenario(c) -> None:
 
 
 def validate_pf_scenario(c) -> None:
-    s = _point(c.path.start, "scenario.path.start")
-    e = _point(c.path.end, "scenario.path.end")
-    check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
+    if c.get("route") is not None:
+        validate_route(c.route)
+        resolve_route_duration(c)
+    else:
+        s = _point(c.path.start, "scenario.path.start")
+        e = _point(c.path.end, "scenario.path.end")
+        check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
     _point(c.initial_pose, "scenario.initial_pose", 3)
     _point(c.initial_velocity, "scenario.initial_velocity", 3)
     check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")

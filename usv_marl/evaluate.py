@@ -29,8 +29,17 @@ from usv_marl.config import (
     validate_vessel,
 )
 from usv_marl.core import make_core
-from usv_marl.evaluation import BaselineGuidance, pf_metrics, pose_from_config, simulate_pf, take
+from usv_marl.evaluation import (
+    BaselineGuidance,
+    pf_metrics,
+    pose_from_config,
+    route_metrics,
+    simulate_pf,
+    simulate_route,
+    take,
+)
 from usv_marl.guidance import GUIDANCE_LAWS, make_guidance
+from usv_marl.route import as_waypoints, turn_angles
 
 register_configs()
 
@@ -92,8 +101,16 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     facn_path = Path(f.facn_checkpoint) if f.facn_checkpoint else FACN_PATH
     facn, _ = load_actor(facn_path, "formation", 2, MAKE_FACN if not f.facn_checkpoint else "python -m usv_marl.train +experiment=formation")
     frames: list = []
-    s = simulate_formation(cfg, FACNSpeed(facn), heading, bool(f.potential), frames_every=20 if cfg.figures else 0, frames=frames)
+    every = 0 if not cfg.figures else (60 if cfg.scenario.get("route") is not None else 20)  # steps per GIF frame
+    s = simulate_formation(cfg, FACNSpeed(facn), heading, bool(f.potential), every, frames=frames)
     metrics = formation_metrics(s, cfg)
+    if cfg.scenario.get("route") is not None:
+        from usv_marl.formation import survey_metrics
+
+        survey = survey_metrics(s, cfg, turn_angles(as_waypoints(cfg.scenario.route.waypoints)).numpy())
+        for mine, theirs in zip(metrics["followers"], survey.pop("followers")):
+            mine.update(theirs)
+        metrics.update(survey)
     metrics.update(scenario=cfg.scenario.name, potential=bool(f.potential), heading=f.heading,
                    config=OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
     check_finite_metrics(metrics)
@@ -123,13 +140,26 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     sc = cfg.scenario
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
     guidance = make_pf_guidance(cfg)
-    series = simulate_pf(
-        core, guidance, torch.tensor(list(sc.path.start)), torch.tensor(list(sc.path.end)),
-        pose_from_config(sc.initial_pose), sc.speed, sc.duration, tuple(sc.initial_velocity),
-        noise=measurement_noise(sc), time_offset=float(sc.disturbance.time_offset),
-    )  # fmt: skip
+    route = sc.get("route")
+    if route is not None:  # a waypoint route (a single segment is the route of two waypoints)
+        waypoints = as_waypoints(route.waypoints)
+        radius = float(route.acceptance_radius)
+        last_leg = waypoints.shape[0] - 2
+        series = simulate_route(
+            core, guidance, waypoints, last_leg, radius, route.switching, pose_from_config(sc.initial_pose), sc.speed,
+            sc.duration, tuple(sc.initial_velocity), noise=measurement_noise(sc), time_offset=float(sc.disturbance.time_offset),
+            stop_when_completed=True,
+        )  # fmt: skip
+    else:
+        waypoints = torch.tensor([list(sc.path.start), list(sc.path.end)])
+        series = simulate_pf(
+            core, guidance, waypoints[0], waypoints[1], pose_from_config(sc.initial_pose), sc.speed, sc.duration,
+            tuple(sc.initial_velocity), noise=measurement_noise(sc), time_offset=float(sc.disturbance.time_offset),
+        )  # fmt: skip
     s = take(series, 0)
     metrics = pf_metrics(s, cfg.sim.dt)
+    if route is not None:
+        metrics.update(route_metrics(s, turn_angles(waypoints).numpy(), cfg.sim.dt))
     metrics["guidance"] = cfg.guidance.name
     metrics["controller"] = cfg.controller.name
     metrics["scenario"] = sc.name
@@ -141,10 +171,17 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     cols = [k for k, v in s.items() if np.ndim(v) == 1]
     np.savetxt(out_dir / "timeseries.csv", np.stack([s[k] for k in cols], 1), delimiter=",", header=",".join(cols), comments="")
     if cfg.figures:
-        from usv_marl.plotting import plot_pf_run
+        from usv_marl.plotting import plot_route_run
 
         title = f"{sc.name}: {cfg.guidance.name} + {cfg.controller.name}"
-        plot_pf_run(s, list(sc.path.start), list(sc.path.end), out_dir / "pf_run.png", title)
+        if route is None:
+            plot_route_run(s, waypoints.tolist(), None, out_dir / "pf_run.png", title)
+        else:
+            from usv_marl.envs.render import frames_of_series, save_gif
+
+            plot_route_run(s, waypoints.tolist(), radius, out_dir / "route_run.png", title)
+            frames = frames_of_series(s, waypoints.double().numpy()[None], ["vessel"], every=40, title=sc.name)
+            save_gif(frames, out_dir / "fleet.gif", fps=10)
     return metrics
 
 

@@ -17,9 +17,10 @@ from torch import Tensor
 
 from usv_marl.controller import RBFController
 from usv_marl.core import FleetCore
-from usv_marl.geometry import PathErrors, path_angle, path_errors
-from usv_marl.guidance import GuidanceLaw, init_guidance_state
+from usv_marl.geometry import PathErrors, path_errors
+from usv_marl.guidance import GuidanceLaw, init_guidance_state, reset_guidance_state
 from usv_marl.rewards import DEG, TARGET_REWARD, PFRewardParams, pf_reward
+from usv_marl.route import advance, current_leg, leg_ended
 from usv_marl.vessel import VesselState
 
 
@@ -27,6 +28,9 @@ class PFGuidance(Protocol):
     """Anything that maps path errors to a yaw-rate command r_d, with its own state."""
 
     def reset(self, batch_shape, device, dtype) -> None: ...
+
+    def restart(self, mask: Tensor) -> None:
+        """Restart the state of the vessels where ``mask`` is set (a leg switch of a route)."""
 
     def __call__(self, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float) -> Tensor: ...
 
@@ -40,6 +44,9 @@ class BaselineGuidance:
     def reset(self, batch_shape, device, dtype) -> None:
         self.state = init_guidance_state(batch_shape, device, dtype)
 
+    def restart(self, mask):
+        self.state = reset_guidance_state(self.state, mask)
+
     def __call__(self, e, s, gamma_p, end, dt):
         r_d, self.state = self.law.step(self.state, e, s, gamma_p, end, dt)
         return r_d
@@ -47,11 +54,10 @@ class BaselineGuidance:
 
 SERIES = (
     "t", "x", "y", "psi", "u", "v", "r", "u_d", "r_d", "x_e", "y_e", "psi_e",
-    "tau_u", "tau_r", "tau_u_cmd", "tau_r_cmd", "W1_norm", "W3_norm", "reward_target",
+    "tau_u", "tau_r", "tau_u_cmd", "tau_r_cmd", "W1_norm", "W3_norm", "reward_target", "leg", "completed",
 )  # fmt: skip
 
 
-@torch.no_grad()
 def simulate_pf(
     core: FleetCore,
     guidance: PFGuidance,
@@ -65,20 +71,56 @@ def simulate_pf(
     noise: tuple[float, float, int] | None = None,
     time_offset: Tensor | float = 0.0,
 ) -> dict[str, np.ndarray]:
-    """Run the closed loop for ``duration`` seconds; returns arrays of shape (T, *batch).
+    """Run the closed loop on the straight path ``start`` -> ``end`` (the route of two
+    waypoints, ``simulate_route``) for ``duration`` seconds; arrays of shape (T, *batch).
 
-    ``start``/``end`` are (2,) or (*batch, 2) tensors, ``pose`` = (x, y, psi[rad]).
-    Row k holds the state at t_k, the commands issued at t_k and the inputs applied over
-    [t_k, t_k + dt). ``noise = (y_e_std [m], psi_std [rad], seed)``: the guidance law sees
-    y_e and psi with white Gaussian errors (its measured pose is moved across the path and
-    turned); the recorded errors, rewards and metrics are the true ones. ``time_offset`` t0
-    (s; a float or a batch-shaped tensor) is the phase of the disturbance: the vessels feel
-    omega(t + t0).
-    """
+    ``start``/``end`` are (2,) or (*batch, 2) tensors, ``pose`` = (x, y, psi[rad])."""
     dev, dt_ = core.device, core.dtype
     start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     end = torch.as_tensor(end, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
-    gamma_p = path_angle(start, end)
+    waypoints = torch.stack((start, end), dim=-2)
+    return simulate_route(core, guidance, waypoints, 0, 1.0, "circle", pose, speed, duration, velocity, reward, noise,
+                          time_offset)  # fmt: skip
+
+
+@torch.no_grad()
+def simulate_route(
+    core: FleetCore,
+    guidance: PFGuidance,
+    waypoints: Tensor,
+    last_leg: Tensor | int,
+    radius: float,
+    switching: str,
+    pose: tuple,
+    speed: Tensor | float,
+    duration: float,
+    velocity: tuple = (0.0, 0.0, 0.0),
+    reward: PFRewardParams = TARGET_REWARD,
+    noise: tuple[float, float, int] | None = None,
+    time_offset: Tensor | float = 0.0,
+    stop_when_completed: bool = False,
+) -> dict[str, np.ndarray]:
+    """Run the closed loop along waypoint routes for ``duration`` seconds; returns arrays of
+    shape (T, *batch).
+
+    ``waypoints`` (W, 2) or (*batch, W, 2), ``last_leg`` the index of each route's last leg
+    (W - 2 unless routes are padded), ``radius`` and ``switching`` the leg switch of
+    ``usv_marl.route``; ``pose`` = (x, y, psi[rad]). Row k holds the state at t_k, the
+    commands issued at t_k (from the errors to the leg in force at t_k) and the inputs applied
+    over [t_k, t_k + dt); ``leg`` is that leg and ``completed`` whether the last leg's end was
+    reached by t_k. At a switch the guidance law restarts its state (``restart``,
+    docs/model.md). ``noise = (y_e_std [m], psi_std [rad], seed)``: the guidance law sees
+    y_e and psi with white Gaussian errors (its measured pose is moved across the path and
+    turned); the recorded errors, rewards and metrics are the true ones. ``time_offset`` t0
+    (s; a float or a batch-shaped tensor) is the phase of the disturbance: the vessels feel
+    omega(t + t0). With ``stop_when_completed`` the run ends once every route is completed.
+    """
+    dev, dt_ = core.device, core.dtype
+    waypoints = torch.as_tensor(waypoints, device=dev, dtype=dt_)
+    waypoints = waypoints.expand(*core.batch_shape, *waypoints.shape[-2:])
+    last_leg = torch.as_tensor(last_leg, device=dev, dtype=torch.long).expand(core.batch_shape)
+    leg = torch.zeros(core.batch_shape, device=dev, dtype=torch.long)
+    completed = torch.zeros(core.batch_shape, device=dev, dtype=torch.bool)
     core.reset(*pose, *velocity, time_offset=time_offset)
     guidance.reset(core.batch_shape, dev, dt_)
     n = int(round(duration / core.dt))
@@ -92,6 +134,7 @@ def simulate_pf(
         gen = torch.Generator(device="cpu").manual_seed(int(noise[2]))
     for _ in range(n):
         s = core.state
+        _, end, gamma_p = current_leg(waypoints, leg)
         e = path_errors(s, end, gamma_p)
         if gen is None:
             r_d = guidance(e, s, gamma_p, end, core.dt)
@@ -106,9 +149,17 @@ def simulate_pf(
         w1, w3 = RBFController.weight_norms(core.ctrl) if has_w else (zeros, zeros)
         info = core.step(u_d, r_d)
         row = (core.t - core.dt, s.x, s.y, s.psi, s.u, s.v, s.r, u_d, r_d, e.x_e, e.y_e, e.psi_e,
-               info.tau_u, info.tau_r, info.tau_u_cmd, info.tau_r_cmd, w1, w3, rew)  # fmt: skip
+               info.tau_u, info.tau_r, info.tau_u_cmd, info.tau_r_cmd, w1, w3, rew, leg, completed)  # fmt: skip
         for k, val in zip(SERIES, row):
             rec[k].append(val)
+        if stop_when_completed and bool(completed.all()):  # the first row at which every route is completed
+            break
+        s1 = core.state
+        ended = leg_ended(s1.x, s1.y, path_errors(s1, end, gamma_p).x_e, end, radius, switching)
+        leg, switched, done = advance(leg, last_leg, ended & ~completed)
+        completed = completed | done
+        if bool(switched.any()):
+            guidance.restart(switched)
     out = {k: torch.stack(v).cpu().numpy().astype(np.float64) for k, v in rec.items()}
     out["has_weights"] = np.array(has_w)
     out["tau_u_max"] = np.array(core.tau_u_max)
@@ -208,3 +259,46 @@ def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CO
 def pose_from_config(initial_pose) -> tuple[float, float, float]:
     x, y, psi_deg = (float(a) for a in initial_pose)
     return x, y, math.radians(psi_deg)
+
+
+ROUTE_LEG_SKIP_S = 15.0  # a leg's cross-track RMSE is taken after its first 15 s (the whole leg if shorter)
+
+
+def route_metrics(s: dict[str, np.ndarray], turns: np.ndarray, dt: float, skip_s: float = ROUTE_LEG_SKIP_S) -> dict:
+    """Metrics of one vessel's run along a route (series of ``simulate_route`` or of the
+    formation task, 1-D arrays ``t``, ``y_e``, ``leg``, ``completed``), with ``turns`` the
+    route's signed turn at each inner waypoint (rad, ``route.turn_angles``).
+
+    Per leg: when it began and how long it lasted, ``cross_track_rmse`` (after its first
+    ``skip_s`` seconds, or over the whole leg if it is shorter), ``max_cross_track_m`` and
+    ``turn_overshoot_m``, the largest excursion to the outside of the turn into it
+    (max(0, -sign(turn) y_e); None for the first leg). Rows after completion do not count."""
+    t, y_e = s["t"], s["y_e"]
+    leg, done = s["leg"].astype(int), s["completed"] > 0.5
+    k_done = np.nonzero(done)[0]
+    legs = []
+    for j in range(len(turns) + 1):
+        rows = (leg == j) & ~done
+        if not rows.any():
+            legs.append({"leg": j, "reached": False, "start_s": None, "duration_s": None, "cross_track_rmse": None,
+                         "max_cross_track_m": None, "turn_overshoot_m": None})  # fmt: skip
+            continue
+        t_in = float(t[rows][0])
+        duration = float(t[rows][-1] - t_in + dt)
+        window = rows & (t >= t_in + skip_s - 1e-9) if duration > skip_s else rows
+        over = None if j == 0 else float(max(0.0, np.max(-np.sign(turns[j - 1]) * y_e[rows])))
+        legs.append({"leg": j, "reached": True, "start_s": t_in, "duration_s": duration,
+                     "cross_track_rmse": _rms(y_e[window]), "max_cross_track_m": float(np.max(np.abs(y_e[rows]))),
+                     "turn_overshoot_m": over})  # fmt: skip
+    rmse = [g["cross_track_rmse"] for g in legs if g["cross_track_rmse"] is not None]
+    over = [g["turn_overshoot_m"] for g in legs if g["turn_overshoot_m"] is not None]
+    return {
+        "route_completed": bool(k_done.size),
+        "route_time_s": float(t[k_done[0]]) if k_done.size else None,
+        "legs_reached": int(sum(g["reached"] for g in legs)),
+        "leg_cross_track_rmse_mean": float(np.mean(rmse)) if rmse else None,
+        "leg_cross_track_rmse_max": float(np.max(rmse)) if rmse else None,
+        "turn_overshoot_mean_m": float(np.mean(over)) if over else None,
+        "turn_overshoot_max_m": float(np.max(over)) if over else None,
+        "legs": legs,
+    }

@@ -21,14 +21,20 @@ def fleet_config(cfg, heading, potential: bool):
 
     sc = cfg.scenario
     b = sc.leader_burst
+    route = sc.get("route")
+    if route is not None:  # the survey: the leader's route, the followers on it moved by their offsets
+        ts = sc.get("turn_speed")
+        where = {"route": [[float(a) for a in p] for p in route.waypoints], "acceptance_radius": float(route.acceptance_radius),
+                 "switching": str(route.switching), "turn_speed": {k: float(ts[k]) for k in ("speed", "before", "after")} if ts is not None and ts.enabled else None}  # fmt: skip
+    else:
+        where = {"path_start": tuple(sc.path.start), "path_end": tuple(sc.path.end)}
     return FleetConfig(
         task="formation",
         num_followers=len(sc.followers),
         followers=[{"offset": float(f.offset), "alpha_d_deg": float(f.alpha_d_deg), "start_along": float(f.start_along)}
                    for f in sc.followers],  # fmt: skip
         max_steps=int(round(sc.duration / cfg.sim.dt)),
-        path_start=tuple(sc.path.start),
-        path_end=tuple(sc.path.end),
+        **where,
         speed=float(sc.speed),
         speed_burst=None if b is None else {"start": float(b.start), "end": float(b.end), "speed": float(b.speed)},
         faults=[{"agent": f"follower_{int(lv.follower)}", "t": float(lv.t)} for lv in (sc.get("leaves") or [])],
@@ -57,7 +63,7 @@ def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 
         from usv_marl.envs.render import FleetRenderer
 
         renderer = FleetRenderer(task)
-    rec = {k: [] for k in ("t", "x", "y", "psi", "u", "u_d", "u_drl", "alpha_e", "alpha_e_dot", "y_e")}
+    rec = {k: [] for k in ("t", "x", "y", "psi", "u", "u_d", "u_drl", "alpha_e", "alpha_e_dot", "y_e", "leg", "completed")}
     n = task.cfg.max_steps
     for _ in range(n):
         s = task.core.state
@@ -65,22 +71,33 @@ def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 
         u_drl = facn(obs_f)  # (1, N)
         action = torch.cat([torch.zeros_like(u_drl[:, :1]), u_drl], 1).to(task.dtype)
         t = task.core.t[0, 0].clone()
+        leg, completed = task.carry.leg[0], task.carry.completed[0]  # in force at t (as simulate_route records them)
         out = task.step(action)
         u_d = task.last_command
         if renderer is not None and len(rec["t"]) % frames_every == 0:
             frames.append(renderer.draw(0))
         for k, v in (("t", t), ("x", s.x[0]), ("y", s.y[0]), ("psi", s.psi[0]), ("u", s.u[0]), ("u_d", u_d[0][1:]),
                      ("u_drl", u_drl[0]), ("alpha_e", obs_f[0, :, 0]), ("alpha_e_dot", obs_f[0, :, 1]),
-                     ("y_e", out.info[0, :, 0])):  # fmt: skip
+                     ("y_e", out.info[0, :, 0]), ("leg", leg), ("completed", completed)):  # fmt: skip
             rec[k].append(v.detach().double().cpu())
     if renderer is not None:
         renderer.close()
     series = {k: torch.stack(v).numpy() for k, v in rec.items()}
     series["communication_events"] = task.communication_events[0, 1:].cpu().numpy()
-    # every vehicle's path (A, 2, 2: start and end points) and desired bearing alpha_d (A,), for figures
-    series["paths"] = torch.stack([task.scen.start[0], task.scen.end[0]], 1).double().cpu().numpy()
+    # every vehicle's route (A, W, 2; a segment's start and end point, W = 2) and desired bearing alpha_d (A,)
+    series["paths"] = route_points(task, 0)
     series["alpha_d"] = task.scen.alpha_d[0].double().cpu().numpy()
     return series
+
+
+def route_points(task, env_index: int) -> np.ndarray:
+    """(A, W, 2) every vehicle's route in env ``env_index`` of a ``FleetTask``, NaN past its last
+    waypoint (the padding of routes with fewer legs)."""
+    wp = task.scen.waypoints[env_index].double().cpu().numpy().copy()
+    last = task.scen.last_leg[env_index].cpu().numpy()
+    for i in range(wp.shape[0]):
+        wp[i, last[i] + 2 :] = np.nan
+    return wp
 
 
 def _hold_from(t: np.ndarray, ok: np.ndarray, t0: float, t1: float) -> float | None:
@@ -168,3 +185,58 @@ def plot_formation(s: dict, path, title: str = "", burst=None):
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+FORMED_DEG = 2.0  # a follower is in formation on a route while |alpha_e| < 2 deg
+TURN_WINDOW_S = (15.0, 20.0)  # a turn: from 15 s before the leader's leg switch to 20 s after it
+REFORM_HOLD_S = 5.0  # back in formation after a turn: |alpha_e| < 2 deg regained and held 5 s
+
+
+def survey_metrics(s: dict, cfg, turns: np.ndarray) -> dict:
+    """A formation along a route (``scenario=survey``): the leader's route metrics
+    (``route_metrics``) and per follower, over the run up to the leader's completion:
+    ``formation_kept_fraction`` (the fraction of time with |alpha_e| < 2 deg after first
+    forming), ``max_alpha_error_in_turns_deg`` (in the windows of ``TURN_WINDOW_S`` around
+    each leader switch) and ``turn_recovery_s`` (per turn, the time after the leader's switch
+    until |alpha_e| < 2 deg is regained and held ``REFORM_HOLD_S``; None if never)."""
+    from usv_marl.evaluation import route_metrics
+
+    dt, t = float(cfg.sim.dt), s["t"]
+    lead = route_metrics({"t": t, "y_e": s["y_e"][:, 0], "leg": s["leg"][:, 0], "completed": s["completed"][:, 0]}, turns, dt)
+    t_end = lead["route_time_s"] if lead["route_time_s"] is not None else float(t[-1] + dt)
+    run = t < t_end - 1e-9
+    leg0 = s["leg"][:, 0].astype(int)
+    switches = t[np.nonzero(np.diff(leg0))[0] + 1]
+    in_turn = np.zeros_like(run)
+    for tau in switches:
+        in_turn |= (t >= tau - TURN_WINDOW_S[0] - 1e-9) & (t < tau + TURN_WINDOW_S[1] - 1e-9)
+    hold = int(round(REFORM_HOLD_S / dt))
+    per = []
+    for i in range(s["alpha_e"].shape[1]):
+        a = np.abs(s["alpha_e"][:, i]) * DEG
+        ok = (a < FORMED_DEG) & run
+        first = np.nonzero(ok)[0]
+        formed = float(t[first[0]]) if first.size else None
+        kept = float(ok[(t >= formed) & run].mean()) if formed is not None else 0.0
+        # held for REFORM_HOLD_S from row k: a run of `hold` ok rows starting at k
+        held = np.convolve(ok.astype(int), np.ones(hold, int), "full")[hold - 1 :] == hold
+        recovery = []
+        for tau in switches:
+            k = np.nonzero(held & (t >= tau - 1e-9))[0]
+            recovery.append(float(t[k[0]] - tau) if k.size else None)
+        per.append({
+            "formed_at_s": formed,
+            "formation_kept_fraction": kept,
+            "max_alpha_error_in_turns_deg": float(a[in_turn & run].max()) if (in_turn & run).any() else None,
+            "turn_recovery_s": recovery,
+            "cross_track_rmse": float(np.sqrt(np.mean(s["y_e"][run, i + 1] ** 2))),
+        })  # fmt: skip
+    rec = [r for p in per for r in p["turn_recovery_s"]]
+    return {
+        **lead,
+        "followers": per,
+        "formation_kept_fraction_min": min(p["formation_kept_fraction"] for p in per),
+        "max_alpha_error_in_turns_deg": max((p["max_alpha_error_in_turns_deg"] or 0.0) for p in per),
+        "turn_recovery_max_s": None if any(r is None for r in rec) or not rec else max(rec),
+        "leader_switch_times_s": [float(x) for x in switches],
+    }

@@ -27,14 +27,28 @@ def _ned_axes(ax, title: str) -> None:
 
 def plot_pf_run(s: dict, start, end, path: str | Path, title: str = "") -> Path:
     """A 2x3 summary of one path-following run: trajectory, y_e, psi_e, u, r, tau and |W|."""
+    return plot_route_run(s, [list(start), list(end)], None, path, title)
+
+
+def plot_route_run(s: dict, waypoints, radius: float | None, path: str | Path, title: str = "") -> Path:
+    """``plot_pf_run`` for a run along a waypoint route: the route with its acceptance circles
+    (radius R, m) and the track, and the errors of the leg in force, with the leg switches
+    marked (dotted lines)."""
+    import numpy as np
+
     t = s["t"]
     fig, ax = plt.subplots(2, 3, figsize=(14, 7.5))
     a = ax[0, 0]
-    _path_line(a, start, end, label="path")
+    wp = np.asarray(waypoints, dtype=float)
+    a.plot(wp[:, 1], wp[:, 0], "k--", lw=1, label="route" if len(wp) > 2 else "path")
+    if radius is not None:
+        a.plot(wp[1:, 1], wp[1:, 0], "k.", ms=4)
+        for x, y in wp[1:]:
+            a.add_patch(plt.Circle((y, x), radius, fill=False, ec="0.5", lw=0.6))
     a.plot(s["y"], s["x"], label="vessel")
     _ned_axes(a, "trajectory (NED)")
     ax[0, 1].plot(t, s["y_e"]), ax[0, 1].axhline(0, color="k", lw=0.5)
-    ax[0, 1].set_title("cross-track error y_e (m)")
+    ax[0, 1].set_title("cross-track error y_e (m)" + (" of the leg in force" if len(wp) > 2 else ""))
     ax[0, 2].plot(t, s["psi_e"] * DEG), ax[0, 2].set_title("heading error psi_e (deg)")
     ax[1, 0].plot(t, s["u_d"], "--", label="u_d"), ax[1, 0].plot(t, s["u"], label="u")
     ax[1, 0].plot(t, s["r_d"], "--", label="r_d"), ax[1, 0].plot(t, s["r"], label="r")
@@ -45,6 +59,10 @@ def plot_pf_run(s: dict, start, end, path: str | Path, title: str = "") -> Path:
         ax[1, 2].plot(t, s["W1_norm"], label="|W1|"), ax[1, 2].plot(t, s["W3_norm"], label="|W3|")
         ax[1, 2].legend()
     ax[1, 2].set_title("RBF weight norms")
+    if "leg" in s and len(wp) > 2:
+        for k in np.nonzero(np.diff(s["leg"]))[0]:
+            for a in (ax[0, 1], ax[0, 2]):
+                a.axvline(t[k + 1], color="0.5", ls=":", lw=0.8)
     for a in ax.flat[1:]:
         a.set_xlabel("t (s)"), a.grid(alpha=0.3)
     fig.suptitle(title)

@@ -38,6 +38,11 @@ class ActorGuidance:
         self.dtype = dtype
         self.y_int = None
 
+    def restart(self, mask: torch.Tensor) -> None:
+        """At a leg switch: y_int starts again from 0 where ``mask`` is set (docs/model.md)."""
+        if self.y_int is not None:
+            self.y_int = torch.where(mask, torch.zeros_like(self.y_int), self.y_int)
+
     @torch.no_grad()
     def __call__(self, e, s, gamma_p, end, dt):
         y_int = None

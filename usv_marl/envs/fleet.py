@@ -55,6 +55,7 @@ from usv_marl.geometry import (
 )
 from usv_marl.guidance import GUIDANCE_LAWS, init_guidance_state, make_guidance, reset_guidance_state
 from usv_marl.rewards import DEG, PFRewardParams, formation_reward, formation_speed_command, pf_reward
+from usv_marl.route import SWITCHING, Legs, advance, check_offset_routes, check_waypoints, current_leg, leg_ended, offset_route, random_routes
 from usv_marl.vessel import VesselState
 
 TASKS = ("path_following", "formation")
@@ -121,6 +122,17 @@ class FleetConfig:
     random_time_offset: Optional[tuple] = None  # (lo, hi) s, phase of omega(t)
     random_start_along: Optional[tuple] = None  # (lo, hi) m, added to each follower's start_along (formation)
     random_path_length: Optional[tuple] = None  # (lo, hi) m, length of the path: x_e starts at -L (path following)
+    # waypoint routes (usv_marl/route.py, docs/envs.md): the leader's route replaces path_start -> path_end, and
+    # every other vehicle follows it moved by its slot's offset
+    route: Optional[list] = None  # [[x, y], ...] (NED, m), at least 2 waypoints
+    acceptance_radius: float = 5.0  # R, m: a leg ends inside the circle of radius R around its end (or x_e >= -R)
+    switching: str = "circle"  # circle | along_track
+    # a random route per episode: {"legs": [lo, hi], "max_turn_deg": deg, "leg_length": [lo, hi] m}
+    # (path following: every vehicle draws its own; formation: the leader's, the followers offset from it)
+    random_route: Optional[dict] = None
+    # formation on a route: the leader's speed u_c near each turn, {"speed": m/s, "before": m, "after": m}
+    # (within `before` m of the end of a leg that is not the last, and `after` m of the start of one that is not the first)
+    turn_speed: Optional[dict] = None
     sim: Any = None  # SimConfig or dict
     vessel: Any = None  # VesselConfig or dict
     controller: Any = None  # ControllerConfig or dict
@@ -155,6 +167,26 @@ class FleetConfig:
             raise ValueError(f"unknown heading_policy {self.heading_policy!r} (known: {', '.join(GUIDANCE_LAWS)} or a callable)")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.switching not in SWITCHING:
+            raise ValueError(f"switching must be one of {', '.join(SWITCHING)}, got {self.switching!r}")
+        if self.route is not None:
+            check_waypoints(self.route, float(self.acceptance_radius), "route")
+            check_offset_routes(self.route, float(self.acceptance_radius), [float(f.get("offset", 0.0)) for f in self.followers])
+            if self.random_route is not None:
+                raise ValueError("route and random_route: set one of them, not both")
+        if self.turn_speed is not None:
+            ts = dict(self.turn_speed)
+            if set(ts) != {"speed", "before", "after"} or any(not float(v) >= 0 for v in ts.values()):
+                raise ValueError(f"turn_speed must be {{speed, before, after}}, each >= 0, got {ts}")
+            self.turn_speed = {k: float(v) for k, v in ts.items()}
+        if self.random_route is not None:
+            self.random_route = _check_random_route(self.random_route, float(self.acceptance_radius), self.task,
+                                                    [float(f.get("offset", 0.0)) for f in self.followers])  # fmt: skip
+
+    @property
+    def routed(self) -> bool:
+        """Whether vehicles follow waypoint routes (``route`` or ``random_route``), not one segment."""
+        return self.route is not None or self.random_route is not None
 
     @property
     def agents(self) -> list[str]:
@@ -173,6 +205,36 @@ class FleetConfig:
             b = (-float(self.r_max), float(self.r_max))
             return b, b
         return (0.0, float(self.u_max)), (0.0, float(self.u_max))
+
+
+RANDOM_ROUTE_KEYS = {"legs": (2, 6), "max_turn_deg": 150.0, "leg_length": (30.0, 150.0)}
+
+
+def _check_random_route(rr: dict, radius: float, task: str, offsets: list) -> dict:
+    """``random_route`` with its defaults filled in, or one line naming what is wrong."""
+    unknown = set(rr) - set(RANDOM_ROUTE_KEYS)
+    if unknown:
+        raise ValueError(f"random_route: unknown keys {sorted(unknown)} (known: {', '.join(RANDOM_ROUTE_KEYS)})")
+    out = {**RANDOM_ROUTE_KEYS, **rr}
+    lo, hi = (int(v) for v in out["legs"])
+    if not 1 <= lo <= hi:
+        raise ValueError(f"random_route.legs must be [lo, hi] with 1 <= lo <= hi, got {list(out['legs'])}")
+    turn = float(out["max_turn_deg"])
+    if not 0 <= turn < 180:
+        raise ValueError(f"random_route.max_turn_deg must be in [0, 180) deg, got {turn}")
+    l0, l1 = (float(v) for v in out["leg_length"])
+    if not 0 < l0 <= l1:
+        raise ValueError(f"random_route.leg_length must be [lo, hi] m with 0 < lo <= hi, got {list(out['leg_length'])}")
+    if radius > 0.5 * l0:
+        raise ValueError(f"acceptance_radius: {radius} m is larger than half the shortest random leg ({l0} m)")
+    if task == "formation" and offsets:
+        # an inner follower's leg is shortened by |offset| tan(turn / 2) at each end; keep half of it
+        shrink = 2 * max(abs(o) for o in offsets) * math.tan(math.radians(turn) / 2)
+        if l0 - shrink < 0.5 * l0:
+            raise ValueError(f"random_route: with followers {max(abs(o) for o in offsets):g} m off the route, turns up to "
+                             f"{turn:g} deg need legs of at least {2 * shrink:.3g} m (leg_length starts at {l0:g} m)")  # fmt: skip
+    out["legs"], out["leg_length"] = (lo, hi), (l0, l1)
+    return out
 
 
 def _as(v, cls):
@@ -195,13 +257,15 @@ def _flag(v, cls):
 class Scenario(NamedTuple):
     """Per-episode constants, shape (E, A) unless noted."""
 
-    start: Tensor  # (E, A, 2) path start points
-    end: Tensor  # (E, A, 2) path end points
-    gamma_p: Tensor  # path angle (all paths are parallel)
+    start: Tensor  # (E, A, 2) path start points (of the first leg on a route)
+    end: Tensor  # (E, A, 2) path end points (of the first leg)
+    gamma_p: Tensor  # path angle (of the first leg; on a single segment all paths are parallel)
     alpha_d: Tensor  # desired bearing, rad (0 for the leader)
     speed: Tensor  # (E,) PF speed / leader u_c
     fault_t: Tensor  # time at which the agent leaves (inf: never)
     u_c_known: Tensor  # (E, A) the common speed each vehicle received at t = 0 (the one exchange)
+    waypoints: Tensor  # (E, A, W, 2) every vehicle's route (W = 2: the segment start -> end)
+    last_leg: Tensor  # (E, A) long: index of the route's last leg (W - 2 unless padded)
 
 
 class Carry(NamedTuple):
@@ -213,6 +277,8 @@ class Carry(NamedTuple):
     active: Tensor  # (E, A) bool: agent still in the episode
     leave: Tensor  # (E, A) bool: asked to leave at the next step
     y_int: Tensor  # (E, A) banded leaky integral of y_e (geometry.pf_integral_step), 0 at reset
+    leg: Tensor  # (E, A) long: the route leg in force
+    completed: Tensor  # (E, A) bool: the last leg's end was reached
 
 
 class Out(NamedTuple):
@@ -314,7 +380,13 @@ class FleetTask:
         th = torch.deg2rad(rot)
         c, s = torch.cos(th), torch.sin(th)
         e0 = s0 + torch.stack((c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]), dim=-1)
-        start, end = offset_path(s0[:, None, :].expand(E, A, 2), e0[:, None, :].expand(E, A, 2), self.offsets.expand(E, A))
+        if cfg.routed:
+            waypoints, last_leg = self._routes(th, cast)
+            start, end = waypoints[:, :, 0], waypoints[:, :, 1]
+        else:
+            start, end = offset_path(s0[:, None, :].expand(E, A, 2), e0[:, None, :].expand(E, A, 2), self.offsets.expand(E, A))
+            waypoints = torch.stack((start, end), dim=2)
+            last_leg = torch.zeros((E, A), device=self.device, dtype=torch.long)
         gamma = path_angle(start, end)
         cg, sg = torch.cos(gamma), torch.sin(gamma)
         along = self.start_along.expand(E, A)
@@ -330,7 +402,7 @@ class FleetTask:
         u = float(cfg.initial_u) if cfg.initial_u is not None else 0.0
         # u_c reaches every follower once, at t = 0 (Wi-Fi or acoustic link): the only exchange
         scen = Scenario(start, end, gamma, self.alpha_d0.expand(E, A).clone(), speed, self.fault_t0.expand(E, A).clone(),
-                        speed[:, None].expand(E, A).clone())  # fmt: skip
+                        speed[:, None].expand(E, A).clone(), waypoints, last_leg)  # fmt: skip
         exchanged = torch.zeros((E, A), dtype=torch.long, device=self.device)
         if self.formation:
             exchanged[:, 1:] = 1
@@ -346,6 +418,8 @@ class FleetTask:
             torch.ones((E, A), device=self.device, dtype=torch.bool),
             torch.zeros((E, A), device=self.device, dtype=torch.bool),
             torch.zeros((E, A), device=self.device, dtype=self.dtype),
+            torch.zeros((E, A), device=self.device, dtype=torch.long),
+            torch.zeros((E, A), device=self.device, dtype=torch.bool),
         )
         if mask is None or self.scen is None:
             self.core.reset(x, y, psi, u, 0.0, 0.0, time_offset=toff[:, None])
@@ -362,8 +436,11 @@ class FleetTask:
                 self.carry.active | ma,
                 self.carry.leave & ~ma,
                 torch.where(ma, carry0.y_int, self.carry.y_int),
+                torch.where(ma, carry0.leg, self.carry.leg),
+                self.carry.completed & ~ma,
             )
-        out, _, _ = self._observe(self.core.state, self.scen, self.carry.active, None, self.core.t, self.carry.y_int)
+        legs = self._legs(self.scen, self.carry.leg)
+        out, _, _ = self._observe(self.core.state, self.scen, legs, self.carry.active, None, self.core.t, self.carry.y_int)
         zero_b = torch.zeros((E, A), device=self.device, dtype=torch.bool)
         out = out._replace(
             reward=torch.zeros((E, A), device=self.device, dtype=self.dtype), terminated=zero_b, truncated=zero_b
@@ -373,6 +450,41 @@ class FleetTask:
         else:
             self.out = _where(mask.to(self.device).reshape(E), out, self.out)
         return self.out
+
+    def _routes(self, th: Tensor, cast) -> tuple[Tensor, Tensor]:
+        """(waypoints (E, A, W, 2), last leg (E, A)) of a routed task: the leader's route
+        (``route``, turned by the random path angle th about its first waypoint, or a
+        ``random_route`` draw from ``path_start``), moved by each vehicle's offset; in path
+        following with ``random_route`` every vehicle draws a route of its own."""
+        cfg, E, A = self.cfg, self.E, self.A
+        if cfg.route is not None:
+            base = self._t([[float(a) for a in p] for p in cfg.route])
+            rel = (base - base[0]).expand(E, *base.shape)
+            p0 = base[0].expand(E, 2)
+            last = torch.full((E, A), base.shape[0] - 2, device=self.device, dtype=torch.long)
+        else:
+            rr = cfg.random_route
+            n = E * (A if not self.formation else 1)
+            wp, last = random_routes(self.generator, n, rr["legs"], rr["max_turn_deg"], rr["leg_length"])
+            rel = cast(wp)
+            p0 = self._t(list(cfg.path_start)).expand(n, 2)
+            last = last.to(self.device).reshape(E, -1).expand(E, A)
+            th = th.repeat_interleave(n // E)
+        c, s = torch.cos(th)[:, None], torch.sin(th)[:, None]
+        rot = torch.stack((c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]), dim=-1)
+        lead = p0[:, None, :] + rot  # (n, W, 2)
+        if cfg.route is None and not self.formation:  # own routes, moved off each other like parallel paths
+            lead = lead.reshape(E, A, *lead.shape[1:])
+            g = path_angle(lead[:, :, 0], lead[:, :, 1])
+            n_ = torch.stack((-torch.sin(g), torch.cos(g)), dim=-1)
+            return lead + (self.offsets[None, :, None] * n_)[:, :, None, :], last
+        return offset_route(lead[:, None].expand(E, A, *lead.shape[1:]), self.offsets.expand(E, A)), last
+
+    def _legs(self, scen: Scenario, leg: Tensor) -> Legs:
+        """Every vehicle's leg in force (its one segment when the task has no routes)."""
+        if not self.cfg.routed:
+            return Legs(scen.start, scen.end, scen.gamma_p)
+        return current_leg(scen.waypoints, leg)
 
     # ------------------------------------------------------------------- agents leave
     def request_leave(self, agent: int, env_mask: Tensor | None = None) -> None:
@@ -454,9 +566,10 @@ class FleetTask:
         zero = torch.zeros_like(action)
         gs = carry.gs
         if self.formation:
-            errs = path_errors(st, scen.end, scen.gamma_p)
+            legs = self._legs(scen, carry.leg)
+            errs = path_errors(st, legs.end, legs.gamma_p)
             if self.law is not None:
-                r_d, gs = self.law.step(gs, errs, st, scen.gamma_p, scen.end, self.dt)
+                r_d, gs = self.law.step(gs, errs, st, legs.gamma_p, legs.end, self.dt)
             else:
                 r_d = (self.heading_fn(errs, carry.y_int) if self.heading_integral else self.heading_fn(errs)).to(action.dtype)
             tl = t[:, 0]
@@ -465,9 +578,15 @@ class FleetTask:
                 b = cfg.speed_burst
                 burst = (tl >= float(b["start"])) & (tl < float(b["end"]))
                 u_c = torch.where(burst, torch.full_like(u_c, float(b["speed"])), u_c)
+            if cfg.turn_speed is not None and cfg.routed:  # the leader slows near each turn of its route
+                ts, x_e = cfg.turn_speed, errs.x_e[:, 0]
+                length = (legs.end - legs.start)[:, 0].norm(dim=-1)
+                leg0 = carry.leg[:, 0]
+                near = ((-x_e < ts["before"]) & (leg0 < scen.last_leg[:, 0])) | ((length + x_e < ts["after"]) & (leg0 > 0))
+                u_c = torch.where(near, torch.full_like(u_c, ts["speed"]), u_c)
             u_d = action
             if cfg.potential_field:  # followers use the u_c they received at t = 0, not the leader's speed now
-                be = bearing_errors(_agent(st, 0), st, scen.alpha_d, scen.gamma_p[:, :1])
+                be = bearing_errors(_agent(st, 0), st, scen.alpha_d, legs.gamma_p[:, :1])
                 u_d = formation_speed_command(be.alpha_e, u_d, scen.u_c_known)
             if not cfg.leader_controlled:
                 u_d = torch.cat((u_c[:, None], u_d[:, 1:]), dim=1)
@@ -486,22 +605,32 @@ class FleetTask:
         cfg = self.cfg
         steps = carry.steps + 1
         r_d_dot = (r_d - carry.r_d_prev) / self.dt
-        out, e, y_int = self._observe(st, scen, still, (info, r_d_dot), t, carry.y_int)
-        term_v = (e.y_e.abs() > cfg.corridor) | (e.x_e > 0)
+        leg, completed, y_int0 = carry.leg, carry.completed, carry.y_int
+        legs = self._legs(scen, leg)
+        if cfg.routed:  # the leg switch (usv_marl/route.py); a switched vehicle's law restarts on the new leg
+            x_e = path_errors(st, legs.end, legs.gamma_p).x_e
+            ended = leg_ended(st.x, st.y, x_e, legs.end, float(cfg.acceptance_radius), cfg.switching) & still & ~completed
+            leg, switched, done = advance(leg, scen.last_leg, ended)
+            completed = completed | done
+            gs = reset_guidance_state(gs, switched)
+            y_int0 = torch.where(switched, torch.zeros_like(y_int0), y_int0)
+            legs = current_leg(scen.waypoints, leg)
+        out, e, y_int = self._observe(st, scen, legs, still, (info, r_d_dot), t, y_int0)
+        term_v = (e.y_e.abs() > cfg.corridor) | (e.x_e > 0) | completed
         ep_term = (term_v & still).any(dim=1, keepdim=True)
         terminated = ep_term | leaving | ~carry.active
         truncated = (steps >= cfg.max_steps)[:, None] & ~terminated
-        new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving, y_int)
+        new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving, y_int, leg, completed)
         return new_carry, out._replace(terminated=terminated, truncated=truncated)
 
-    def _observe(self, st: VesselState, scen: Scenario, active: Tensor, stepped, t: Tensor, y_int: Tensor):
+    def _observe(self, st: VesselState, scen: Scenario, legs: Legs, active: Tensor, stepped, t: Tensor, y_int: Tensor):
         """Observations, rewards and info of state ``st``; after a step (``stepped`` is
         (info, r_d_dot)) y_int also advances: y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k).
         Returns (out, path errors, y_int)."""
-        e = path_errors(st, scen.end, scen.gamma_p)
+        e = path_errors(st, legs.end, legs.gamma_p)
         if stepped is not None and self.integral:
             y_int = pf_integral_step(y_int, e.y_e, self.dt)
-        be = bearing_errors(_agent(st, 0), st, scen.alpha_d, scen.gamma_p[:, :1])
+        be = bearing_errors(_agent(st, 0), st, scen.alpha_d, legs.gamma_p[:, :1])
         is_f = torch.zeros_like(active)
         is_f[:, 1:] = True
         alpha_e = torch.where(is_f, be.alpha_e, torch.zeros_like(be.alpha_e))
@@ -602,7 +731,7 @@ def _pack(x):
 
 
 # fields added after env states were first saved: a state saved without them keeps the live value
-_ADDED_FIELDS = {"y_int"}
+_ADDED_FIELDS = {"y_int", "leg", "completed", "waypoints", "last_leg"}
 
 
 def _unpack(d, like):

@@ -33,8 +33,9 @@ HULL = np.array([[0.5, 0.0], [0.3, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.3, -0.5]]
 
 @dataclass
 class FleetFrame:
-    """One picture of the fleet: ``pose`` (A, 3) of x, y (m) and psi (rad), ``paths`` (A, 2, 2)
-    of start and end points, ``slots`` (A, 2) (NaN where there is none), ``active`` (A,)."""
+    """One picture of the fleet: ``pose`` (A, 3) of x, y (m) and psi (rad), ``paths`` (A, W, 2)
+    every vehicle's route (a segment's start and end point for W = 2; NaN rows are not drawn),
+    ``slots`` (A, 2) (NaN where there is none), ``active`` (A,)."""
 
     t: float
     pose: np.ndarray
@@ -81,18 +82,21 @@ class FleetRenderer:
 
     # -- frames --------------------------------------------------------------------------
     def frame_of_task(self, env_index: int = 0) -> FleetFrame:
+        from usv_marl.formation import route_points
+
         task = self.task
         pose = np.stack([a[env_index].detach().cpu().double().numpy() for a in task.core.state[:3]], axis=-1)
         sc = task.scen
-        paths = np.stack([sc.start[env_index].detach().cpu().double().numpy(),
-                          sc.end[env_index].detach().cpu().double().numpy()], axis=1)  # fmt: skip
+        legs = task._legs(sc, task.carry.leg)
         slots = None
-        if task.formation:
-            slots = slot_points(pose, paths, sc.alpha_d[env_index].detach().cpu().double().numpy(),
-                                float(sc.gamma_p[env_index, 0]))  # fmt: skip
+        if task.formation:  # the slots on the legs in force, at bearings relative to the leader's leg
+            seg = np.stack([legs.start[env_index].detach().cpu().double().numpy(),
+                            legs.end[env_index].detach().cpu().double().numpy()], axis=1)  # fmt: skip
+            slots = slot_points(pose, seg, sc.alpha_d[env_index].detach().cpu().double().numpy(),
+                                float(legs.gamma_p[env_index, 0]))  # fmt: skip
         t = float(task.core.t[env_index, 0])
-        return FleetFrame(t, pose, paths, list(task.cfg.agents), task.carry.active[env_index].cpu().numpy(), slots,
-                          f"{task.cfg.task}  t = {t:.1f} s")  # fmt: skip
+        return FleetFrame(t, pose, route_points(task, env_index), list(task.cfg.agents),
+                          task.carry.active[env_index].cpu().numpy(), slots, f"{task.cfg.task}  t = {t:.1f} s")  # fmt: skip
 
     def draw(self, env_index: int = 0):
         """Draw the task's env ``env_index``; an (H, W, 3) uint8 array (None in human mode)."""
@@ -236,14 +240,21 @@ class FleetRenderer:
 def frames_of_series(s: dict, paths: np.ndarray, names: list, every: int = 20, alpha_d=None, title: str = "",
                      **renderer_kw) -> list:  # fmt: skip
     """RGB frames of a recorded run: ``s["t"]`` (T,), ``s["x"]``, ``s["y"]``, ``s["psi"]`` (T,) or
-    (T, A), every ``every``-th step; ``paths`` (A, 2, 2); ``alpha_d`` (A,) marks the slots."""
-    x, y, psi = (np.asarray(s[k]).reshape(len(s["t"]), -1) for k in ("x", "y", "psi"))
+    (T, A), every ``every``-th step; ``paths`` (A, W, 2) routes (W = 2: segments); ``alpha_d``
+    (A,) marks the slots, on the legs ``s["leg"]`` (T,) or (T, A) in force (the first without it)."""
+    T = len(s["t"])
+    x, y, psi = (np.asarray(s[k]).reshape(T, -1) for k in ("x", "y", "psi"))
+    leg = np.asarray(s["leg"]).reshape(T, -1).astype(int) if "leg" in s else np.zeros((T, paths.shape[0]), int)
     r = FleetRenderer(**renderer_kw)
-    gamma = math.atan2(*(paths[0, 1] - paths[0, 0])[::-1])
+    rows = np.arange(paths.shape[0])
     out = []
-    for k in range(0, len(s["t"]), max(1, int(every))):
+    for k in range(0, T, max(1, int(every))):
         pose = np.stack([x[k], y[k], psi[k]], -1)
-        slots = None if alpha_d is None else slot_points(pose, paths, np.asarray(alpha_d), gamma)
+        slots = None
+        if alpha_d is not None:
+            seg = np.stack([paths[rows, leg[k]], paths[rows, leg[k] + 1]], axis=1)
+            gamma = math.atan2(*(seg[0, 1] - seg[0, 0])[::-1])
+            slots = slot_points(pose, seg, np.asarray(alpha_d), gamma)
         frame = FleetFrame(float(s["t"][k]), pose, paths, names, np.ones(pose.shape[0], bool), slots,
                            f"{title}  t = {float(s['t'][k]):.1f} s")  # fmt: skip
         out.append(r.draw_frame(frame))

@@ -1,0 +1,33 @@
+# A survey in formation (usv_marl/route.py, docs/model.md "Waypoint routes"): the leader
+# flies a lawnmower of 4 legs of 150 m, 40 m apart (the first one north, turns to starboard
+# first), joined by 40 m crossing legs; u_c = 1 m/s; two followers abeam at +-10 m
+# (alpha_d +-90 deg, relative to the leader's current leg), each on the leader's route moved
+# by its offset, starting 10 m ahead / behind as in paper_formation; disturbance on.
+defaults:
+  - survey_scenario_schema
+  - _self_
+name: survey
+task: formation
+route:
+  waypoints: [[0.0, 0.0], [150.0, 0.0], [150.0, 40.0], [0.0, 40.0], [0.0, 80.0], [150.0, 80.0], [150.0, 120.0], [0.0, 120.0]]
+  acceptance_radius: 5.0
+  switching: circle
+speed: 1.0
+duration: null                      # s; null: 1.2 x route length / speed + 30 s
+followers:
+  - {offset: 10.0, alpha_d_deg: 90.0, start_along: 10.0}
+  - {offset: -10.0, alpha_d_deg: -90.0, start_along: -10.0}
+leader_burst: null
+turn_speed:                         # with enabled: the leader's speed near each turn
+  enabled: false
+  speed: 0.5                        # m/s
+  before: 10.0                      # m before each inner waypoint
+  after: 20.0                       # m after it
+leaves: []
+disturbance:
+  enabled: true
+  scale: 1.0
+  time_offset: 0.0
+uncertainty:
+  enabled: true
+  scale: 1.0

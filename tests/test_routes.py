@@ -1,0 +1,219 @@
+"""Waypoint routes (usv_marl/route.py): leg switching, offset routes, the route and survey
+scenarios' metrics, random routes in the envs, and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from usv_marl.config import ConfigError, ControllerConfig, GuidanceConfig, SimConfig, UncertaintyConfig, VesselConfig
+from usv_marl.core import make_core
+from usv_marl.evaluation import BaselineGuidance, route_metrics, simulate_route
+from usv_marl.geometry import path_errors
+from usv_marl.guidance import make_guidance
+from usv_marl.route import (
+    advance,
+    as_waypoints,
+    current_leg,
+    lawnmower,
+    leg_ended,
+    leg_lengths,
+    offset_route,
+    random_routes,
+    turn_angles,
+)
+from usv_marl.vessel import VesselState
+
+F64 = torch.float64
+ROUTE = [[0.0, 0.0], [100.0, 0.0], [100.0, 60.0]]  # north 100 m, then a 90 deg turn to starboard (east)
+
+
+def _switch_time(rule: str, d: float, R: float = 5.0, u: float = 1.0, dt: float = 0.05) -> float:
+    """When a point moving north at u along y = d (m) leaves leg 0 of ROUTE."""
+    wp = as_waypoints(ROUTE, dtype=F64)[None]
+    leg, last = torch.zeros(1, dtype=torch.long), torch.ones(1, dtype=torch.long)
+    for k in range(1, 4000):
+        s = VesselState(*(torch.tensor([a], dtype=F64) for a in (u * k * dt, d, 0.0, u, 0.0, 0.0)))
+        _, end, g = current_leg(wp, leg)
+        ended = leg_ended(s.x, s.y, path_errors(s, end, g).x_e, end, R, rule)
+        leg, switched, _ = advance(leg, last, ended)
+        if bool(switched):
+            return k * dt
+    raise AssertionError("no switch")
+
+
+@pytest.mark.parametrize("d", [0.0, 3.0, -4.0])
+def test_switch_happens_at_the_acceptance_circle_or_the_along_track_line(d):
+    # circle: (x - 100)^2 + d^2 <= R^2 first at x = 100 - sqrt(R^2 - d^2); along-track: x_e >= -R at x = 95
+    assert _switch_time("circle", d) == pytest.approx((100 - math.sqrt(25 - d * d)), abs=0.05 + 1e-9)
+    assert _switch_time("along_track", d) == pytest.approx(95.0, abs=0.05 + 1e-9)
+
+
+def test_a_circle_passed_wide_is_missed_but_the_along_track_rule_is_not():
+    with pytest.raises(AssertionError, match="no switch"):
+        _switch_time("circle", 6.0)
+    assert _switch_time("along_track", 6.0) == pytest.approx(95.0, abs=0.05 + 1e-9)
+
+
+def _core(disturbance=False):
+    from usv_marl.config import DisturbanceConfig
+
+    return make_core(VesselConfig(), ControllerConfig(), SimConfig(), (1,), DisturbanceConfig(enabled=disturbance),
+                     UncertaintyConfig(enabled=False))  # fmt: skip
+
+
+def test_closed_loop_switch_time_on_the_line_and_the_law_restarts():
+    # at speed on the first leg with no disturbance, the vessel stays on it: it meets the circle
+    # after (L - R) / u = 95 s, then turns onto the second leg and completes the route
+    law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
+    s = simulate_route(_core(), law, as_waypoints(ROUTE), 1, 5.0, "circle", (0.0, 0.0, 0.0), 1.0, 200.0,
+                       velocity=(1.0, 0.0, 0.0), stop_when_completed=True)  # fmt: skip
+    t, leg, x, y = s["t"][:, 0], s["leg"][:, 0], s["x"][:, 0], s["y"][:, 0]
+    k = int(np.argmax(leg == 1))  # row k: the first whose command was made for leg 1
+    assert abs(y[:k]).max() < 0.05  # on the line...
+    assert x[k] >= 95.0 > x[k - 1]  # ...it switched in the first period that ended inside the circle
+    assert t[k] == pytest.approx(95.0, abs=1.0)  # (L - R) / u, u held at 1 m/s to within 1 %
+    m = route_metrics({k: v[:, 0] for k, v in s.items() if np.ndim(v) == 2}, turn_angles(as_waypoints(ROUTE)).numpy(), 0.05)
+    assert m["route_completed"] and m["legs_reached"] == 2
+    assert m["legs"][0]["max_cross_track_m"] < 0.05  # it held the first leg
+    assert m["route_time_s"] < 200.0 and t[-1] < 200.0  # stopped once completed
+    assert law.state.integ.abs().max() < 1.0  # ILOS's integral restarted at the switch
+
+
+def test_offset_route_legs_are_parallel_at_the_offset():
+    wp = as_waypoints(lawnmower(4, 150.0, 40.0), dtype=F64)
+    assert wp.shape == (8, 2) and torch.allclose(leg_lengths(wp), torch.tensor([150.0, 40.0] * 3 + [150.0], dtype=F64))
+    assert torch.allclose(turn_angles(wp).abs(), torch.full((6,), math.pi / 2, dtype=F64))
+    for off in (10.0, -10.0):
+        o = offset_route(wp, off)
+        for k in range(7):  # every point of the moved leg k is `off` to starboard of leg k
+            a, b = wp[k], wp[k + 1]
+            n = torch.stack((-(b - a)[1], (b - a)[0])) / (b - a).norm()
+            for p in (o[k], o[k + 1]):
+                assert float(((p - a) * n).sum()) == pytest.approx(off, abs=1e-9)
+    inner = leg_lengths(offset_route(wp, 10.0))  # the starboard follower is inside the first two turns
+    assert float(inner[1]) == pytest.approx(20.0) and float(leg_lengths(offset_route(wp, -10.0))[1]) == pytest.approx(60.0)
+
+
+def test_random_routes_follow_the_documented_distribution():
+    wp, last = random_routes(torch.Generator().manual_seed(3), 400)
+    assert wp.shape == (400, 7, 2) and set(last.tolist()) == {1, 2, 3, 4, 5}  # 2-6 legs
+    for i in range(400):
+        n = int(last[i]) + 1
+        lengths = leg_lengths(wp[i, : n + 1])
+        assert float(lengths.min()) >= 30.0 and float(lengths.max()) <= 150.0
+        if n > 1:
+            assert float(turn_angles(wp[i, : n + 1]).abs().max()) <= math.radians(150.0) + 1e-9
+    again, _ = random_routes(torch.Generator().manual_seed(3), 400)
+    assert torch.equal(wp, again)
+
+
+def test_two_waypoint_route_reproduces_paper_pf(compose_eval, tmp_path):
+    from usv_marl.evaluate import run
+
+    pf = run(compose_eval("scenario=paper_pf", "guidance=ilos"), tmp_path / "pf")
+    route = run(compose_eval("scenario=route", "guidance=ilos", "scenario.route.waypoints=[[0,0],[100,0]]", "scenario.duration=60"),
+                tmp_path / "route")  # fmt: skip
+    assert not route["route_completed"] and route["legs_reached"] == 1
+    for k, v in pf.items():
+        if k not in ("config", "scenario"):
+            assert route[k] == v, k
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("scenario.route.waypoints=[[0,0]]", "scenario.route.waypoints"),
+        ("scenario.route.waypoints=[[0,0],[50,0],[50,0]]", "scenario.route.waypoints[2]"),
+        ("scenario.route.waypoints=[[0,0],[50,nan]]", "scenario.route.waypoints[1]"),
+        ("scenario.route.acceptance_radius=0", "scenario.route.acceptance_radius"),
+        ("scenario.route.acceptance_radius=31", "scenario.route.acceptance_radius"),  # the shortest leg is 60 m
+        ("scenario.route.switching=nope", "scenario.route.switching"),
+    ],
+)
+def test_bad_route_is_one_line_naming_the_key(override, key, compose_eval, tmp_path):
+    from usv_marl.evaluate import run
+
+    with pytest.raises(ConfigError) as err:
+        run(compose_eval("scenario=route", override), tmp_path)
+    msg = str(err.value)
+    assert msg.startswith(key + ":") and "\n" not in msg, msg
+
+
+def test_bad_survey_route_names_the_key(compose_eval, tmp_path):
+    from usv_marl.evaluate import run
+
+    with pytest.raises(ConfigError, match=r"^scenario.route.acceptance_radius:"):
+        run(compose_eval("scenario=survey", "scenario.route.acceptance_radius=-1"), tmp_path)
+
+
+def test_survey_metrics_on_a_known_series():
+    from omegaconf import OmegaConf
+
+    from usv_marl.formation import survey_metrics
+
+    dt, T = 0.05, 4000
+    t = np.arange(T) * dt
+    leg = np.zeros((T, 2), int)
+    leg[t >= 100.0] = 1  # the leader switches at 100 s (one turn)
+    alpha = np.zeros((T, 1))
+    alpha[t < 10.0] = math.radians(5.0)  # forms at 10 s
+    alpha[(t >= 95.0) & (t < 112.0)] = math.radians(8.0)  # out in the turn, back 12 s after the switch
+    s = {"t": t, "leg": leg, "completed": (t >= 190.0)[:, None].repeat(2, 1), "alpha_e": alpha, "y_e": np.zeros((T, 2))}
+    m = survey_metrics(s, OmegaConf.create({"sim": {"dt": dt}}), np.array([math.pi / 2]))
+    f = m["followers"][0]
+    assert f["formed_at_s"] == pytest.approx(10.0)
+    assert f["turn_recovery_s"] == [pytest.approx(12.0)]
+    assert f["max_alpha_error_in_turns_deg"] == pytest.approx(8.0)
+    assert f["formation_kept_fraction"] == pytest.approx(1 - 17.0 / 180.0, abs=1e-3)  # out 17 of the 180 s from 10 to 190
+    assert m["route_completed"] and m["route_time_s"] == pytest.approx(190.0)
+
+
+def test_envs_draw_a_random_route_per_episode_and_switch_legs():
+    from pettingzoo.test import parallel_api_test
+
+    from usv_marl.envs import usv_fleet_v0
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    parallel_api_test(usv_fleet_v0.parallel_env(random_route={}), num_cycles=50)
+    task = FleetTask(FleetConfig(random_route={"legs": [3, 3]}, num_followers=1), num_envs=2)
+    task.reset(seed=0)
+    first = task.scen.waypoints.clone()
+    assert first.shape == (2, 2, 4, 2) and bool((task.scen.last_leg == 2).all())
+    task.reset(seed=1)
+    assert not torch.equal(first, task.scen.waypoints)
+    # on a fixed route, a vessel on the line at speed switches at the circle; its X_PF is then the new leg's
+    cfg = FleetConfig(route=[[0.0, 0.0], [12.0, 0.0], [12.0, 50.0]], num_followers=0, initial_y_e=0.0, initial_u=1.0,
+                      disturbance=False, uncertainty=False)  # fmt: skip
+    task = FleetTask(cfg)
+    task.reset()
+    for k in range(200):
+        x_before = float(task.core.state.x[0, 0])
+        out = task.step(torch.zeros(1, 1))
+        if int(task.carry.leg[0, 0]) == 1:
+            break
+    assert x_before < 7.0 <= float(task.core.state.x[0, 0])  # the first step that ends inside the circle
+    assert (k + 1) * 0.05 == pytest.approx(7.0, abs=1.0)  # (12 - 5) m at about 1 m/s
+    x_e, y_e = float(out.obs_pf[0, 0, 4]), float(out.obs_pf[0, 0, 2])
+    assert x_e == pytest.approx(-50.0, abs=0.5) and y_e == pytest.approx(5.0, abs=0.5)  # 5 m to starboard of the east leg
+
+
+def test_torchrl_env_with_random_routes_passes_check_env_specs():
+    from torchrl.envs.utils import check_env_specs
+
+    from usv_marl.envs.torchrl_env import UsvFleetEnv
+
+    check_env_specs(UsvFleetEnv(num_envs=4, random_route={}))
+    check_env_specs(UsvFleetEnv(num_envs=4, task="formation", random_route={"max_turn_deg": 90, "leg_length": [60, 150]}))
+
+
+def test_random_route_too_sharp_for_the_formation_is_one_line():
+    from usv_marl.envs.fleet import FleetConfig
+
+    with pytest.raises(ValueError, match=r"^random_route: with followers 10 m off the route, turns up to 150 deg"):
+        FleetConfig(task="formation", random_route={})
+    with pytest.raises(ValueError, match=r"^route and random_route: set one of"):
+        FleetConfig(route=[[0, 0], [50, 0]], random_route={})
+    with pytest.raises(ValueError, match=r"^route.waypoints\[1\]: equals waypoint 0"):
+        FleetConfig(route=[[0, 0], [0, 0]])

@@ -1,0 +1,183 @@
+"""Waypoint routes: polylines of straight legs, and the switch from one leg to the next.
+
+A route is a chain of waypoints p_0, p_1, ..., p_n (NED, m). Leg k runs p_k -> p_k+1 and is a
+straight path of the letter's Fig. 2: on it, every guidance law sees exactly the errors
+(``geometry.path_errors``) it sees on a single segment, with x_e measured to the leg's end
+p_k+1. A single segment is the route of two waypoints.
+
+Switching (Fossen 2011, sec. 10.3.2), checked once per control period after the step:
+
+- ``circle``: leg k ends when the vessel is inside the acceptance circle of radius R around
+  p_k+1, (x - x_k+1)^2 + (y - y_k+1)^2 <= R^2;
+- ``along_track``: leg k ends when the along-track distance to p_k+1 falls below R, i.e.
+  x_e >= -R (it cannot be missed, where a circle can be passed wide of).
+
+On the last leg the same test marks the route as completed instead of switching. Routes of a
+batch may have different numbers of legs: they are padded to the same number of waypoints,
+and ``last_leg`` (per route) says where each one ends; padded points are never used.
+
+Followers of a formation on a route follow the leader's route offset to starboard by their
+``offset`` (``offset_route``: each leg moved along its normal, consecutive legs joined where
+the moved lines meet).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from usv_marl.geometry import path_angle
+from usv_marl.vessel import wrap_angle
+
+SWITCHING = ("circle", "along_track")
+
+
+class Legs(NamedTuple):
+    """The current leg of every route of a batch: start and end points (..., 2) and the
+    path angle gamma_p (...)."""
+
+    start: Tensor
+    end: Tensor
+    gamma_p: Tensor
+
+
+def current_leg(waypoints: Tensor, leg: Tensor) -> Legs:
+    """Leg ``leg`` (..., long) of routes ``waypoints`` (..., W, 2)."""
+    idx = leg[..., None, None].expand(*leg.shape, 1, 2)
+    start = waypoints.gather(-2, idx).squeeze(-2)
+    end = waypoints.gather(-2, idx + 1).squeeze(-2)
+    return Legs(start, end, path_angle(start, end))
+
+
+def leg_ended(x: Tensor, y: Tensor, x_e: Tensor, end: Tensor, radius: float, switching: str) -> Tensor:
+    """Whether a vessel at (x, y), with along-track error x_e to its leg's end point ``end``,
+    has finished the leg (the switching rule above)."""
+    if switching == "circle":
+        dx, dy = x - end[..., 0], y - end[..., 1]
+        return dx * dx + dy * dy <= radius * radius
+    return x_e >= -radius
+
+
+def advance(leg: Tensor, last_leg: Tensor, ended: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(new leg, switched, completed): a leg that ended moves to the next one, except the last,
+    whose end completes the route."""
+    switched = ended & (leg < last_leg)
+    return leg + switched.long(), switched, ended & (leg >= last_leg)
+
+
+# ------------------------------------------------------------------------- building
+def check_waypoints(points, radius: float, key: str = "route") -> None:
+    """Raise ``ValueError`` (one line naming ``key``) unless ``points`` are >= 2 finite (x, y)
+    pairs with no two consecutive ones equal, and 0 < radius <= half the shortest leg."""
+    pts = [list(p) for p in points] if points is not None else []
+    if len(pts) < 2:
+        raise ValueError(f"{key}.waypoints: a route needs at least 2 waypoints, got {len(pts)}: {pts}")
+    for i, p in enumerate(pts):
+        ok = len(p) == 2 and all(isinstance(a, (int, float)) and math.isfinite(float(a)) for a in p)
+        if not ok:
+            raise ValueError(f"{key}.waypoints[{i}]: must be two finite numbers [x, y] (m), got {p}")
+    lengths = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:])]
+    for i, n in enumerate(lengths):
+        if n < 1e-6:
+            raise ValueError(f"{key}.waypoints[{i + 1}]: equals waypoint {i} ({pts[i]}): consecutive waypoints must differ")
+    if not (isinstance(radius, (int, float)) and math.isfinite(float(radius)) and radius > 0):
+        raise ValueError(f"{key}.acceptance_radius: must be a finite number > 0 m, got {radius}")
+    if radius > 0.5 * min(lengths):
+        raise ValueError(f"{key}.acceptance_radius: {radius} m is larger than half the shortest leg "
+                         f"({min(lengths):.3g} m, leg {lengths.index(min(lengths))})")  # fmt: skip
+
+
+def check_offset_routes(points, radius: float, offsets: list, key: str = "followers") -> None:
+    """Raise ``ValueError`` (one line naming ``key[i].offset``) unless every follower's route,
+    the route through ``points`` moved by its offset (``offset_route``), keeps the direction of
+    each leg and is at least 2 R long there."""
+    wp = torch.tensor([[float(a) for a in p] for p in points], dtype=torch.float64)
+    base = wp[1:] - wp[:-1]
+    for i, off in enumerate(offsets):
+        d = offset_route(wp, float(off))
+        d = d[1:] - d[:-1]
+        along = (d * base).sum(-1) / base.norm(dim=-1)  # signed length along the leader's leg
+        bad = torch.nonzero(along < 2 * radius)
+        if bad.numel():
+            k = int(bad[0])
+            raise ValueError(f"{key}[{i}].offset: {off:g} m leaves leg {k} of its route {float(along[k]):.3g} m long, less than "
+                             f"twice the acceptance radius ({radius:g} m): use a smaller offset or a wider route")  # fmt: skip
+
+
+def as_waypoints(points, device=None, dtype=torch.float32) -> Tensor:
+    """Waypoints as a (W, 2) tensor."""
+    return torch.as_tensor([[float(a) for a in p] for p in points], device=device, dtype=dtype)
+
+
+def leg_lengths(waypoints: Tensor) -> Tensor:
+    """(..., W - 1) lengths of the legs, m."""
+    return (waypoints[..., 1:, :] - waypoints[..., :-1, :]).norm(dim=-1)
+
+
+def turn_angles(waypoints: Tensor) -> Tensor:
+    """(..., W - 2) signed turn at each inner waypoint, rad (> 0: to starboard)."""
+    g = path_angle(waypoints[..., :-1, :], waypoints[..., 1:, :])
+    return wrap_angle(g[..., 1:] - g[..., :-1])
+
+
+def offset_route(waypoints: Tensor, offset: Tensor | float) -> Tensor:
+    """The route moved ``offset`` m to starboard of every leg (negative: to port): the first
+    and last points move along their leg's normal, inner points to where the moved legs meet,
+    p_k + offset (n_k-1 + n_k) / (1 + n_k-1 . n_k). Turns of 180 deg have no such point."""
+    g = path_angle(waypoints[..., :-1, :], waypoints[..., 1:, :])
+    n = torch.stack((-torch.sin(g), torch.cos(g)), dim=-1)  # (..., W-1, 2) starboard normals
+    off = torch.as_tensor(offset, dtype=waypoints.dtype, device=waypoints.device)[..., None, None]
+    first, last = n[..., :1, :], n[..., -1:, :]
+    a, b = n[..., :-1, :], n[..., 1:, :]
+    inner = (a + b) / (1.0 + (a * b).sum(-1, keepdim=True)).clamp_min(1e-6)
+    return waypoints + off * torch.cat((first, inner, last), dim=-2)
+
+
+def lawnmower(legs: int, length: float, spacing: float, start=(0.0, 0.0), first_turn: float = 1.0) -> list[list[float]]:
+    """Waypoints of a survey: ``legs`` parallel legs of ``length`` m, the first one north from
+    ``start``, ``spacing`` m apart, joined by crossing legs; the first turn is to starboard
+    (east) for ``first_turn`` = 1, to port for -1."""
+    x0, y0 = (float(a) for a in start)
+    out = [[x0, y0]]
+    for k in range(legs):
+        y = y0 + first_turn * spacing * k
+        far = x0 + length if k % 2 == 0 else x0
+        if k > 0:
+            out.append([x0 if k % 2 == 0 else x0 + length, y])
+        out.append([far, y])
+    return out
+
+
+def route_length(points) -> float:
+    """Length of the route through ``points`` ([[x, y], ...]), m."""
+    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(points, points[1:])))
+
+
+def route_duration(points, speed: float) -> float:
+    """A run long enough for the route at ``speed``: 1.2 x its length / speed + 30 s (the
+    approach from the start pose and the turns), rounded up to whole seconds."""
+    return float(math.ceil(1.2 * route_length(points) / float(speed) + 30.0))
+
+
+def random_routes(generator: torch.Generator, n: int, legs=(2, 6), max_turn_deg: float = 150.0,
+                  leg_length=(30.0, 150.0)) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """``n`` random routes from the origin (float64, on the CPU): the number of legs uniform
+    in [legs[0], legs[1]], the first leg's direction uniform in [-180, 180) deg, each turn
+    uniform in [-max_turn_deg, max_turn_deg] deg and each leg's length uniform in
+    ``leg_length`` m. Returns (waypoints (n, legs[1] + 1, 2), last_leg (n,)); routes with
+    fewer legs are padded by continuing their last leg (never reached)."""
+    lo, hi = int(legs[0]), int(legs[1])
+    count = torch.randint(lo, hi + 1, (n,), generator=generator)
+    heading0 = (2 * torch.rand(n, generator=generator, dtype=torch.float64) - 1) * math.pi
+    turns = (2 * torch.rand(n, hi - 1, generator=generator, dtype=torch.float64) - 1) * math.radians(max_turn_deg)
+    lengths = leg_length[0] + (leg_length[1] - leg_length[0]) * torch.rand(n, hi, generator=generator, dtype=torch.float64)
+    k = torch.arange(hi)
+    beyond = k[None, :] >= count[:, None]  # padded legs continue straight on
+    turns = torch.where(beyond[:, 1:], torch.zeros_like(turns), turns)
+    heading = heading0[:, None] + torch.cat((torch.zeros(n, 1, dtype=torch.float64), turns.cumsum(1)), dim=1)
+    steps = lengths[..., None] * torch.stack((torch.cos(heading), torch.sin(heading)), -1)
+    wp = torch.cat((torch.zeros(n, 1, 2, dtype=torch.float64), steps.cumsum(1)), dim=1)
+    return wp, count - 1
