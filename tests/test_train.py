@@ -411,3 +411,22 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
     cfg2 = train_cfg("+experiment=pf_source", *tiny, "algorithm=td3", f"curriculum.stages.0.init_from={src}")
     with pytest.raises(CheckpointError, match="is a ddpg stage and this stage runs td3: its critic does not transfer"):
         run_curriculum(cfg2, tmp_path / "b")
+
+
+def test_episode_bookkeeping_leaves_the_stored_actions_alone():
+    # the action a transition stores is a view of the step's td; ending an episode must not zero it
+    from tensordict import TensorDict
+
+    from usv_marl.rewards import SOURCE_REWARD
+    from usv_marl.training import LoopState, _episode_bookkeeping, _transitions
+
+    E, g = 3, "leader"
+    td = TensorDict({g: TensorDict({"observation": torch.zeros(E, 1, 6), "action": torch.full((E, 1, 1), 0.3)}, [E, 1]),
+                     "next": TensorDict({g: TensorDict({"observation": torch.zeros(E, 1, 6), "reward": torch.zeros(E, 1, 1),
+                                                        "done": torch.ones(E, 1, 1, dtype=torch.bool),
+                                                        "terminated": torch.ones(E, 1, 1, dtype=torch.bool)}, [E, 1]),
+                                         "done": torch.ones(E, 1, dtype=torch.bool)}, [E])}, [E])  # fmt: skip
+    stored = _transitions(td, g)
+    loop = LoopState(ep_ret=torch.zeros(E), ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E))
+    _episode_bookkeeping(loop, td, g, "path_following", SOURCE_REWARD, 0.05, None, 0)
+    assert torch.all(stored["action"] == 0.3) and torch.all(loop.a_prev == 0.0)

@@ -101,7 +101,7 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     facn_path = Path(f.facn_checkpoint) if f.facn_checkpoint else FACN_PATH
     facn, _ = load_actor(facn_path, "formation", 2, MAKE_FACN if not f.facn_checkpoint else "python -m usv_marl.train +experiment=formation")
     frames: list = []
-    every = 0 if not cfg.figures else (60 if cfg.scenario.get("route") is not None else 20)  # steps per GIF frame
+    every = 0 if not cfg.figures else (120 if cfg.scenario.get("route") is not None else 20)  # steps per GIF frame
     s = simulate_formation(cfg, FACNSpeed(facn), heading, bool(f.potential), every, frames=frames)
     metrics = formation_metrics(s, cfg)
     if cfg.scenario.get("route") is not None:

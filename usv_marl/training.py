@@ -393,7 +393,7 @@ def _episode_bookkeeping(loop: LoopState, td, g: str, task: str, rp, dt: float, 
         act = td[g, "action"][:, 0, 0]
         terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - loop.a_prev) / dt, rp)
         loop.ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
-        loop.a_prev = act
+        loop.a_prev = act.clone()  # not a view: a_prev[done] = 0 below must not write into the stored transition
     loop.ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
     done = td["next", "done"].reshape(E)
     if done.any():
