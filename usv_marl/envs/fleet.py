@@ -22,6 +22,10 @@ Tasks (see docs/envs.md):
   path-following ``heading_policy``. The leader is scripted (speed profile u_c(t));
   it is still an agent of the env (observation X_PF, reward r_PF for logging) but its
   action is ignored unless ``leader_controlled=True``.
+
+Either task runs on straight paths (the default) or on waypoint routes (``route``,
+``random_route``; ``usv_marl.route``): observations and rewards are then those of each
+vehicle's current leg, and alpha_d is relative to the leader's current leg.
 """
 
 from __future__ import annotations
