@@ -79,7 +79,7 @@ def simulate_pf(
     start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     end = torch.as_tensor(end, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     waypoints = torch.stack((start, end), dim=-2)
-    return simulate_route(core, guidance, waypoints, 0, 1.0, "circle", pose, speed, duration, velocity, reward, noise,
+    return simulate_route(core, guidance, waypoints, 0, None, "circle", pose, speed, duration, velocity, reward, noise,
                           time_offset)  # fmt: skip
 
 
@@ -89,7 +89,7 @@ def simulate_route(
     guidance: PFGuidance,
     waypoints: Tensor,
     last_leg: Tensor | int,
-    radius: float,
+    radius: float | None,
     switching: str,
     pose: tuple,
     speed: Tensor | float,
@@ -105,7 +105,8 @@ def simulate_route(
 
     ``waypoints`` (W, 2) or (*batch, W, 2), ``last_leg`` the index of each route's last leg
     (W - 2 unless routes are padded), ``radius`` and ``switching`` the leg switch of
-    ``usv_marl.route``; ``pose`` = (x, y, psi[rad]). Row k holds the state at t_k, the
+    ``usv_marl.route`` (``radius`` None: a path, not a route: no switch, no completion, and
+    nothing spent on them); ``pose`` = (x, y, psi[rad]). Row k holds the state at t_k, the
     commands issued at t_k (from the errors to the leg in force at t_k) and the inputs applied
     over [t_k, t_k + dt); ``leg`` is that leg and ``completed`` whether the last leg's end was
     reached by t_k. At a switch the guidance law restarts its state (``restart``,
@@ -132,10 +133,19 @@ def simulate_route(
     gen = None
     if noise is not None and (noise[0] > 0 or noise[1] > 0):
         gen = torch.Generator(device="cpu").manual_seed(int(noise[2]))
-    for _ in range(n):
+    routed = radius is not None
+    _, end, gamma_p = current_leg(waypoints, leg)
+    for step in range(n):
         s = core.state
-        _, end, gamma_p = current_leg(waypoints, leg)
         e = path_errors(s, end, gamma_p)
+        if routed and step > 0:  # the leg switch on the state the last step reached (usv_marl/route.py)
+            ended = leg_ended(s.x, s.y, e.x_e, end, radius, switching) & ~completed
+            leg, switched, done = advance(leg, last_leg, ended)
+            completed = completed | done
+            if bool(switched.any()):
+                guidance.restart(switched)
+                _, end, gamma_p = current_leg(waypoints, leg)
+                e = path_errors(s, end, gamma_p)
         if gen is None:
             r_d = guidance(e, s, gamma_p, end, core.dt)
         else:
@@ -154,12 +164,6 @@ def simulate_route(
             rec[k].append(val)
         if stop_when_completed and bool(completed.all()):  # the first row at which every route is completed
             break
-        s1 = core.state
-        ended = leg_ended(s1.x, s1.y, path_errors(s1, end, gamma_p).x_e, end, radius, switching)
-        leg, switched, done = advance(leg, last_leg, ended & ~completed)
-        completed = completed | done
-        if bool(switched.any()):
-            guidance.restart(switched)
     out = {k: torch.stack(v).cpu().numpy().astype(np.float64) for k, v in rec.items()}
     out["has_weights"] = np.array(has_w)
     out["tau_u_max"] = np.array(core.tau_u_max)
