@@ -578,7 +578,8 @@ def resolve_route_duration(c) -> float:
     return float(c.duration)
 
 
-def validate_formation_scenario(c) -> None:
+def _validate_route_or_path(c) -> None:
+    """A scenario's waypoint route (its null duration filled in) or its straight path."""
     if c.get("route") is not None:
         validate_route(c.route)
         resolve_route_duration(c)
@@ -586,6 +587,10 @@ def validate_formation_scenario(c) -> None:
         s = _point(c.path.start, "scenario.path.start")
         e = _point(c.path.end, "scenario.path.end")
         check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
+
+
+def validate_formation_scenario(c) -> None:
+    _validate_route_or_path(c)
     check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")
     check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
     ts = c.get("turn_speed")
@@ -622,13 +627,7 @@ def validate_formation_scenario(c) -> None:
 
 
 def validate_pf_scenario(c) -> None:
-    if c.get("route") is not None:
-        validate_route(c.route)
-        resolve_route_duration(c)
-    else:
-        s = _point(c.path.start, "scenario.path.start")
-        e = _point(c.path.end, "scenario.path.end")
-        check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
+    _validate_route_or_path(c)
     _point(c.initial_pose, "scenario.initial_pose", 3)
     _point(c.initial_velocity, "scenario.initial_velocity", 3)
     check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")
