@@ -1,4 +1,4 @@
-# The project's path-following "paper scenario" (MODEL-NOTES section 1): NED,
+# The project's path-following "paper scenario" (docs/model.md, "Scenario paper_pf"): NED,
 # path (0,0) -> (100,0), vessel at (0,-10) heading north at rest, u_d = 1 m/s, 60 s,
 # disturbance omega(t) and model uncertainty Delta on.
 defaults:

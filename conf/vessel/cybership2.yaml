@@ -4,5 +4,5 @@ defaults:
   - vessel_schema
   - _self_
 name: cybership2
-tau_u_max: 30.0   # N   (MODEL-NOTES section 1: the real thrusters cannot hold 1 m/s against omega)
+tau_u_max: 30.0   # N   (docs/model.md, "Vessel": the real thrusters cannot hold 1 m/s against omega)
 tau_r_max: 5.0    # N m
