@@ -6,7 +6,7 @@ TORCH  ?= torch==2.13.0
 # A GPU user: make install TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cu126"
 # (or install torch first by hand, then `make install`; a torch already in .venv is kept).
 
-.PHONY: install install-ray test bench evaluate compare train pretrained pretrained-formation reproduce reproduce-pf reproduce-formation reproduce-routes sweep-timing tensorboard clean
+.PHONY: install install-ray lint format test bench evaluate compare train pretrained pretrained-formation reproduce reproduce-pf reproduce-formation reproduce-routes sweep-timing tensorboard clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,7 +21,16 @@ install: $(VENV)/.installed
 install-ray: install
 	$(PY) -m pip install -q -e ".[test,sweep,ray]"
 
-test: install
+# ruff (pinned in .[test]; its rules are in pyproject.toml): `make format` rewrites, `make lint` checks.
+lint: install
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
+
+format: install
+	$(PY) -m ruff check --fix .
+	$(PY) -m ruff format .
+
+test: lint
 	$(PY) -m pytest -q
 
 bench: install

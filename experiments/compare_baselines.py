@@ -1,7 +1,7 @@
 """Turn a multirun of ``usv_marl.evaluate`` into a markdown table and an overlay figure.
 
-    python -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos,clos hydra.sweep.dir=DIR
-    python experiments/compare_baselines.py DIR      # writes DIR/baselines.md and DIR/baselines_overlay.png
+python -m usv_marl.evaluate -m scenario=paper_pf guidance=los,plos,ilos,alos,clos hydra.sweep.dir=DIR
+python experiments/compare_baselines.py DIR      # writes DIR/baselines.md and DIR/baselines_overlay.png
 """
 
 from __future__ import annotations
@@ -57,8 +57,11 @@ def main(argv=None) -> Path:
     table = markdown_table(runs)
     fig = plot_overlay(
         {f"{m['guidance']}+{m['controller']}": s for m, s in runs if s},
-        sc["path"]["start"], sc["path"]["end"], a.root / "baselines_overlay.png", f"scenario {sc['name']}",
-    )  # fmt: skip
+        sc["path"]["start"],
+        sc["path"]["end"],
+        a.root / "baselines_overlay.png",
+        f"scenario {sc['name']}",
+    )
     md = a.root / "baselines.md"
     md.write_text(f"# Baselines on `{sc['name']}`\n\n{table}\n\n![overlay]({fig.name})\n")
     print(md)

@@ -40,8 +40,8 @@ from usv_marl.agents.checkpoint import atomic_save, load_actor, safe_load  # noq
 from usv_marl.agents.guidance import PF_OBS_DIMS, pf_ensemble_payload  # noqa: E402
 from usv_marl.config import ENSEMBLE_RULES  # noqa: E402
 from usv_marl.evaluate import run  # noqa: E402
-from usv_marl.train import _git_commit  # noqa: E402
 from usv_marl.stage_eval import validate_actor  # noqa: E402
+from usv_marl.train import _git_commit  # noqa: E402
 
 EXPERIMENT = "pf_target"
 # training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's
@@ -62,7 +62,16 @@ def eval_overrides(overrides: list[str]) -> list[str]:
 def paper_pf_metrics(checkpoint: Path, overrides: list[str]) -> dict:
     ov = eval_overrides(overrides)
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("evaluate", overrides=["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={checkpoint}", "figures=false", *ov])
+        cfg = compose(
+            "evaluate",
+            overrides=[
+                "scenario=paper_pf",
+                "guidance=ddpg",
+                f"guidance.checkpoint={checkpoint}",
+                "figures=false",
+                *ov,
+            ],
+        )
         m = run(cfg, Path(tempfile.mkdtemp(prefix="pretrained-eval-")))
     return {k: v for k, v in m.items() if isinstance(v, (int, float, str)) or v is None}
 
@@ -76,18 +85,42 @@ def validation_scores(actors: list[Path], overrides: list[str]) -> list[dict]:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--jobs", type=int, default=2, help="training jobs at once (one thread each)")
     ap.add_argument("--out", type=Path, default=ROOT / "usv_marl/pretrained/pfacn.pt")
-    ap.add_argument("--runs", type=Path, default=ROOT / "runs", help="runs_dir of the training jobs (stage folders, TensorBoard)")
-    ap.add_argument("--reuse", action="store_true", help="reuse stages already trained for the same config")
-    ap.add_argument("--sweep", type=Path, default=None, help="Hydra sweep folder (default outputs/pretrained/<UTC time>)")
-    ap.add_argument("--select", choices=["ensemble", "validation"], default="ensemble",
-                    help="ship the seed ensemble (default) or the member with the lowest validation cross-track RMS")
-    ap.add_argument("--reduce", choices=ENSEMBLE_RULES, default="mean",
-                    help="how the ensemble's members' r_d combine (with --select ensemble)")
-    ap.add_argument("overrides", nargs="*", help="extra usv_marl.train overrides, e.g. budget=paper device=cuda")
+    ap.add_argument(
+        "--runs",
+        type=Path,
+        default=ROOT / "runs",
+        help="runs_dir of the training jobs (stage folders, TensorBoard)",
+    )
+    ap.add_argument(
+        "--reuse", action="store_true", help="reuse stages already trained for the same config"
+    )
+    ap.add_argument(
+        "--sweep",
+        type=Path,
+        default=None,
+        help="Hydra sweep folder (default outputs/pretrained/<UTC time>)",
+    )
+    ap.add_argument(
+        "--select",
+        choices=["ensemble", "validation"],
+        default="ensemble",
+        help="ship the seed ensemble (default) or the member with the lowest validation cross-track RMS",
+    )
+    ap.add_argument(
+        "--reduce",
+        choices=ENSEMBLE_RULES,
+        default="mean",
+        help="how the ensemble's members' r_d combine (with --select ensemble)",
+    )
+    ap.add_argument(
+        "overrides", nargs="*", help="extra usv_marl.train overrides, e.g. budget=paper device=cuda"
+    )
     a = ap.parse_args(argv)
     if len(a.seeds) < 2:
         ap.error("--seeds: an ensemble needs two or more seeds")
@@ -101,16 +134,32 @@ def main(argv=None) -> None:
     members = []
     for s in a.seeds:
         last = summaries[s]["stages"][-1]
-        members.append({"seed": s, "actor": _shown(ROOT / last["actor"]),
-                        "stages": [{**st, **{k: _shown(ROOT / st[k]) for k in ("dir", "checkpoint", "actor")}}
-                                   for st in summaries[s]["stages"]],
-                        "metrics_paper_pf": last["metrics"],
-                        "command": " ".join(["python -m usv_marl.train", f"+experiment={EXPERIMENT}", f"seed={s}", "threads=1",
-                                             *a.overrides])})  # fmt: skip
+        members.append(
+            {
+                "seed": s,
+                "actor": _shown(ROOT / last["actor"]),
+                "stages": [
+                    {**st, **{k: _shown(ROOT / st[k]) for k in ("dir", "checkpoint", "actor")}}
+                    for st in summaries[s]["stages"]
+                ],
+                "metrics_paper_pf": last["metrics"],
+                "command": " ".join(
+                    [
+                        "python -m usv_marl.train",
+                        f"+experiment={EXPERIMENT}",
+                        f"seed={s}",
+                        "threads=1",
+                        *a.overrides,
+                    ]
+                ),
+            }
+        )
     actors = [ROOT / m["actor"] for m in members]
     for m, v in zip(members, validation_scores(actors, a.overrides)):
         m["validation"] = v
-    reused = sorted({f"{st['name']} (seed {m['seed']})" for m in members for st in m["stages"] if st["skipped"]})
+    reused = sorted(
+        {f"{st['name']} (seed {m['seed']})" for m in members for st in m["stages"] if st["skipped"]}
+    )
     if a.select == "ensemble":
         ck = pf_ensemble_payload(actors, reduce=a.reduce)
         kind = f"seed ensemble: r_d is the {a.reduce} of the members' r_d"
@@ -121,7 +170,9 @@ def main(argv=None) -> None:
         kind = f"the member with the lowest validation cross-track RMS after 25 s (seed {best['seed']})"
         what = f"seed {best['seed']} of {a.seeds}"
     card = {
-        "command": " ".join(["python experiments/pretrained.py", *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join(
+            ["python experiments/pretrained.py", *(argv if argv is not None else sys.argv[1:])]
+        ),
         "kind": kind,
         "select": a.select,
         **({"reduce": a.reduce} if a.select == "ensemble" else {}),
@@ -138,15 +189,21 @@ def main(argv=None) -> None:
     if a.select == "validation":
         card["selected_seed"] = best["seed"]
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent) as d:  # evaluate before replacing the shipped file
-        card["metrics_paper_pf"] = paper_pf_metrics(atomic_save(ck, Path(d) / "candidate.pt"), a.overrides)
+    with tempfile.TemporaryDirectory(
+        dir=out.parent
+    ) as d:  # evaluate before replacing the shipped file
+        card["metrics_paper_pf"] = paper_pf_metrics(
+            atomic_save(ck, Path(d) / "candidate.pt"), a.overrides
+        )
     card["metrics_paper_pf_overrides"] = eval_overrides(a.overrides)
     ck["card"] = json.dumps(card, default=str)
     atomic_save(ck, out)
     out.with_suffix(".json").write_text(json.dumps(card, indent=2, default=str))
     m = card["metrics_paper_pf"]
-    print(f"{out}: {what}; paper_pf cross_track_rmse_after_25s "
-          f"{m['cross_track_rmse_after_25s']:.3f} m, command_total_variation {m['command_total_variation']:.2f}")  # fmt: skip
+    print(
+        f"{out}: {what}; paper_pf cross_track_rmse_after_25s "
+        f"{m['cross_track_rmse_after_25s']:.3f} m, command_total_variation {m['command_total_variation']:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -31,9 +31,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
+import numpy as np
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -45,13 +45,22 @@ from usv_marl.evaluation import converged  # noqa: E402
 from usv_marl.report import aggregate, write_report  # noqa: E402
 
 BASELINES = ["los", "plos", "ilos", "alos", "clos"]
-DISTRIBUTION_EPISODES = (64, 2026)  # episodes of the training distribution, their seed (as make reproduce-pf)
+DISTRIBUTION_EPISODES = (
+    64,
+    2026,
+)  # episodes of the training distribution, their seed (as make reproduce-pf)
 DIST_METRICS = ["converged_fraction", "rmse_after_25s_median", "rmse_after_25s_p90", "runaway"]
 ENSEMBLE = "DDPG (seed ensemble)"
 S = math.sqrt(0.5)
 GENERALISATION = {  # inside the documented training distribution (tests/test_pfacn.py)
-    "path 45 deg": ["scenario.path.end=[70.71,70.71]", f"scenario.initial_pose=[{10 * S},{-10 * S},45]"],
-    "path 135 deg": ["scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"],
+    "path 45 deg": [
+        "scenario.path.end=[70.71,70.71]",
+        f"scenario.initial_pose=[{10 * S},{-10 * S},45]",
+    ],
+    "path 135 deg": [
+        "scenario.path.end=[-70.71,70.71]",
+        f"scenario.initial_pose=[{10 * S},{10 * S},135]",
+    ],
     "offset +15 m": ["scenario.initial_pose=[0,15,0]"],
     "speed 0.7 m/s": ["scenario.speed=0.7"],
     "speed 1.3 m/s": ["scenario.speed=1.3"],
@@ -62,11 +71,25 @@ ROBUSTNESS = {  # beyond the letter, on paper_pf
     "disturbance 1.5x": ["scenario.disturbance.scale=1.5"],
     "disturbance 2x": ["scenario.disturbance.scale=2.0"],
     "uncertainty off": ["scenario.uncertainty.enabled=false"],
-    "noise y_e 0.2 m, psi 2 deg": ["scenario.measurement_noise.y_e_std=0.2", "scenario.measurement_noise.psi_std_deg=2"],
+    "noise y_e 0.2 m, psi 2 deg": [
+        "scenario.measurement_noise.y_e_std=0.2",
+        "scenario.measurement_noise.psi_std_deg=2",
+    ],
 }
-PF_METRICS = ["cross_track_rmse_after_25s", "mean_reward_target", "command_total_variation", "settling_time_s"]
-F_METRICS = ["formation_time_s", "followers.0.formation_time_s", "followers.1.formation_time_s", "recovery_time_s",
-             "speed_command_total_variation", "communication_events"]  # fmt: skip
+PF_METRICS = [
+    "cross_track_rmse_after_25s",
+    "mean_reward_target",
+    "command_total_variation",
+    "settling_time_s",
+]
+F_METRICS = [
+    "formation_time_s",
+    "followers.0.formation_time_s",
+    "followers.1.formation_time_s",
+    "recovery_time_s",
+    "speed_command_total_variation",
+    "communication_events",
+]
 
 
 def sh(cmd: list[str]) -> None:
@@ -74,10 +97,27 @@ def sh(cmd: list[str]) -> None:
     subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
-def train(seeds: list[int], jobs: int, runs: Path, sweep: Path, extra: list[str], experiment: str = "formation") -> dict[int, dict]:
+def train(
+    seeds: list[int],
+    jobs: int,
+    runs: Path,
+    sweep: Path,
+    extra: list[str],
+    experiment: str = "formation",
+) -> dict[int, dict]:
     """The curriculum ``experiment`` for every seed (one multirun); returns {seed: train_summary}."""
-    cmd = [sys.executable, "-m", "usv_marl.train", "-m", f"+experiment={experiment}", f"seed={','.join(map(str, seeds))}",
-           f"runs_dir={runs}", f"hydra.sweep.dir={sweep}", "progress=false", *extra]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "usv_marl.train",
+        "-m",
+        f"+experiment={experiment}",
+        f"seed={','.join(map(str, seeds))}",
+        f"runs_dir={runs}",
+        f"hydra.sweep.dir={sweep}",
+        "progress=false",
+        *extra,
+    ]
     if jobs > 1:
         cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}"]
         cmd += [] if any(x.startswith("threads=") for x in extra) else ["threads=1"]
@@ -90,7 +130,9 @@ def train(seeds: list[int], jobs: int, runs: Path, sweep: Path, extra: list[str]
         out[seed] = json.loads(f.read_text())
     missing = set(seeds) - set(out)
     if missing:
-        raise SystemExit(f"reproduce: no train_summary.json for seeds {sorted(missing)} under {sweep}")
+        raise SystemExit(
+            f"reproduce: no train_summary.json for seeds {sorted(missing)} under {sweep}"
+        )
     for s in out.values():
         s["sweep_wall_s"] = wall
     return out
@@ -107,7 +149,9 @@ class Evaluator:
         self.out = out / "evals"
         self.n = 0
 
-    def __call__(self, study: str, params: dict, overrides: list[str], figures: bool = False) -> dict:
+    def __call__(
+        self, study: str, params: dict, overrides: list[str], figures: bool = False
+    ) -> dict:
         d = self.out / study / f"{self.n:03d}"
         self.n += 1
         cfg = compose("evaluate", overrides=[*overrides, f"figures={str(figures).lower()}"])
@@ -128,34 +172,75 @@ class Evaluator:
         return m
 
 
-def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]], train_overrides: list[str] = ()) -> dict:
+def evaluate_all(
+    ev: Evaluator, policies: dict[int, dict[str, str]], train_overrides: list[str] = ()
+) -> dict:
     seed0 = min(policies)
     fig3_runs = {}
     # the seeds' target policies as one seed ensemble (what make pretrained ships), n = 1
-    ens = [f"guidance.ensemble=[{','.join(a['pf_target'] for a in policies.values())}]"] if len(policies) > 1 else None
+    ens = (
+        [f"guidance.ensemble=[{','.join(a['pf_target'] for a in policies.values())}]"]
+        if len(policies) > 1
+        else None
+    )
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         # Table 1 and the transfer: paper_pf
         for seed, a in policies.items():
-            for stage, method in (("pf_target", "DDPG (target)"), ("pf_source", "DDPG (source only)")):
-                m = ev("table1", {"method": method, "seed": seed}, ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a[stage]}"])
+            for stage, method in (
+                ("pf_target", "DDPG (target)"),
+                ("pf_source", "DDPG (source only)"),
+            ):
+                m = ev(
+                    "table1",
+                    {"method": method, "seed": seed},
+                    ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a[stage]}"],
+                )
                 if seed == seed0 and stage == "pf_target":
                     fig3_runs["ddpg"] = m
         if ens:
-            ev("table1", {"method": ENSEMBLE, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens])
+            ev(
+                "table1",
+                {"method": ENSEMBLE, "seed": 0},
+                ["scenario=paper_pf", "guidance=ddpg", *ens],
+            )
         for law in BASELINES:
-            fig3_runs[law] = ev("table1", {"method": law.upper(), "seed": 0}, ["scenario=paper_pf", f"guidance={law}"])
+            fig3_runs[law] = ev(
+                "table1",
+                {"method": law.upper(), "seed": 0},
+                ["scenario=paper_pf", f"guidance={law}"],
+            )
         # generalisation inside the training distribution
         for case, ov in GENERALISATION.items():
             for seed, a in policies.items():
-                ev("generalisation", {"method": "DDPG", "case": case, "seed": seed},
-                   ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", *ov])  # fmt: skip
+                ev(
+                    "generalisation",
+                    {"method": "DDPG", "case": case, "seed": seed},
+                    [
+                        "scenario=paper_pf",
+                        "guidance=ddpg",
+                        f"guidance.checkpoint={a['pf_target']}",
+                        *ov,
+                    ],
+                )
             if ens:
-                ev("generalisation", {"method": ENSEMBLE, "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens, *ov])
-            ev("generalisation", {"method": "ILOS", "case": case, "seed": 0}, ["scenario=paper_pf", "guidance=ilos", *ov])
+                ev(
+                    "generalisation",
+                    {"method": ENSEMBLE, "case": case, "seed": 0},
+                    ["scenario=paper_pf", "guidance=ddpg", *ens, *ov],
+                )
+            ev(
+                "generalisation",
+                {"method": "ILOS", "case": case, "seed": 0},
+                ["scenario=paper_pf", "guidance=ilos", *ov],
+            )
         # beyond the letter: the same DISTRIBUTION_EPISODES episodes of the training distribution
         ep = training_episodes(*DISTRIBUTION_EPISODES, train_overrides=train_overrides)
         for seed, a in policies.items():
-            ev.distribution({"method": "DDPG", "seed": seed}, ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}"], ep)
+            ev.distribution(
+                {"method": "DDPG", "seed": seed},
+                ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}"],
+                ep,
+            )
         if ens:
             ev.distribution({"method": ENSEMBLE, "seed": 0}, ["guidance=ddpg", *ens], ep)
         for law in BASELINES:
@@ -163,22 +248,50 @@ def evaluate_all(ev: Evaluator, policies: dict[int, dict[str, str]], train_overr
         # robustness beyond the letter
         for cond, ov in ROBUSTNESS.items():
             for seed, a in policies.items():
-                ev("robustness", {"method": "DDPG", "condition": cond, "seed": seed},
-                   ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", *ov])  # fmt: skip
+                ev(
+                    "robustness",
+                    {"method": "DDPG", "condition": cond, "seed": seed},
+                    [
+                        "scenario=paper_pf",
+                        "guidance=ddpg",
+                        f"guidance.checkpoint={a['pf_target']}",
+                        *ov,
+                    ],
+                )
             if ens:
-                ev("robustness", {"method": ENSEMBLE, "condition": cond, "seed": 0}, ["scenario=paper_pf", "guidance=ddpg", *ens, *ov])
+                ev(
+                    "robustness",
+                    {"method": ENSEMBLE, "condition": cond, "seed": 0},
+                    ["scenario=paper_pf", "guidance=ddpg", *ens, *ov],
+                )
             for law in BASELINES:
-                ev("robustness", {"method": law.upper(), "condition": cond, "seed": 0}, ["scenario=paper_pf", f"guidance={law}", *ov])
+                ev(
+                    "robustness",
+                    {"method": law.upper(), "condition": cond, "seed": 0},
+                    ["scenario=paper_pf", f"guidance={law}", *ov],
+                )
         # formation (Figs. 4-5) and plug-and-play with 4 followers
         fleets = dict(list(FLEETS.items())[:2])
         for seed, a in policies.items():
-            pol = ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}", f"formation.facn_checkpoint={a['formation']}"]
+            pol = [
+                "guidance=ddpg",
+                f"guidance.checkpoint={a['pf_target']}",
+                f"formation.facn_checkpoint={a['formation']}",
+            ]
             for fleet, ov in fleets.items():
                 for potential in (False, True) if fleet.startswith("paper") else (True,):
                     variant = "FACN + eq. (5)" if potential else "FACN alone"
-                    ev("formation", {"fleet": fleet, "variant": variant, "seed": seed},
-                       ["scenario=paper_formation", f"formation.potential={str(potential).lower()}", *pol, *ov],
-                       figures=seed == seed0 and fleet.startswith("paper"))  # fmt: skip
+                    ev(
+                        "formation",
+                        {"fleet": fleet, "variant": variant, "seed": seed},
+                        [
+                            "scenario=paper_formation",
+                            f"formation.potential={str(potential).lower()}",
+                            *pol,
+                            *ov,
+                        ],
+                        figures=seed == seed0 and fleet.startswith("paper"),
+                    )
     return fig3_runs
 
 
@@ -189,7 +302,10 @@ def fig3(ev: Evaluator, out: Path) -> Path:
         name = {"DDPG (target)": "ddpg"}.get(p["method"], p["method"].lower())
         if name in res or name.startswith("ddpg ("):
             continue
-        res[name] = (json.loads((f.parent / "metrics.json").read_text()), dict(np.load(f.parent / "timeseries.npz")))
+        res[name] = (
+            json.loads((f.parent / "metrics.json").read_text()),
+            dict(np.load(f.parent / "timeseries.npz")),
+        )
     return figure3(res, out / "fig3.png")
 
 
@@ -213,12 +329,24 @@ def table(rows: list[dict], keys: list[str], metrics: list[str], fmt: dict | Non
         if k not in by:
             settings.append(k)
         by.setdefault(k, {})[r["metric"]] = r
-    head = "| " + " | ".join([*keys, *metrics, "n"]) + " |\n|" + "---|" * (len(keys) + len(metrics) + 1) + "\n"
+    head = (
+        "| "
+        + " | ".join([*keys, *metrics, "n"])
+        + " |\n|"
+        + "---|" * (len(keys) + len(metrics) + 1)
+        + "\n"
+    )
     lines = []
     for k in settings:
         rr = by[k]
         n = max(r["n_runs"] for r in rr.values())
-        lines.append("| " + " | ".join([*map(str, k), *(cell(rr.get(m), fmt.get(m, "{:.3f}")) for m in metrics), str(n)]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [*map(str, k), *(cell(rr.get(m), fmt.get(m, "{:.3f}")) for m in metrics), str(n)]
+            )
+            + " |"
+        )
     return head + "\n".join(lines) + "\n"
 
 
@@ -233,7 +361,13 @@ def pivot(rows: list[dict], row_key: str, col_key: str, metric: str, cols: list[
             order.append(k)
         by.setdefault(k, {})[r["setting"][col_key]] = r
     head = f"| {row_key} | " + " | ".join(cols) + " |\n|" + "---|" * (len(cols) + 1) + "\n"
-    return head + "\n".join(f"| {k} | " + " | ".join(cell(by[k].get(c)) for c in cols) + " |" for k in order) + "\n"
+    return (
+        head
+        + "\n".join(
+            f"| {k} | " + " | ".join(cell(by[k].get(c)) for c in cols) + " |" for k in order
+        )
+        + "\n"
+    )
 
 
 def runs_of(ev: Evaluator, study: str):
@@ -243,12 +377,22 @@ def runs_of(ev: Evaluator, study: str):
 
 
 def per_seed(ev: Evaluator, study: str, match: dict, metric: str) -> dict[int, float]:
-    return {p["seed"]: m[metric] for p, m in runs_of(ev, study) if all(p.get(k) == v for k, v in match.items())}
+    return {
+        p["seed"]: m[metric]
+        for p, m in runs_of(ev, study)
+        if all(p.get(k) == v for k, v in match.items())
+    }
 
 
 def study_rows(ev: Evaluator, study: str, by: list[str], metrics: list[str]) -> list[dict]:
     rows = aggregate(ev.out / study, by=by, metrics=metrics)
-    write_report(rows, ev.out.parent / "tables" / study, plot_metric=metrics[0], tensorboard=False, title=study)
+    write_report(
+        rows,
+        ev.out.parent / "tables" / study,
+        plot_metric=metrics[0],
+        tensorboard=False,
+        title=study,
+    )
     return rows
 
 
@@ -267,10 +411,24 @@ def converged_rows(ev: Evaluator) -> dict:
 def main(argv=None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--jobs", type=int, default=1, help="parallel training jobs (joblib, one thread each); 1: one after the other")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="parallel training jobs (joblib, one thread each); 1: one after the other",
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/reproduce")
-    ap.add_argument("--runs", type=Path, default=ROOT / "runs", help="runs_dir of the training jobs (stage cache)")
-    ap.add_argument("--report-only", action="store_true", help="reuse OUT/evals, only rewrite the tables and report")
+    ap.add_argument(
+        "--runs",
+        type=Path,
+        default=ROOT / "runs",
+        help="runs_dir of the training jobs (stage cache)",
+    )
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="reuse OUT/evals, only rewrite the tables and report",
+    )
     ap.add_argument("overrides", nargs="*", help="extra overrides for every training job")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -291,19 +449,37 @@ def main(argv=None) -> Path:
     fo = study_rows(ev, "formation", ["fleet", "variant"], F_METRICS)
     gen = converged_rows(ev)
     # (evals made before the study existed, reused with --report-only, have none)
-    dist = study_rows(ev, "distribution", ["method"], DIST_METRICS) if (ev.out / "distribution").is_dir() else None
+    dist = (
+        study_rows(ev, "distribution", ["method"], DIST_METRICS)
+        if (ev.out / "distribution").is_dir()
+        else None
+    )
 
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "usv_marl", "conf"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    how = (f"{a.jobs} jobs at a time on the joblib launcher, one thread each" if a.jobs > 1
-           else "one job after the other (Hydra's basic launcher), every thread of the machine")  # fmt: skip
-    train_rows = ["| seed | pf_source (s) | pf_target (s) | formation (s) | curriculum (s) | stages reused from the cache |",
-                  "|---|---|---|---|---|---|"]  # fmt: skip
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "usv_marl", "conf"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    how = (
+        f"{a.jobs} jobs at a time on the joblib launcher, one thread each"
+        if a.jobs > 1
+        else "one job after the other (Hydra's basic launcher), every thread of the machine"
+    )
+    train_rows = [
+        "| seed | pf_source (s) | pf_target (s) | formation (s) | curriculum (s) | stages reused from the cache |",
+        "|---|---|---|---|---|---|",
+    ]
     for sd, v in sorted(summaries.items()):
         w = {st["name"]: st["metrics"].get("wall_s", float("nan")) for st in v["stages"]}
         skipped = [st["name"] for st in v["stages"] if st["skipped"]]
-        train_rows.append(f"| {sd} | {w['pf_source']:.0f} | {w['pf_target']:.0f} | {w['formation']:.0f} | "
-                          f"{sum(w.values()):.0f} | {', '.join(skipped) or 'none'} |")  # fmt: skip
+        train_rows.append(
+            f"| {sd} | {w['pf_source']:.0f} | {w['pf_target']:.0f} | {w['formation']:.0f} | "
+            f"{sum(w.values()):.0f} | {', '.join(skipped) or 'none'} |"
+        )
     # the must-show checks, per seed
     rmse = per_seed(ev, "table1", {"method": "DDPG (target)"}, "cross_track_rmse_after_25s")
     los = per_seed(ev, "table1", {"method": "LOS"}, "cross_track_rmse_after_25s")[0]
@@ -311,28 +487,50 @@ def main(argv=None) -> Path:
     tv_t = per_seed(ev, "table1", {"method": "DDPG (target)"}, "command_total_variation")
     tv_s = per_seed(ev, "table1", {"method": "DDPG (source only)"}, "command_total_variation")
     rm_s = per_seed(ev, "table1", {"method": "DDPG (source only)"}, "cross_track_rmse_after_25s")
-    checks = ["| seed | DDPG y_e RMSE after 25 s (m) | beats LOS | beats PLOS | source: RMSE / sum abs(delta r_d) | target: RMSE / sum abs(delta r_d) |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+    checks = [
+        "| seed | DDPG y_e RMSE after 25 s (m) | beats LOS | beats PLOS | source: RMSE / sum abs(delta r_d) | target: RMSE / sum abs(delta r_d) |",
+        "|---|---|---|---|---|---|",
+    ]
     for sd in sorted(rmse):
-        checks.append(f"| {sd} | {rmse[sd]:.3f} | {'yes' if rmse[sd] < los else 'NO'} | {'yes' if rmse[sd] < plos else 'NO'} | "
-                      f"{rm_s[sd]:.3f} / {tv_s[sd]:.2f} | {rmse[sd]:.3f} / {tv_t[sd]:.2f} |")  # fmt: skip
+        checks.append(
+            f"| {sd} | {rmse[sd]:.3f} | {'yes' if rmse[sd] < los else 'NO'} | {'yes' if rmse[sd] < plos else 'NO'} | "
+            f"{rm_s[sd]:.3f} / {tv_s[sd]:.2f} | {rmse[sd]:.3f} / {tv_t[sd]:.2f} |"
+        )
     vals = np.array([rmse[k] for k in sorted(rmse)])
-    summary_line = (f"DDPG (target) over {len(vals)} seeds: mean {vals.mean():.3f} m, std {vals.std(ddof=1) if len(vals) > 1 else 0:.3f} m, "
-                    f"min {vals.min():.3f}, max {vals.max():.3f}; LOS {los:.3f}, PLOS {plos:.3f}; "
-                    f"every seed beats LOS: {'yes' if (vals < los).all() else 'no'}.")  # fmt: skip
-    gen_rows = ["| case | method | converged by 40 s | settling times (s), per seed |", "|---|---|---|---|"]
+    summary_line = (
+        f"DDPG (target) over {len(vals)} seeds: mean {vals.mean():.3f} m, std {vals.std(ddof=1) if len(vals) > 1 else 0:.3f} m, "
+        f"min {vals.min():.3f}, max {vals.max():.3f}; LOS {los:.3f}, PLOS {plos:.3f}; "
+        f"every seed beats LOS: {'yes' if (vals < los).all() else 'no'}."
+    )
+    gen_rows = [
+        "| case | method | converged by 40 s | settling times (s), per seed |",
+        "|---|---|---|---|",
+    ]
     for (meth, case), (ok, n, ts) in gen.items():
-        gen_rows.append(f"| {case} | {meth} | {ok} of {n} | {', '.join('never' if t is None else f'{t:.1f}' for t in ts)} |")
+        gen_rows.append(
+            f"| {case} | {meth} | {ok} of {n} | {', '.join('never' if t is None else f'{t:.1f}' for t in ts)} |"
+        )
     seed0 = min(policies)
 
     def fdir(variant):
-        want = {"study": "formation", "fleet": list(FLEETS)[0], "variant": variant, "seed": seed0}
-        d = next(p.parent for p in sorted((ev.out / "formation").glob("*/params.json")) if json.loads(p.read_text()) == want)
+        want = {
+            "study": "formation",
+            "fleet": next(iter(FLEETS)),
+            "variant": variant,
+            "seed": seed0,
+        }
+        d = next(
+            p.parent
+            for p in sorted((ev.out / "formation").glob("*/params.json"))
+            if json.loads(p.read_text()) == want
+        )
         return d.relative_to(a.out)
 
     f5, f4 = fdir("FACN + eq. (5)"), fdir("FACN alone")
-    f_fmt = {m: "{:.1f}" for m in F_METRICS if m.endswith("_time_s")} | {"speed_command_total_variation": "{:.2f}",
-                                                                         "communication_events": "{:.0f}"}  # fmt: skip
+    f_fmt = {m: "{:.1f}" for m in F_METRICS if m.endswith("_time_s")} | {
+        "speed_command_total_variation": "{:.2f}",
+        "communication_events": "{:.0f}",
+    }
     cmd = "python experiments/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
     md = a.out / "report.md"
     md.write_text(
@@ -345,24 +543,50 @@ def main(argv=None) -> Path:
         "Baselines are deterministic on a fixed scenario (n = 1). 'never': the event did not happen in the run.\n\n"
         "## Training: wall-clock per stage (s)\n\n"
         f"The whole curriculum (`python -m usv_marl.train +experiment=formation`) per seed, {how}. Stages found in the "
-        "cache keep the wall-clock of the run that trained them.\n\n" + "\n".join(train_rows) + "\n\n"
+        "cache keep the wall-clock of the run that trained them.\n\n"
+        + "\n".join(train_rows)
+        + "\n\n"
         "## Table 1 (`paper_pf`): DDPG against the baselines, and the transfer\n\n"
-        + table(t1, ["method"], PF_METRICS, {"settling_time_s": "{:.1f}", "command_total_variation": "{:.2f}"}) + "\n"
-        + summary_line + "\n\n" + "\n".join(checks) + "\n\n"
+        + table(
+            t1,
+            ["method"],
+            PF_METRICS,
+            {"settling_time_s": "{:.1f}", "command_total_variation": "{:.2f}"},
+        )
+        + "\n"
+        + summary_line
+        + "\n\n"
+        + "\n".join(checks)
+        + "\n\n"
         f"Fig. 3 (seed {seed0}): ![fig3]({f3.name})\n\n"
-        "## Generalisation inside the training distribution (|y_e| < 0.5 m held by 40 s)\n\n" + "\n".join(gen_rows) + "\n\n"
+        "## Generalisation inside the training distribution (|y_e| < 0.5 m held by 40 s)\n\n"
+        + "\n".join(gen_rows)
+        + "\n\n"
         "## Beyond the letter: episodes of the training distribution\n\n"
         f"{DISTRIBUTION_EPISODES[0]} episodes of 60 s drawn from the PFACN's training distribution (seed "
         f"{DISTRIBUTION_EPISODES[1]}, the path fixed at 150 m; `experiments/reproduce_pf.py`), the same for every "
         "policy: the fraction that converges (|y_e| < 0.5 m held from 40 s at the latest), the median and 90th "
         "percentile of the RMSE after 25 s over the episodes, and how many end more than 5 m off (`runaway`).\n\n"
-        + (table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"}) if dist else "Not evaluated (no `evals/distribution`).\n") + "\n"
+        + (
+            table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"})
+            if dist
+            else "Not evaluated (no `evals/distribution`).\n"
+        )
+        + "\n"
         "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
-        + pivot(rob, "condition", "method", "cross_track_rmse_after_25s", ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS", "CLOS"]) + "\n"
+        + pivot(
+            rob,
+            "condition",
+            "method",
+            "cross_track_rmse_after_25s",
+            ["DDPG", ENSEMBLE, "LOS", "PLOS", "ILOS", "ALOS", "CLOS"],
+        )
+        + "\n"
         "## Formation (`paper_formation`, Figs. 4-5) and 4 followers\n\n"
         "`formation_time_s` and `recovery_time_s` are the fleet's worst; `followers.i.formation_time_s` per follower "
         "(0: starboard, starts 10 m ahead; 1: port, starts 10 m behind).\n\n"
-        + table(fo, ["fleet", "variant"], F_METRICS, f_fmt) + "\n"
+        + table(fo, ["fleet", "variant"], F_METRICS, f_fmt)
+        + "\n"
         f"Fig. 4 (FACN alone, seed {seed0}): ![fig4]({f4}/fig4_facn_only.png)\n\n"
         f"Fig. 5 (FACN + potential, seed {seed0}): ![fig5]({f5}/fig5_formation.png)\n\n"
         f"The fleet: ![gif]({f5}/fleet.gif)\n\n"

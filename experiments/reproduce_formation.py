@@ -41,8 +41,10 @@ def main(argv=None) -> Path:
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/formation")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
-    rows = ["| fleet | variant | formation time (s) | recovery time (s) | max abs(alpha_e) after formed (deg) | speed-command TV (m/s) | communication events |",
-            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [
+        "| fleet | variant | formation time (s) | recovery time (s) | max abs(alpha_e) after formed (deg) | speed-command TV (m/s) | communication events |",
+        "|---|---|---|---|---|---|---|",
+    ]
     results = {}
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         for fleet, ov in FLEETS.items():
@@ -51,17 +53,35 @@ def main(argv=None) -> Path:
                     continue
                 tag = f"{len(results)}"
                 d = a.out / f"run{tag}"
-                m = run(compose("evaluate", overrides=["scenario=paper_formation", f"formation.potential={str(potential).lower()}", *ov]), d)
-                results[f"{fleet} / {'potential' if potential else 'FACN only'}"] = {k: v for k, v in m.items() if k != "config"}
-                rows.append(f"| {fleet} | {'FACN + potential' if potential else 'FACN only'} | {fmt(m['formation_time_s'])} | "
-                            f"{fmt(m['recovery_time_s'])} | {fmt(m['max_alpha_error_after_formed_deg'], '{:.2f}')} | "
-                            f"{m['speed_command_total_variation']:.2f} | {m['communication_events']} |")  # fmt: skip
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+                m = run(
+                    compose(
+                        "evaluate",
+                        overrides=[
+                            "scenario=paper_formation",
+                            f"formation.potential={str(potential).lower()}",
+                            *ov,
+                        ],
+                    ),
+                    d,
+                )
+                results[f"{fleet} / {'potential' if potential else 'FACN only'}"] = {
+                    k: v for k, v in m.items() if k != "config"
+                }
+                rows.append(
+                    f"| {fleet} | {'FACN + potential' if potential else 'FACN only'} | {fmt(m['formation_time_s'])} | "
+                    f"{fmt(m['recovery_time_s'])} | {fmt(m['max_alpha_error_after_formed_deg'], '{:.2f}')} | "
+                    f"{m['speed_command_total_variation']:.2f} | {m['communication_events']} |"
+                )
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     md = a.out / "report.md"
     md.write_text(
         "# Figs. 4 and 5 on `paper_formation`, and plug-and-play fleets\n\n"
         f"Command: `make reproduce-formation`, commit `{commit}`, {datetime.date.today().isoformat()}; "
-        "policies: the shipped `usv_marl/pretrained/pfacn.pt` and `facn.pt`.\n\n" + "\n".join(rows) + "\n\n"
+        "policies: the shipped `usv_marl/pretrained/pfacn.pt` and `facn.pt`.\n\n"
+        + "\n".join(rows)
+        + "\n\n"
         "Fig. 4 (FACN alone): ![fig4](run0/fig4_facn_only.png)\n\n"
         "Fig. 5 (FACN + potential function): ![fig5](run1/fig5_formation.png)\n\n"
         "The fleet: ![gif](run1/fleet.gif)\n\n"

@@ -23,15 +23,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from hydra import compose, initialize_config_dir
 
-from usv_marl.core import make_core  # noqa: E402
-from usv_marl.evaluate import make_pf_guidance, run  # noqa: E402
-from usv_marl.evaluation import pf_episodes_summary, simulate_pf  # noqa: E402
-from usv_marl.rewards import DEG  # noqa: E402
-from usv_marl.episodes import draw_pf_episodes  # noqa: E402
+from usv_marl.core import make_core
+from usv_marl.episodes import draw_pf_episodes
+from usv_marl.evaluate import make_pf_guidance, run
+from usv_marl.evaluation import pf_episodes_summary, simulate_pf
+from usv_marl.rewards import DEG
 
 ROOT = Path(__file__).resolve().parents[1]
 LAWS = ["ddpg", "los", "plos", "ilos", "alos", "clos"]
@@ -50,11 +50,15 @@ def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:
     return res
 
 
-def training_episodes(n: int, seed: int, path_length: float = 150.0, train_overrides: list[str] = ()) -> dict:
+def training_episodes(
+    n: int, seed: int, path_length: float = 150.0, train_overrides: list[str] = ()
+) -> dict:
     """``n`` episodes of the PFACN's training distribution (inside a Hydra config context): the
     default one, or the one the ``env.*`` keys of ``train_overrides`` make."""
     env = [o for o in train_overrides if o.lstrip("+~").startswith("env.")]
-    return draw_pf_episodes(compose("train", overrides=["+experiment=pf_target", *env]), n, seed, path_length)
+    return draw_pf_episodes(
+        compose("train", overrides=["+experiment=pf_target", *env]), n, seed, path_length
+    )
 
 
 def distribution_run(overrides: list[str], ep: dict, duration: float = 60.0) -> dict:
@@ -65,8 +69,16 @@ def distribution_run(overrides: list[str], ep: dict, duration: float = 60.0) -> 
     cfg = compose("evaluate", overrides=["scenario=paper_pf", "figures=false", *overrides])
     sc, n = cfg.scenario, ep["speed"].shape[0]
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
-    s = simulate_pf(core, make_pf_guidance(cfg), ep["start"], ep["end"], ep["pose"], ep["speed"], duration,
-                    time_offset=ep["time_offset"])  # fmt: skip
+    s = simulate_pf(
+        core,
+        make_pf_guidance(cfg),
+        ep["start"],
+        ep["end"],
+        ep["pose"],
+        ep["speed"],
+        duration,
+        time_offset=ep["time_offset"],
+    )
     return pf_episodes_summary(s, cfg.sim.dt)
 
 
@@ -90,8 +102,11 @@ def distribution_figure(dist: dict, path: Path) -> Path:
         ax.step(r, np.arange(1, len(r) + 1) / len(r), where="post", label=g)
     ax.set_xscale("log")
     ax.axvline(0.5, color="k", lw=0.8, ls=":")
-    ax.set(xlabel="y_e RMSE after 25 s (m)", ylabel="fraction of episodes",
-           title=f"{next(iter(dist.values()))['episodes']} episodes of the training distribution")  # fmt: skip
+    ax.set(
+        xlabel="y_e RMSE after 25 s (m)",
+        ylabel="fraction of episodes",
+        title=f"{next(iter(dist.values()))['episodes']} episodes of the training distribution",
+    )
     ax.legend(fontsize=8), ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -104,7 +119,7 @@ def figure3(res: dict, path: Path) -> Path:
     sc = next(iter(res.values()))[0]["config"]["scenario"]
     s0, e0 = sc["path"]["start"], sc["path"]["end"]
     ax[0, 0].plot([s0[1], e0[1]], [s0[0], e0[0]], "k--", lw=1, label="path")
-    for g, (m, s) in res.items():
+    for g, (_m, s) in res.items():
         ax[0, 0].plot(s["y"], s["x"], label=g)
         ax[0, 1].plot(s["t"], s["reward_target"], label=g)
         ax[1, 0].plot(s["t"], s["psi_e"] * DEG, label=g)
@@ -128,8 +143,15 @@ def main(argv=None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/pf")
     ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--episodes", type=int, default=64, help="episodes of the training distribution per law")
-    ap.add_argument("--episode-seed", type=int, default=2026, help="their seed (not a training or validation seed)")
+    ap.add_argument(
+        "--episodes", type=int, default=64, help="episodes of the training distribution per law"
+    )
+    ap.add_argument(
+        "--episode-seed",
+        type=int,
+        default=2026,
+        help="their seed (not a training or validation seed)",
+    )
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
     a = ap.parse_args(argv)
     if a.episodes < 1:
@@ -139,20 +161,30 @@ def main(argv=None) -> Path:
     fig = figure3(res, a.out / "fig3.png")
     dist = distribution_sweep(a.checkpoint, a.overrides, a.episodes, a.episode_seed)
     dfig = distribution_figure(dist, a.out / "fig_distribution.png")
-    drows = ["| guidance | converged by 40 s | median settling time (s) | RMSE after 25 s, median / 90th percentile (m) | ended > 5 m off |",
-             "|---|---|---|---|---|"]  # fmt: skip
+    drows = [
+        "| guidance | converged by 40 s | median settling time (s) | RMSE after 25 s, median / 90th percentile (m) | ended > 5 m off |",
+        "|---|---|---|---|---|",
+    ]
     for g, d in dist.items():
         st = "-" if d["settling_time_median_s"] is None else f"{d['settling_time_median_s']:.1f}"
-        drows.append(f"| {g} | {d['converged']} of {d['episodes']} | {st} | {d['rmse_after_25s_median']:.3f} / "
-                     f"{d['rmse_after_25s_p90']:.3f} | {d['runaway']} |")  # fmt: skip
-    rows = ["| guidance | y_e RMSE after 25 s (m) | mean target reward | settling time (s) | overshoot (m) | sum abs(delta r_d) (rad/s) |",
-            "|---|---|---|---|---|---|"]  # fmt: skip
+        drows.append(
+            f"| {g} | {d['converged']} of {d['episodes']} | {st} | {d['rmse_after_25s_median']:.3f} / "
+            f"{d['rmse_after_25s_p90']:.3f} | {d['runaway']} |"
+        )
+    rows = [
+        "| guidance | y_e RMSE after 25 s (m) | mean target reward | settling time (s) | overshoot (m) | sum abs(delta r_d) (rad/s) |",
+        "|---|---|---|---|---|---|",
+    ]
     for g, (m, _) in res.items():
         st = "never" if m["settling_time_s"] is None else f"{m['settling_time_s']:.1f}"
-        rows.append(f"| {g} | {m['cross_track_rmse_after_25s']:.3f} | {m['mean_reward_target']:.3f} | {st} | "
-                    f"{m['max_overshoot_m']:.2f} | {m['command_total_variation']:.3f} |")  # fmt: skip
+        rows.append(
+            f"| {g} | {m['cross_track_rmse_after_25s']:.3f} | {m['mean_reward_target']:.3f} | {st} | "
+            f"{m['max_overshoot_m']:.2f} | {m['command_total_variation']:.3f} |"
+        )
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
     except OSError:
         commit = "unknown"
     ck = a.checkpoint or "usv_marl/pretrained/pfacn.pt (shipped)"
@@ -161,7 +193,9 @@ def main(argv=None) -> Path:
         "# Table 1 and Fig. 3 on `paper_pf`\n\n"
         f"Command: `make reproduce-pf` (`python experiments/reproduce_pf.py`), commit `{commit}`, "
         f"{datetime.date.today().isoformat()}. DDPG policy: `{ck}`.\n\n"
-        "## Table 1: cross-track RMSE after 25 s and mean target reward\n\n" + "\n".join(rows) + "\n\n"
+        "## Table 1: cross-track RMSE after 25 s and mean target reward\n\n"
+        + "\n".join(rows)
+        + "\n\n"
         f"## Fig. 3\n\n![fig3]({fig.name})\n\n"
         "## Beyond the letter: the training distribution\n\n"
         f"{a.episodes} episodes of 60 s drawn from the PFACN's training distribution (docs/training.md: speed, "
@@ -170,9 +204,14 @@ def main(argv=None) -> Path:
         "at the latest to the end, as in the generalisation tests.\n\n" + "\n".join(drows) + "\n\n"
         f"![distribution]({dfig.name})\n"
     )
-    (a.out / "table1.json").write_text(json.dumps({g: m for g, (m, _) in res.items()}, indent=2, default=str))
-    (a.out / "distribution.json").write_text(json.dumps({"episodes": a.episodes, "seed": a.episode_seed, "laws": dist},
-                                                        indent=2, default=str))  # fmt: skip
+    (a.out / "table1.json").write_text(
+        json.dumps({g: m for g, (m, _) in res.items()}, indent=2, default=str)
+    )
+    (a.out / "distribution.json").write_text(
+        json.dumps(
+            {"episodes": a.episodes, "seed": a.episode_seed, "laws": dist}, indent=2, default=str
+        )
+    )
     print(md)
     return md
 

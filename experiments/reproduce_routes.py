@@ -26,25 +26,27 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
 
-from usv_marl.config import register_configs, validate_route  # noqa: E402
-from usv_marl.core import make_core  # noqa: E402
-from usv_marl.evaluate import make_pf_guidance, run  # noqa: E402
-from usv_marl.evaluation import route_metrics, simulate_route  # noqa: E402
-from usv_marl.geometry import PathErrors  # noqa: E402
-from usv_marl.route import as_waypoints, random_routes, route_duration, turn_angles  # noqa: E402
-from usv_marl.vessel import VesselState  # noqa: E402
+from usv_marl.config import register_configs, validate_route
+from usv_marl.core import make_core
+from usv_marl.evaluate import make_pf_guidance, run
+from usv_marl.evaluation import route_metrics, simulate_route
+from usv_marl.geometry import PathErrors
+from usv_marl.route import as_waypoints, random_routes, route_duration, turn_angles
+from usv_marl.vessel import VesselState
 
 ROOT = Path(__file__).resolve().parents[1]
 LAWS = ["ddpg", "los", "plos", "ilos", "alos", "clos"]
 # 4 followers with no retraining: the two abeam slots of the default, and two more on the same
 # offset paths at 135 deg (behind them), so the formation stays 20 m wide on 40 m crossings
-FOUR = ("[{offset:10,alpha_d_deg:90,start_along:10},{offset:-10,alpha_d_deg:-90,start_along:-10},"
-        "{offset:10,alpha_d_deg:135,start_along:-5},{offset:-10,alpha_d_deg:-135,start_along:-15}]")  # fmt: skip
+FOUR = (
+    "[{offset:10,alpha_d_deg:90,start_along:10},{offset:-10,alpha_d_deg:-90,start_along:-10},"
+    "{offset:10,alpha_d_deg:135,start_along:-5},{offset:-10,alpha_d_deg:-135,start_along:-15}]"
+)
 
 
 class MixedGuidance:
@@ -65,8 +67,16 @@ class MixedGuidance:
             g.restart(mask[sl])
 
     def __call__(self, e, s, gamma_p, end, dt):
-        out = [g(PathErrors(*(a[sl] for a in e)), VesselState(*(a[sl] for a in s)), gamma_p[sl], end[sl], dt)
-               for g, sl in zip(self.laws, self._slices())]  # fmt: skip
+        out = [
+            g(
+                PathErrors(*(a[sl] for a in e)),
+                VesselState(*(a[sl] for a in s)),
+                gamma_p[sl],
+                end[sl],
+                dt,
+            )
+            for g, sl in zip(self.laws, self._slices())
+        ]
         return torch.cat(out)
 
 
@@ -77,11 +87,16 @@ def route_batch(cfg, n: int, seed: int):
     gen = torch.Generator().manual_seed(seed)
     rnd, last = random_routes(gen, n)
     W = max(default.shape[0], rnd.shape[1])
-    pad = default[-1] + (default[-1] - default[-2]) * torch.arange(1, W - default.shape[0] + 1, dtype=torch.float64)[:, None]
+    pad = (
+        default[-1]
+        + (default[-1] - default[-2])
+        * torch.arange(1, W - default.shape[0] + 1, dtype=torch.float64)[:, None]
+    )
     wp = torch.cat((torch.cat((default, pad))[None], rnd))
     last = torch.cat((torch.tensor([default.shape[0] - 2]), last))
     g = torch.atan2(wp[:, 1, 1] - wp[:, 0, 1], wp[:, 1, 0] - wp[:, 0, 0])
-    x = wp[:, 0, 0] + 10.0 * torch.sin(g)  # 10 m to port: -10 along the starboard normal (-sin g, cos g)
+    # 10 m to port: -10 along the starboard normal (-sin g, cos g)
+    x = wp[:, 0, 0] + 10.0 * torch.sin(g)
     y = wp[:, 0, 1] - 10.0 * torch.cos(g)
     phase = torch.cat((torch.zeros(1), 600.0 * torch.rand(n, generator=gen, dtype=torch.float64)))
     pts = [wp[i, : int(last[i]) + 2].tolist() for i in range(1 + n)]
@@ -98,15 +113,27 @@ def compare_laws(n: int, seed: int, checkpoint: str | None, quick: bool = False)
     B, L = wp.shape[0], len(LAWS)
     laws = []
     for g in LAWS:
-        ov = [f"guidance={g}", "scenario=route"] + ([f"guidance.checkpoint={checkpoint}"] if g == "ddpg" and checkpoint else [])
+        ov = [f"guidance={g}", "scenario=route"] + (
+            [f"guidance.checkpoint={checkpoint}"] if g == "ddpg" and checkpoint else []
+        )
         laws.append(make_pf_guidance(compose("evaluate", overrides=ov)))
     sc = cfg.scenario
     core = make_core(cfg.vessel, cfg.controller, cfg.sim, (L * B,), sc.disturbance, sc.uncertainty)
-    rep = lambda a: torch.as_tensor(a).repeat(L)  # noqa: E731
+    rep = lambda a: torch.as_tensor(a).repeat(L)
     t0 = time.perf_counter()
-    s = simulate_route(core, MixedGuidance(laws, B), wp.float().repeat(L, 1, 1), rep(last), float(sc.route.acceptance_radius), sc.route.switching,
-                       tuple(rep(p.float()) for p in pose), float(sc.speed), max(durations), time_offset=rep(phase.float()),
-                       stop_when_completed=True)  # fmt: skip
+    s = simulate_route(
+        core,
+        MixedGuidance(laws, B),
+        wp.float().repeat(L, 1, 1),
+        rep(last),
+        float(sc.route.acceptance_radius),
+        sc.route.switching,
+        tuple(rep(p.float()) for p in pose),
+        float(sc.speed),
+        max(durations),
+        time_offset=rep(phase.float()),
+        stop_when_completed=True,
+    )
     wall = time.perf_counter() - t0
     dt = float(cfg.sim.dt)
     per = {}
@@ -126,13 +153,27 @@ def law_table(per: dict, which: slice) -> list[dict]:
     out = []
     for g, rows in per.items():
         rs = rows[which]
-        rmse = [r["leg_cross_track_rmse_mean"] for r in rs if r["leg_cross_track_rmse_mean"] is not None]
-        worst = [r["leg_cross_track_rmse_max"] for r in rs if r["leg_cross_track_rmse_max"] is not None]
+        rmse = [
+            r["leg_cross_track_rmse_mean"] for r in rs if r["leg_cross_track_rmse_mean"] is not None
+        ]
+        worst = [
+            r["leg_cross_track_rmse_max"] for r in rs if r["leg_cross_track_rmse_max"] is not None
+        ]
         over = [r["turn_overshoot_max_m"] for r in rs if r["turn_overshoot_max_m"] is not None]
-        over_mean = [r["turn_overshoot_mean_m"] for r in rs if r["turn_overshoot_mean_m"] is not None]
-        out.append({"law": g, "completed": sum(r["route_completed"] for r in rs), "routes": len(rs),
-                    "leg_rmse_mean": float(np.mean(rmse)), "leg_rmse_worst": float(np.max(worst)),
-                    "overshoot_mean": float(np.mean(over_mean)), "overshoot_max": float(np.max(over))})  # fmt: skip
+        over_mean = [
+            r["turn_overshoot_mean_m"] for r in rs if r["turn_overshoot_mean_m"] is not None
+        ]
+        out.append(
+            {
+                "law": g,
+                "completed": sum(r["route_completed"] for r in rs),
+                "routes": len(rs),
+                "leg_rmse_mean": float(np.mean(rmse)),
+                "leg_rmse_worst": float(np.max(worst)),
+                "overshoot_mean": float(np.mean(over_mean)),
+                "overshoot_max": float(np.max(over)),
+            }
+        )
     return out
 
 
@@ -142,18 +183,28 @@ SLOW_TURNS = "scenario.turn_speed.enabled=true"  # conf/scenario/survey.yaml: 0.
 
 def survey_runs(out: Path, extra: list[str]) -> dict:
     res = {}
-    cases = {"ddpg_2": ["formation.heading=ddpg"], "ddpg_4": ["formation.heading=ddpg", f"scenario.followers={FOUR}"],
-             "ilos_2": ["formation.heading=ilos"], "clos_2": ["formation.heading=clos"],
-             "ddpg_2_slowturns": ["formation.heading=ddpg", SLOW_TURNS],
-             "ddpg_4_slowturns": ["formation.heading=ddpg", f"scenario.followers={FOUR}", SLOW_TURNS]}  # fmt: skip
+    cases = {
+        "ddpg_2": ["formation.heading=ddpg"],
+        "ddpg_4": ["formation.heading=ddpg", f"scenario.followers={FOUR}"],
+        "ilos_2": ["formation.heading=ilos"],
+        "clos_2": ["formation.heading=clos"],
+        "ddpg_2_slowturns": ["formation.heading=ddpg", SLOW_TURNS],
+        "ddpg_4_slowturns": ["formation.heading=ddpg", f"scenario.followers={FOUR}", SLOW_TURNS],
+    }
     for name, ov in cases.items():
         t0 = time.perf_counter()
         figures = "true" if name in ("ddpg_2", "ddpg_4", "ddpg_2_slowturns") else "false"
-        m = run(compose("evaluate", overrides=["scenario=survey", f"figures={figures}", *ov, *extra]), out / "survey" / name)
+        m = run(
+            compose("evaluate", overrides=["scenario=survey", f"figures={figures}", *ov, *extra]),
+            out / "survey" / name,
+        )
         m["wall_s"] = time.perf_counter() - t0
         res[name] = m
-        print(f"survey {name}: completed {m['route_completed']}, kept >= {m['formation_kept_fraction_min']:.3f}, "
-              f"recovery max {m['turn_recovery_max_s']} s ({m['wall_s']:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"survey {name}: completed {m['route_completed']}, kept >= {m['formation_kept_fraction_min']:.3f}, "
+            f"recovery max {m['turn_recovery_max_s']} s ({m['wall_s']:.0f} s)",
+            flush=True,
+        )
     return res
 
 
@@ -190,13 +241,15 @@ def report(res: dict, survey: dict, out: Path, args, cpu: str) -> None:
     per = res["per"]
     default = law_table(per, slice(0, 1))
     rnd = law_table(per, slice(1, None))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
+    ).stdout.strip()
     lines = [
         "# Waypoint routes and the survey in formation",
         "",
         f"Generated by `python experiments/reproduce_routes.py` (`make reproduce-routes`) at commit {commit}, "
         f"{datetime.date.today()}, on {cpu} (2 cores). The shipped PFACN (`ddpg`) and FACN run with no retraining; "
-        "routes are defined in docs/model.md (\"Waypoint routes\"). Leg RMSE: each leg's cross-track RMSE after its "
+        'routes are defined in docs/model.md ("Waypoint routes"). Leg RMSE: each leg\'s cross-track RMSE after its '
         "first 15 s (the whole leg if shorter); overshoot: the largest excursion to the outside of a turn.",
         "",
         "## scenario=route (the default transit: turns of 45, 90 and 135 deg)",
@@ -205,8 +258,10 @@ def report(res: dict, survey: dict, out: Path, args, cpu: str) -> None:
         "|---|---|---|---|---|---|",
     ]
     for r in default:
-        lines.append(f"| {r['law']} | {r['completed']}/1 | {fmt(r['leg_rmse_mean'])} | {fmt(r['leg_rmse_worst'])} | "
-                     f"{fmt(r['overshoot_mean'])} | {fmt(r['overshoot_max'])} |")  # fmt: skip
+        lines.append(
+            f"| {r['law']} | {r['completed']}/1 | {fmt(r['leg_rmse_mean'])} | {fmt(r['leg_rmse_worst'])} | "
+            f"{fmt(r['overshoot_mean'])} | {fmt(r['overshoot_max'])} |"
+        )
     lines += [
         "",
         f"## {args.routes} random routes (envs' `random_route` distribution, seed {args.seed})",
@@ -218,11 +273,15 @@ def report(res: dict, survey: dict, out: Path, args, cpu: str) -> None:
         "|---|---|---|---|---|---|",
     ]
     for r in rnd:
-        lines.append(f"| {r['law']} | {r['completed']}/{r['routes']} | {fmt(r['leg_rmse_mean'])} | {fmt(r['leg_rmse_worst'])} | "
-                     f"{fmt(r['overshoot_mean'])} | {fmt(r['overshoot_max'])} |")  # fmt: skip
+        lines.append(
+            f"| {r['law']} | {r['completed']}/{r['routes']} | {fmt(r['leg_rmse_mean'])} | {fmt(r['leg_rmse_worst'])} | "
+            f"{fmt(r['overshoot_mean'])} | {fmt(r['overshoot_max'])} |"
+        )
     ours = {r["law"]: r for r in rnd}["ddpg"]
-    best = min((r for r in rnd if r["law"] in ("ilos", "alos", "clos")), key=lambda r: r["leg_rmse_mean"])
-    verdict = ("below" if ours["leg_rmse_mean"] < best["leg_rmse_mean"] else "above")
+    best = min(
+        (r for r in rnd if r["law"] in ("ilos", "alos", "clos")), key=lambda r: r["leg_rmse_mean"]
+    )
+    verdict = "below" if ours["leg_rmse_mean"] < best["leg_rmse_mean"] else "above"
     lines += [
         "",
         f"On the random routes the shipped PFACN completes {ours['completed']}/{ours['routes']} with a mean leg RMSE of "
@@ -243,15 +302,27 @@ def report(res: dict, survey: dict, out: Path, args, cpu: str) -> None:
     ]
     for name, m in survey.items():
         law, n, *slow = name.split("_")
-        lines.append(f"| {law}, {n}{', leader slows near turns' if slow else ''} | {m['route_completed']} | {fmt(m['route_time_s'], 1)} | {fmt(m['leg_cross_track_rmse_mean'])} | "
-                     f"{fmt(m['formation_kept_fraction_min'])} | {fmt(m['turn_recovery_max_s'], 1)} | "
-                     f"{fmt(m['max_alpha_error_in_turns_deg'], 1)} |")  # fmt: skip
-    lines += ["", "Per follower (shipped policies, 2 followers): "
-              + "; ".join(f"follower_{i}: kept {f['formation_kept_fraction']:.3f}, recoveries "
-                          + ", ".join(fmt(r, 1) for r in f["turn_recovery_s"]) + " s"
-                          for i, f in enumerate(survey["ddpg_2"]["followers"])),  # fmt: skip
-              "", "![survey](survey/ddpg_2/fig5_formation.png)", "", "Fleet GIFs: [2 followers](survey/ddpg_2/fleet.gif), "
-              "[4 followers](survey/ddpg_4/fleet.gif).", ""]  # fmt: skip
+        lines.append(
+            f"| {law}, {n}{', leader slows near turns' if slow else ''} | {m['route_completed']} | {fmt(m['route_time_s'], 1)} | {fmt(m['leg_cross_track_rmse_mean'])} | "
+            f"{fmt(m['formation_kept_fraction_min'])} | {fmt(m['turn_recovery_max_s'], 1)} | "
+            f"{fmt(m['max_alpha_error_in_turns_deg'], 1)} |"
+        )
+    lines += [
+        "",
+        "Per follower (shipped policies, 2 followers): "
+        + "; ".join(
+            f"follower_{i}: kept {f['formation_kept_fraction']:.3f}, recoveries "
+            + ", ".join(fmt(r, 1) for r in f["turn_recovery_s"])
+            + " s"
+            for i, f in enumerate(survey["ddpg_2"]["followers"])
+        ),
+        "",
+        "![survey](survey/ddpg_2/fig5_formation.png)",
+        "",
+        "Fleet GIFs: [2 followers](survey/ddpg_2/fleet.gif), "
+        "[4 followers](survey/ddpg_4/fleet.gif).",
+        "",
+    ]
     (out / "report.md").write_text("\n".join(lines))
 
 
@@ -261,24 +332,44 @@ def main() -> None:
     ap.add_argument("--routes", type=int, default=32)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--quick", action="store_true", help="a smoke run of the pipeline: 1 random route, a 2-leg survey")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run of the pipeline: 1 random route, a 2-leg survey",
+    )
     args = ap.parse_args()
     if args.quick:
         args.routes = 1
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     register_configs()
-    cpu = next((ln.split(":", 1)[1].strip() for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-                if ln.startswith("Model name")), "unknown CPU")  # fmt: skip
+    cpu = next(
+        (
+            ln.split(":", 1)[1].strip()
+            for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+            if ln.startswith("Model name")
+        ),
+        "unknown CPU",
+    )
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         res = compare_laws(args.routes, args.seed, args.checkpoint, args.quick)
         print(f"laws on routes: {res['steps']} steps in {res['wall_s']:.0f} s", flush=True)
         figure_routes(res, out)
-        extra = ["scenario.route.waypoints=[[0,0],[40,0],[40,40]]", "scenario.duration=60"] if args.quick else []
+        extra = (
+            ["scenario.route.waypoints=[[0,0],[40,0],[40,40]]", "scenario.duration=60"]
+            if args.quick
+            else []
+        )
         survey = survey_runs(out, extra)
     report(res, survey, out, args, cpu)
-    slim = {"routes": {g: rows for g, rows in res["per"].items()}, "route_points": res["pts"],
-            "survey": {k: {kk: vv for kk, vv in m.items() if kk != "config"} for k, m in survey.items()}, "cpu": cpu}  # fmt: skip
+    slim = {
+        "routes": dict(res["per"].items()),
+        "route_points": res["pts"],
+        "survey": {
+            k: {kk: vv for kk, vv in m.items() if kk != "config"} for k, m in survey.items()
+        },
+        "cpu": cpu,
+    }
     (out / "results.json").write_text(json.dumps(slim, indent=1))
     print(out / "report.md")
 

@@ -35,10 +35,20 @@ def run_sweep(mode: str, a, work: Path, extra: list[str]) -> dict:
         shutil.rmtree(work)
     threads = a.threads if mode == "parallel" else (a.serial_threads or a.threads)
     cmd = [
-        sys.executable, "-m", "usv_marl.train", "-m", f"+experiment={a.experiment}", f"budget.pf_frames={a.frames}",
-        "seed=" + ",".join(str(s) for s in a.seeds), f"threads={threads}", "progress=false", "cache=false",
-        f"runs_dir={work / 'runs'}", f"hydra.sweep.dir={work / 'sweep'}", *extra,
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "usv_marl.train",
+        "-m",
+        f"+experiment={a.experiment}",
+        f"budget.pf_frames={a.frames}",
+        "seed=" + ",".join(str(s) for s in a.seeds),
+        f"threads={threads}",
+        "progress=false",
+        "cache=false",
+        f"runs_dir={work / 'runs'}",
+        f"hydra.sweep.dir={work / 'sweep'}",
+        *extra,
+    ]
     if mode == "parallel":
         cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={a.n_jobs}"]
     load = os.getloadavg()
@@ -47,32 +57,66 @@ def run_sweep(mode: str, a, work: Path, extra: list[str]) -> dict:
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if p.returncode != 0:
-        sys.exit(f"sweep_timing: the {mode} sweep failed (exit {p.returncode}):\n{p.stderr[-4000:]}")
+        sys.exit(
+            f"sweep_timing: the {mode} sweep failed (exit {p.returncode}):\n{p.stderr[-4000:]}"
+        )
     jobs = []
     for d in sorted((work / "sweep").iterdir(), key=lambda d: d.name):
         if d.is_dir() and (d / "train_summary.json").is_file():
             stages = json.loads((d / "train_summary.json").read_text())["stages"]
-            jobs.append({
-                "job": d.name,
-                "train_wall_s": sum(float(s["metrics"].get("wall_s", 0.0)) for s in stages),
-                "cross_track_rmse_after_25s": stages[-1]["metrics"].get("cross_track_rmse_after_25s"),
-            })  # fmt: skip
+            jobs.append(
+                {
+                    "job": d.name,
+                    "train_wall_s": sum(float(s["metrics"].get("wall_s", 0.0)) for s in stages),
+                    "cross_track_rmse_after_25s": stages[-1]["metrics"].get(
+                        "cross_track_rmse_after_25s"
+                    ),
+                }
+            )
     if len(jobs) != len(a.seeds):
-        sys.exit(f"sweep_timing: the {mode} sweep wrote {len(jobs)} train_summary.json, expected {len(a.seeds)}")
-    return {"mode": mode, "wall_s": wall, "threads_per_job": threads, "loadavg_before": load, "command": cmd, "jobs": jobs}
+        sys.exit(
+            f"sweep_timing: the {mode} sweep wrote {len(jobs)} train_summary.json, expected {len(a.seeds)}"
+        )
+    return {
+        "mode": mode,
+        "wall_s": wall,
+        "threads_per_job": threads,
+        "loadavg_before": load,
+        "command": cmd,
+        "jobs": jobs,
+    }
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--experiment", default="pf_source", help="conf/experiment/NAME (default pf_source)")
-    ap.add_argument("--frames", type=int, default=8000, help="budget.pf_frames of each job (default 8000)")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="one job per seed (default 0 1)")
-    ap.add_argument("--n-jobs", type=int, default=2, help="joblib's n_jobs in the parallel run (default 2)")
+    ap.add_argument(
+        "--experiment", default="pf_source", help="conf/experiment/NAME (default pf_source)"
+    )
+    ap.add_argument(
+        "--frames", type=int, default=8000, help="budget.pf_frames of each job (default 8000)"
+    )
+    ap.add_argument(
+        "--seeds", type=int, nargs="+", default=[0, 1], help="one job per seed (default 0 1)"
+    )
+    ap.add_argument(
+        "--n-jobs", type=int, default=2, help="joblib's n_jobs in the parallel run (default 2)"
+    )
     ap.add_argument("--threads", type=int, default=1, help="torch threads per job (default 1)")
-    ap.add_argument("--serial-threads", type=int, default=None,
-                    help="torch threads per job in the one-after-the-other run (default: --threads, the same jobs)")
-    ap.add_argument("--repeat", type=int, default=1, help="alternate the two runs this many times; the minimum counts")
-    ap.add_argument("--work", type=Path, default=OUT / "runs", help="scratch folder for sweep and stage dirs")
+    ap.add_argument(
+        "--serial-threads",
+        type=int,
+        default=None,
+        help="torch threads per job in the one-after-the-other run (default: --threads, the same jobs)",
+    )
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="alternate the two runs this many times; the minimum counts",
+    )
+    ap.add_argument(
+        "--work", type=Path, default=OUT / "runs", help="scratch folder for sweep and stage dirs"
+    )
     ap.add_argument("--out", type=Path, default=OUT / "timing.json")
     ap.add_argument("overrides", nargs="*", help="more overrides for every job, after --")
     a = ap.parse_args(argv)

@@ -12,7 +12,7 @@ from usv_marl.vessel import VesselState
 
 
 def _errors(y_e, psi_e, y_e_dot, x_e_dot):
-    t = lambda v: torch.tensor([float(v)])  # noqa: E731
+    t = lambda v: torch.tensor([float(v)])
     return PathErrors(t(-50.0), t(y_e), t(psi_e), t(x_e_dot), t(y_e_dot), t(0.0))
 
 
@@ -26,7 +26,11 @@ def test_clos_is_the_static_course_law():
     law = CLOS(HeadingToYawRate(r_max=0.5), delta=5.0, k_chi=1.0)
     st = init_guidance_state((1,))
     end, gp = torch.zeros(1, 2), torch.zeros(1)
-    for y_e, ye_dot, xe_dot, psi in [(2.0, 0.1, 1.0, 0.3), (-1.0, -0.2, -0.8, -0.7), (0.0, 0.05, 1.2, 0.2)]:
+    for y_e, ye_dot, xe_dot, psi in [
+        (2.0, 0.1, 1.0, 0.3),
+        (-1.0, -0.2, -0.8, -0.7),
+        (0.0, 0.05, 1.2, 0.2),
+    ]:
         r_d, _ = law.step(st, _errors(y_e, -psi, ye_dot, xe_dot), _vessel(psi), gp, end, 0.05)
         want = max(-0.5, min(0.5, -math.atan(y_e / 5.0) - math.atan2(ye_dot, abs(xe_dot))))
         assert float(r_d) == pytest.approx(want, abs=1e-6)
@@ -47,7 +51,10 @@ def paper_pf(tmp_path_factory):
 
     def _e(*ov):
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            return run(compose("evaluate", overrides=[*ov, "scenario=paper_pf", "figures=false"]), tmp_path_factory.mktemp("e"))
+            return run(
+                compose("evaluate", overrides=[*ov, "scenario=paper_pf", "figures=false"]),
+                tmp_path_factory.mktemp("e"),
+            )
 
     return _e
 
@@ -57,7 +64,10 @@ def test_clos_holds_the_path_under_the_current_where_los_keeps_an_offset(paper_p
     ALOS's 0.34 m (docs/model.md), and it settles at 1.3 m/s too."""
     clos = paper_pf("guidance=clos")
     assert clos["cross_track_rmse_after_25s"] < 0.15
-    assert clos["cross_track_rmse_after_25s"] < 0.5 * paper_pf("guidance=alos")["cross_track_rmse_after_25s"]
+    assert (
+        clos["cross_track_rmse_after_25s"]
+        < 0.5 * paper_pf("guidance=alos")["cross_track_rmse_after_25s"]
+    )
     assert paper_pf("guidance=los")["cross_track_rmse_after_25s"] > 0.5
     fast = paper_pf("guidance=clos", "scenario.speed=1.3")
     assert fast["cross_track_rmse_after_25s"] < 0.25 and fast["settling_time_s"] is not None

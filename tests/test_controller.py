@@ -17,7 +17,11 @@ def paper_runs(tmp_path_factory):
 
     out = {}
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        for name, ov in {"rbf": [], "no_adapt": ["controller.adapt=false"], "pid": ["controller=pid"]}.items():
+        for name, ov in {
+            "rbf": [],
+            "no_adapt": ["controller.adapt=false"],
+            "pid": ["controller=pid"],
+        }.items():
             cfg = compose("evaluate", overrides=ov + ["figures=false", "guidance=los"])
             out[name] = run(cfg, tmp_path_factory.mktemp(name))
     return out
@@ -47,7 +51,14 @@ def _saturation_run(mode: str, mu: float = 20.0):
     """u_d = 1.5 m/s for 20 s against a 15 N thrust limit (1.29 m/s is the most it can
     reach), then u_d = 0.8 m/s, which needs about 6 N: the limit no longer binds."""
     cc = ControllerConfig(mu_u=mu, mu_r=mu, adaptation_error=mode)
-    core = make_core(VesselConfig(tau_u_max=15.0), cc, SimConfig(dtype="float64"), (1,), None, UncertaintyConfig())
+    core = make_core(
+        VesselConfig(tau_u_max=15.0),
+        cc,
+        SimConfig(dtype="float64"),
+        (1,),
+        None,
+        UncertaintyConfig(),
+    )
     core.reset(0.0, 0.0, 0.0)
     u, cmd, w = [], [], []
     for k in range(1200):
@@ -80,7 +91,9 @@ def test_eq4_as_printed_winds_up_which_is_why_compensated_is_default():
 
 
 def test_controller_state_resets_per_vehicle():
-    core = make_core(VesselConfig(), ControllerConfig(), SimConfig(), (3,), None, UncertaintyConfig())
+    core = make_core(
+        VesselConfig(), ControllerConfig(), SimConfig(), (3,), None, UncertaintyConfig()
+    )
     core.reset(0.0, 0.0, 0.0)
     for _ in range(50):
         core.step(1.0, 0.1)

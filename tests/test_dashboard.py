@@ -21,11 +21,24 @@ from usv_marl.dashboard import run_name
 register_configs()
 
 # a tiny curriculum: every stage evaluates 5 times on short scenarios (sim.dt = 0.1 s halves the steps)
-TINY = ["budget.pf_frames=1600", "budget.pf_transfer_frames=800", "budget.formation_frames=1600", "budget.num_envs=4",
-        "budget.init_random_frames=200", "budget.updates_per_step=1", "budget.formation_updates_per_step=1",
-        "algorithm.hidden=[16,16]", "live_eval.points=5", "live_eval.episodes=3", "scenario.duration=26",
-        "eval_formation.duration=16", "eval_formation.leader_burst=null", "sim.dt=0.1", "env.max_steps=100",
-        "progress=false"]  # fmt: skip
+TINY = [
+    "budget.pf_frames=1600",
+    "budget.pf_transfer_frames=800",
+    "budget.formation_frames=1600",
+    "budget.num_envs=4",
+    "budget.init_random_frames=200",
+    "budget.updates_per_step=1",
+    "budget.formation_updates_per_step=1",
+    "algorithm.hidden=[16,16]",
+    "live_eval.points=5",
+    "live_eval.episodes=3",
+    "scenario.duration=26",
+    "eval_formation.duration=16",
+    "eval_formation.leader_burst=null",
+    "sim.dt=0.1",
+    "env.max_steps=100",
+    "progress=false",
+]
 RUN = re.compile(r"^[^/]+/(ddpg|td3)/seed\d+(/[^/]+)?/[^/]+$")
 
 
@@ -76,24 +89,44 @@ def curriculum(tmp_path_factory):
 
 
 def test_one_readable_run_per_stage_with_live_eval_figures_and_hparams(curriculum):
-    cfg, d, summary = curriculum
+    cfg, _d, summary = curriculum
     runs = _runs(Path(cfg.tensorboard_dir))
     # one run per stage (no second hparams run), named <experiment>/<algorithm>/seed<N>/<stage>
-    assert sorted(runs) == [f"formation/ddpg/seed0/{s}" for s in ("formation", "pf_source", "pf_target")]
+    assert sorted(runs) == [
+        f"formation/ddpg/seed0/{s}" for s in ("formation", "pf_source", "pf_target")
+    ]
     assert all(RUN.match(r) for r in runs)
     for stage in summary["stages"]:
         acc = runs[f"formation/ddpg/seed0/{stage['name']}"]
         scalars, images = acc.Tags()["scalars"], acc.Tags()["images"]
         pf = stage["name"] != "formation"
-        live = ("eval/cross_track_rmse_after_25s", "eval/command_total_variation", "eval/episodes_converged_fraction") if pf \
-            else ("eval/alpha_error_mean_after_15s_deg",)  # fmt: skip
+        live = (
+            (
+                "eval/cross_track_rmse_after_25s",
+                "eval/command_total_variation",
+                "eval/episodes_converged_fraction",
+            )
+            if pf
+            else ("eval/alpha_error_mean_after_15s_deg",)
+        )
         for tag in live:
             steps = [e.step for e in acc.Scalars(tag)]
-            assert len(steps) >= 5 and steps[-1] == stage["metrics"]["frames"], (stage["name"], tag, steps)
+            assert len(steps) >= 5 and steps[-1] == stage["metrics"]["frames"], (
+                stage["name"],
+                tag,
+                steps,
+            )
         figure = "eval/trajectory" if pf else "eval/formation"
         assert figure in images and len(acc.Images(figure)) >= 5
-        for tag in ("train/episode_reward", "loss/critic", "throughput/frames_per_s", "throughput/updates_per_s",
-                    "throughput/share_env", "throughput/share_update", "throughput/share_eval"):  # fmt: skip
+        for tag in (
+            "train/episode_reward",
+            "loss/critic",
+            "throughput/frames_per_s",
+            "throughput/updates_per_s",
+            "throughput/share_env",
+            "throughput/share_update",
+            "throughput/share_eval",
+        ):
             assert tag in scalars, (stage["name"], tag)
         shares = [acc.Scalars(f"throughput/share_{k}")[-1].value for k in ("env", "update", "eval")]
         assert all(0 <= s <= 1 for s in shares) and sum(shares) <= 1.0 + 1e-6
@@ -116,7 +149,7 @@ def test_one_readable_run_per_stage_with_live_eval_figures_and_hparams(curriculu
 def test_cached_stages_show_under_the_experiment_that_reuses_them(curriculum, tmp_path):
     from usv_marl.train import run_curriculum
 
-    cfg, d, _ = curriculum
+    _, d, _ = curriculum
     again = _cfg("+experiment=pf_target", *TINY, f"runs_dir={d}/runs")
     summary = run_curriculum(again, tmp_path / "out")
     assert all(st["skipped"] for st in summary["stages"])
@@ -129,35 +162,73 @@ def test_cached_stages_show_under_the_experiment_that_reuses_them(curriculum, tm
     from usv_marl.dashboard import copy_run
 
     root = Path(again.tensorboard_dir)
-    assert not copy_run(root / "formation/ddpg/seed0/pf_source", root / "pf_target/ddpg/seed0/pf_source", "other-key")
+    assert not copy_run(
+        root / "formation/ddpg/seed0/pf_source",
+        root / "pf_target/ddpg/seed0/pf_source",
+        "other-key",
+    )
 
 
 def test_live_eval_cadence_does_not_change_what_is_learned(curriculum, tmp_path):
     """The same pf_source stage with 1 evaluation instead of 5 ends with the same weights."""
     from usv_marl.train import run_curriculum
 
-    cfg, d, summary = curriculum
-    one = _cfg("+experiment=formation", *TINY, "live_eval.points=1", "live_eval.gif=false", f"runs_dir={tmp_path}/runs",
-               "curriculum.stages=[{name: pf_source, task: path_following, reward: {lambda_x: 1.0, lambda_y: 1.0, c: 0.0}}]")  # fmt: skip
+    _, _, summary = curriculum
+    one = _cfg(
+        "+experiment=formation",
+        *TINY,
+        "live_eval.points=1",
+        "live_eval.gif=false",
+        f"runs_dir={tmp_path}/runs",
+        "curriculum.stages=[{name: pf_source, task: path_following, reward: {lambda_x: 1.0, lambda_y: 1.0, c: 0.0}}]",
+    )
     st = run_curriculum(one, tmp_path / "out")["stages"][0]
     ref = next(s for s in summary["stages"] if s["name"] == "pf_source")
-    assert Path(st["dir"]).name == Path(ref["dir"]).name  # points and gif are not part of the stage's key
+    # points and gif are not part of the stage's key
+    assert Path(st["dir"]).name == Path(ref["dir"]).name
     a, b = (torch.load(Path(x["actor"]), weights_only=True)["actor"] for x in (st, ref))
     assert all(torch.equal(a[k], b[k]) for k in a)
-    assert st["metrics"]["cross_track_rmse_after_25s"] == ref["metrics"]["cross_track_rmse_after_25s"]
+    assert (
+        st["metrics"]["cross_track_rmse_after_25s"] == ref["metrics"]["cross_track_rmse_after_25s"]
+    )
 
 
 def test_run_names_carry_a_sweeps_overrides():
-    assert run_name("formation", "ddpg", 0, "pf_source", ["+experiment=formation"]) == "formation/ddpg/seed0/pf_source"
+    assert (
+        run_name("formation", "ddpg", 0, "pf_source", ["+experiment=formation"])
+        == "formation/ddpg/seed0/pf_source"
+    )
     # a multirun job: the swept keys name it; seed, algorithm and plumbing never repeat
-    n = run_name("pf_target", "td3", 2, "pf_target", ["+experiment=pf_target", "seed=2", "algorithm=td3",
-                                                       "budget.tau=0.01", "algorithm.batch_size=256", "threads=1",
-                                                       "runs_dir=/a/b", "hydra.launcher.n_jobs=2"])  # fmt: skip
-    assert n == "pf_target/td3/seed2/algorithm.batch_size=256,budget.tau=0.01/pf_target" and RUN.match(n)
-    assert "/" not in run_name("e", "ddpg", 0, "s", ["curriculum.pf_checkpoint=x", "env.path_length=1/2"]).split("/")[3]
+    n = run_name(
+        "pf_target",
+        "td3",
+        2,
+        "pf_target",
+        [
+            "+experiment=pf_target",
+            "seed=2",
+            "algorithm=td3",
+            "budget.tau=0.01",
+            "algorithm.batch_size=256",
+            "threads=1",
+            "runs_dir=/a/b",
+            "hydra.launcher.n_jobs=2",
+        ],
+    )
+    assert (
+        n == "pf_target/td3/seed2/algorithm.batch_size=256,budget.tau=0.01/pf_target"
+        and RUN.match(n)
+    )
+    assert (
+        "/"
+        not in run_name(
+            "e", "ddpg", 0, "s", ["curriculum.pf_checkpoint=x", "env.path_length=1/2"]
+        ).split("/")[3]
+    )
     many = [f"algorithm.key_{i}={i}" for i in range(40)]
     long, other = run_name("e", "ddpg", 0, "s", many), run_name("e", "ddpg", 0, "s", many[:-1])
-    assert len(long.split("/")[3]) <= 120 and long != other  # capped for the file system, and still unique
+    # capped for the file system, and still unique
+    assert len(long.split("/")[3]) <= 120 and long != other
 
 
 def test_fleet_gif_frames_follow_the_fleet():
@@ -166,17 +237,34 @@ def test_fleet_gif_frames_follow_the_fleet():
 
     T = 200
     t = np.arange(T) * 0.5
-    s = {"t": t, "x": np.stack([t, t, t], 1), "y": np.stack([0 * t, 10 + 0 * t, -10 + 0 * t], 1), "psi": np.zeros((T, 3))}
+    s = {
+        "t": t,
+        "x": np.stack([t, t, t], 1),
+        "y": np.stack([0 * t, 10 + 0 * t, -10 + 0 * t], 1),
+        "psi": np.zeros((T, 3)),
+    }
     paths = np.array([[[0, 0], [100, 0]], [[0, 10], [100, 10]], [[0, -10], [100, -10]]], float)
-    frames = frames_of_series(s, paths, ["leader", "follower_0", "follower_1"], every=50, alpha_d=np.radians([0, 90, -90]))
-    assert len(frames) == 4 and frames[0].shape[-1] == 3 and not np.array_equal(frames[0], frames[-1])
+    frames = frames_of_series(
+        s, paths, ["leader", "follower_0", "follower_1"], every=50, alpha_d=np.radians([0, 90, -90])
+    )
+    assert (
+        len(frames) == 4 and frames[0].shape[-1] == 3 and not np.array_equal(frames[0], frames[-1])
+    )
     r = FleetRenderer()
     from usv_marl.envs.render import FleetFrame
 
-    r.draw_frame(FleetFrame(90.0, np.stack([s["x"][-1], s["y"][-1], s["psi"][-1]], -1), paths, ["a", "b", "c"],
-                            np.ones(3, bool)))  # fmt: skip
+    r.draw_frame(
+        FleetFrame(
+            90.0,
+            np.stack([s["x"][-1], s["y"][-1], s["psi"][-1]], -1),
+            paths,
+            ["a", "b", "c"],
+            np.ones(3, bool),
+        )
+    )
     lo, hi = r.ax.get_ylim()
-    assert lo < s["x"][-1, 0] < hi and hi - lo == pytest.approx(50.0)  # north window of 50 m around the fleet
+    # north window of 50 m around the fleet
+    assert lo < s["x"][-1, 0] < hi and hi - lo == pytest.approx(50.0)
     labels = [a.get_window_extent() for a in r.a_label]
     assert not any(labels[i].overlaps(labels[j]) for i in range(3) for j in range(i + 1, 3))
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save
 from usv_marl.agents.actor_critic import EnsembleActor
+from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save
 from usv_marl.agents.guidance import PFACN_PATH, load_pf_ensemble
 
 
@@ -29,7 +29,8 @@ def test_ensemble_command_is_the_members_mean_and_stays_bounded(tmp_path):
     obs = torch.randn(64, 6) * torch.tensor([1.0, 0.3, 10.0, 1.0, 50.0, 1.0])
     got = ens(TensorDict({"observation": obs}, [64]))["action"]
     each = torch.stack([m(TensorDict({"observation": obs}, [64]))["action"] for m in ens.members])
-    assert not torch.allclose(each[0], each[1])  # the members differ, so the mean is not one of them
+    # the members differ, so the mean is not one of them
+    assert not torch.allclose(each[0], each[1])
     torch.testing.assert_close(got, each.mean(0))
 
 
@@ -40,7 +41,9 @@ def _eval(*ov):
     from usv_marl.evaluate import run
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose("evaluate", overrides=["guidance=ddpg", "figures=false", "scenario.duration=30", *ov]), run
+        return compose(
+            "evaluate", overrides=["guidance=ddpg", "figures=false", "scenario.duration=30", *ov]
+        ), run
 
 
 def test_ensemble_of_one_policy_twice_is_that_policy(tmp_path):
@@ -61,9 +64,14 @@ def test_ensemble_config_and_checkpoint_errors(tmp_path):
     from usv_marl.config import ConfigError
 
     a, b = _actor_file(tmp_path, "a.pt", 0), _actor_file(tmp_path, "b.pt", 1)
-    for ov, msg in [((f"guidance.ensemble=[{a},{b}]", "guidance=los"), "needs guidance=ddpg"),
-                    ((f"guidance.ensemble=[{a}]",), "two or more"),
-                    ((f"guidance.ensemble=[{a},{b}]", f"guidance.checkpoint={a}"), "either guidance.checkpoint")]:  # fmt: skip
+    for ov, msg in [
+        ((f"guidance.ensemble=[{a},{b}]", "guidance=los"), "needs guidance=ddpg"),
+        ((f"guidance.ensemble=[{a}]",), "two or more"),
+        (
+            (f"guidance.ensemble=[{a},{b}]", f"guidance.checkpoint={a}"),
+            "either guidance.checkpoint",
+        ),
+    ]:
         cfg, run = _eval(*ov)
         with pytest.raises(ConfigError, match=f"guidance.ensemble.*{msg}"):
             run(cfg, tmp_path / "x")
@@ -75,8 +83,12 @@ def test_ensemble_config_and_checkpoint_errors(tmp_path):
         load_pf_ensemble([a, wide])
     with pytest.raises(CheckpointError, match="none.pt"):
         load_pf_ensemble([a, tmp_path / "none.pt"])
-    with pytest.raises(CheckpointError, match="pfacn.pt is of kind 'ensemble': ensemble members must be actor checkpoints"):
-        load_pf_ensemble([a, PFACN_PATH])  # the shipped ensemble is not a member; list its members' files instead
+    with pytest.raises(
+        CheckpointError,
+        match="pfacn.pt is of kind 'ensemble': ensemble members must be actor checkpoints",
+    ):
+        # the shipped ensemble is not a member; list its members' files instead
+        load_pf_ensemble([a, PFACN_PATH])
 
 
 def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
@@ -84,7 +96,12 @@ def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
     as guidance=ddpg, guidance.checkpoint and curriculum.pf_checkpoint load it, to the mean of
     its members, and steers the formation task's ActorHeading with that mean."""
     from usv_marl.agents.checkpoint import load_actor, safe_load
-    from usv_marl.agents.guidance import PF_OBS_DIMS, ActorHeading, load_pf_actor, pf_ensemble_payload
+    from usv_marl.agents.guidance import (
+        PF_OBS_DIMS,
+        ActorHeading,
+        load_pf_actor,
+        pf_ensemble_payload,
+    )
     from usv_marl.geometry import PathErrors
 
     paths = [_actor_file(tmp_path, f"m{i}.pt", seed=10 + i) for i in range(2)]
@@ -98,7 +115,14 @@ def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
     assert not torch.allclose(each[0], each[1])
     torch.testing.assert_close(ens(TensorDict({"observation": obs}, [32]))["action"], each.mean(0))
     actor, ck = load_pf_actor(f)  # the frozen PFACN of a formation stage
-    e = PathErrors(x_e=obs[:, 4], y_e=obs[:, 2], psi_e=obs[:, 0], x_e_dot=obs[:, 5], y_e_dot=obs[:, 3], psi_e_dot=obs[:, 1])
+    e = PathErrors(
+        x_e=obs[:, 4],
+        y_e=obs[:, 2],
+        psi_e=obs[:, 0],
+        x_e_dot=obs[:, 5],
+        y_e_dot=obs[:, 3],
+        psi_e_dot=obs[:, 1],
+    )
     torch.testing.assert_close(ActorHeading(actor)(e), each.mean(0)[:, 0])
 
 
@@ -118,31 +142,81 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     from usv_marl.agents.guidance import PF_OBS_DIMS
 
     out = tmp_path / "ship" / "pfacn.pt"
-    tiny = ["budget.pf_frames=480", "budget.pf_transfer_frames=240", "budget.num_envs=4", "budget.init_random_frames=120",
-            "budget.updates_per_step=1", "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=100000",
-            "algorithm.hidden=[16,16]", "scenario.duration=30"]  # fmt: skip
-    pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(out), "--runs", str(tmp_path / "runs"),
-                     "--sweep", str(tmp_path / "sweep"), *tiny])  # fmt: skip
+    tiny = [
+        "budget.pf_frames=480",
+        "budget.pf_transfer_frames=240",
+        "budget.num_envs=4",
+        "budget.init_random_frames=120",
+        "budget.updates_per_step=1",
+        "live_eval.points=1",
+        "live_eval.gif=false",
+        "budget.checkpoint_every_frames=100000",
+        "algorithm.hidden=[16,16]",
+        "scenario.duration=30",
+    ]
+    pretrained.main(
+        [
+            "--seeds",
+            "0",
+            "1",
+            "--jobs",
+            "1",
+            "--out",
+            str(out),
+            "--runs",
+            str(tmp_path / "runs"),
+            "--sweep",
+            str(tmp_path / "sweep"),
+            *tiny,
+        ]
+    )
     assert sorted(p.name for p in out.parent.iterdir()) == ["pfacn.json", "pfacn.pt"]
     card, ck = json.loads(out.with_suffix(".json").read_text()), safe_load(out)
     assert ck["kind"] == "ensemble" and json.loads(ck["card"]) == card and card["seeds"] == [0, 1]
-    assert [m["command"].split()[4] for m in card["members"]] == ["seed=0", "seed=1"] and not card["stages_reused_from_cache"]
+    assert [m["command"].split()[4] for m in card["members"]] == ["seed=0", "seed=1"] and not card[
+        "stages_reused_from_cache"
+    ]
     ens, _ = load_actor(out, "path_following", PF_OBS_DIMS)
-    assert len(ens.members) == 2 and math.isfinite(card["metrics_paper_pf"]["cross_track_rmse_after_25s"])
+    assert len(ens.members) == 2 and math.isfinite(
+        card["metrics_paper_pf"]["cross_track_rmse_after_25s"]
+    )
     # the card's metrics are the ensemble's on the members' scenario (30 s here), not a member's
     assert card["metrics_paper_pf_overrides"] == ["scenario.duration=30"]
-    assert card["metrics_paper_pf"]["final_cross_track_m"] not in [m["metrics_paper_pf"]["final_cross_track_m"] for m in card["members"]]
+    assert card["metrics_paper_pf"]["final_cross_track_m"] not in [
+        m["metrics_paper_pf"]["final_cross_track_m"] for m in card["members"]
+    ]
     # --select validation (the same stages, reused): the member with the lowest validation
     # cross-track RMS, as a plain actor file; every member's validation score on the card
     val = tmp_path / "ship2" / "pfacn.pt"
-    pretrained.main(["--seeds", "0", "1", "--jobs", "1", "--out", str(val), "--runs", str(tmp_path / "runs"),
-                     "--sweep", str(tmp_path / "sweep2"), "--reuse", "--select", "validation", *tiny])  # fmt: skip
+    pretrained.main(
+        [
+            "--seeds",
+            "0",
+            "1",
+            "--jobs",
+            "1",
+            "--out",
+            str(val),
+            "--runs",
+            str(tmp_path / "runs"),
+            "--sweep",
+            str(tmp_path / "sweep2"),
+            "--reuse",
+            "--select",
+            "validation",
+            *tiny,
+        ]
+    )
     vcard, vck = json.loads(val.with_suffix(".json").read_text()), safe_load(val)
     scores = {m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in vcard["members"]}
-    assert scores == {m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in card["members"]}  # deterministic
+    assert scores == {
+        m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in card["members"]
+    }  # deterministic
     assert vck["kind"] == "actor" and vcard["selected_seed"] == min(scores, key=scores.get)
     assert len(vcard["stages_reused_from_cache"]) == 4  # pf_source and pf_target of both seeds
-    chosen = safe_load(next(m["actor"] for m in vcard["members"] if m["seed"] == vcard["selected_seed"]))
+    chosen = safe_load(
+        next(m["actor"] for m in vcard["members"] if m["seed"] == vcard["selected_seed"])
+    )
     assert all(torch.equal(v, chosen["actor"][k]) for k, v in vck["actor"].items())
     # the rule is in the file and on the card (--reduce median writes it the same way: the payload
     # and loading of a median file are tested above, without a third training run here)
@@ -161,16 +235,24 @@ def test_median_ensemble_ignores_one_outlying_member(tmp_path):
     P, Q, R = (_actor_file(tmp_path, f"{n}.pt", s) for n, s in (("p", 0), ("q", 1), ("r", 2)))
     torch.manual_seed(0)
     obs = torch.randn(64, 6) * torch.tensor([1.0, 0.3, 10.0, 1.0, 50.0, 1.0])
-    act = lambda a: a(TensorDict({"observation": obs.clone()}, [64]))["action"]  # noqa: E731
+    act = lambda a: a(TensorDict({"observation": obs.clone()}, [64]))["action"]
     p = act(load_actor(P, "path_following", 6)[0])
     med = load_pf_guidance(ensemble=[P, Q, P], reduce="median")
     torch.testing.assert_close(act(med.actor), p, rtol=0, atol=0)
     assert not torch.allclose(act(load_pf_guidance(ensemble=[P, Q, P]).actor), p)  # the mean
     each = torch.stack([act(load_actor(f, "path_following", 6)[0]) for f in (P, Q, R)])
     assert each.argsort(0)[1].unique().numel() == 3  # each member is the middle one at some steps
-    for order in ([P, Q, R], [R, P, Q], [Q, R, P]):  # whichever member is the middle one, in any order
-        torch.testing.assert_close(act(load_pf_guidance(ensemble=order, reduce="median").actor), each.sort(0).values[1])
-    torch.testing.assert_close(act(load_pf_guidance(ensemble=[P, Q], reduce="median").actor), each[:2].mean(0))
+    for order in (
+        [P, Q, R],
+        [R, P, Q],
+        [Q, R, P],
+    ):  # whichever member is the middle one, in any order
+        torch.testing.assert_close(
+            act(load_pf_guidance(ensemble=order, reduce="median").actor), each.sort(0).values[1]
+        )
+    torch.testing.assert_close(
+        act(load_pf_guidance(ensemble=[P, Q], reduce="median").actor), each[:2].mean(0)
+    )
     with pytest.raises(ValueError, match="reduce must be one of"):
         EnsembleActor([], reduce="max")
 
@@ -180,20 +262,36 @@ def test_ensemble_file_keeps_its_rule_and_the_config_replaces_it(tmp_path):
     (guidance.checkpoint, curriculum.pf_checkpoint); guidance.ensemble_reduce=mean replaces it; a
     file without the key (as the shipped pfacn.pt was written) is the mean."""
     from usv_marl.agents.checkpoint import load_actor, safe_load
-    from usv_marl.agents.guidance import PF_OBS_DIMS, load_pf_actor, load_pf_guidance, pf_ensemble_payload
+    from usv_marl.agents.guidance import (
+        PF_OBS_DIMS,
+        load_pf_actor,
+        load_pf_guidance,
+        pf_ensemble_payload,
+    )
 
     paths = [_actor_file(tmp_path, f"m{i}.pt", seed=20 + i) for i in range(3)]
     f = atomic_save(pf_ensemble_payload(paths, reduce="median"), tmp_path / "med.pt")
     assert safe_load(f)["reduce"] == "median"
     assert load_actor(f, "path_following", PF_OBS_DIMS)[0].reduce == "median"
-    assert load_pf_actor(f)[0].reduce == "median" and load_pf_guidance(f).actor.reduce == "median"  # guidance.checkpoint
+    # guidance.checkpoint
+    assert load_pf_actor(f)[0].reduce == "median" and load_pf_guidance(f).actor.reduce == "median"
     assert load_pf_guidance(f, reduce="mean").actor.reduce == "mean"
     mean_file = atomic_save(pf_ensemble_payload(paths), tmp_path / "mean.pt")
-    assert load_pf_guidance(mean_file).actor.reduce == "mean" and load_pf_guidance(mean_file, reduce="median").actor.reduce == "median"
+    assert (
+        load_pf_guidance(mean_file).actor.reduce == "mean"
+        and load_pf_guidance(mean_file, reduce="median").actor.reduce == "median"
+    )
     old = {k: v for k, v in safe_load(f).items() if k != "reduce"}
-    assert load_actor(atomic_save(old, tmp_path / "old.pt"), "path_following", PF_OBS_DIMS)[0].reduce == "mean"
+    assert (
+        load_actor(atomic_save(old, tmp_path / "old.pt"), "path_following", PF_OBS_DIMS)[0].reduce
+        == "mean"
+    )
     with pytest.raises(CheckpointError, match="bad.pt combines its members by 'max'"):
-        load_actor(atomic_save({**old, "reduce": "max"}, tmp_path / "bad.pt"), "path_following", PF_OBS_DIMS)
+        load_actor(
+            atomic_save({**old, "reduce": "max"}, tmp_path / "bad.pt"),
+            "path_following",
+            PF_OBS_DIMS,
+        )
     with pytest.raises(ValueError, match="reduce must be one of"):
         pf_ensemble_payload(paths, reduce="max")  # never written
     with pytest.raises(ValueError, match="reduce must be one of"):
@@ -204,12 +302,18 @@ def test_ensemble_reduce_errors_name_the_key(tmp_path):
     from usv_marl.config import ConfigError
 
     a, b = _actor_file(tmp_path, "a.pt", 0), _actor_file(tmp_path, "b.pt", 1)
-    for ov, msg in [((f"guidance.ensemble=[{a},{b}]", "guidance.ensemble_reduce=max"), "must be one of mean, median"),
-                    (("guidance=los", "guidance.ensemble_reduce=median"), "needs guidance=ddpg"),
-                    ]:  # fmt: skip
+    for ov, msg in [
+        (
+            (f"guidance.ensemble=[{a},{b}]", "guidance.ensemble_reduce=max"),
+            "must be one of mean, median",
+        ),
+        (("guidance=los", "guidance.ensemble_reduce=median"), "needs guidance=ddpg"),
+    ]:
         cfg, run = _eval(*ov)
         with pytest.raises(ConfigError, match=f"guidance.ensemble_reduce: .*{msg}"):
             run(cfg, tmp_path / "x")
     cfg, run = _eval(f"guidance.checkpoint={a}", "guidance.ensemble_reduce=median")
-    with pytest.raises(CheckpointError, match="a.pt is a single actor, not an ensemble: guidance.ensemble_reduce"):
+    with pytest.raises(
+        CheckpointError, match="a.pt is a single actor, not an ensemble: guidance.ensemble_reduce"
+    ):
         run(cfg, tmp_path / "x")

@@ -17,7 +17,12 @@ def _rand_actions(env, steps, seed=0):
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(steps):
-        out.append({a: rng.uniform(env.action_space(a).low, env.action_space(a).high).astype(np.float32) for a in env.possible_agents})
+        out.append(
+            {
+                a: rng.uniform(env.action_space(a).low, env.action_space(a).high).astype(np.float32)
+                for a in env.possible_agents
+            }
+        )
     return out
 
 
@@ -63,19 +68,23 @@ def test_truncation_at_max_steps_default_600():
     assert env.cfg.max_steps == 600 and env.task.dt == DT
     env = usv_fleet_v0.parallel_env(task="path_following", num_followers=1, max_steps=5)
     env.reset(seed=0)
-    for k in range(5):
+    for _k in range(5):
         _, _, term, trunc, _ = env.step({a: np.zeros(1, np.float32) for a in env.agents})
     assert all(trunc.values()) and not any(term.values()) and env.agents == []
 
 
 def test_termination_corridor_and_end():
     # corridor: start 3 m off the path with a 2 m corridor -> terminated at the first step
-    env = usv_fleet_v0.parallel_env(task="path_following", num_followers=1, initial_y_e=3.0, corridor=2.0)
+    env = usv_fleet_v0.parallel_env(
+        task="path_following", num_followers=1, initial_y_e=3.0, corridor=2.0
+    )
     env.reset(seed=0)
     _, _, term, trunc, _ = env.step({a: np.zeros(1, np.float32) for a in env.agents})
     assert all(term.values()) and not any(trunc.values()) and env.agents == []
     # end point: a 0.5 m path at 1 m/s initial speed -> x_e > 0 within a few steps
-    env = usv_fleet_v0.parallel_env(task="path_following", num_followers=0, path_end=(0.5, 0.0), initial_y_e=0.0, initial_u=1.0)
+    env = usv_fleet_v0.parallel_env(
+        task="path_following", num_followers=0, path_end=(0.5, 0.0), initial_y_e=0.0, initial_u=1.0
+    )
     env.reset(seed=0)
     for k in range(40):
         _, _, term, _, _ = env.step({"leader_0": np.zeros(1, np.float32)})
@@ -108,8 +117,16 @@ def _same(h1, h2):
 
 
 def test_same_seed_same_episode_with_randomisation():
-    kw = dict(task="formation", num_followers=2, max_steps=120, random_speed=(0.5, 1.5), random_y_e=(-3, 3),
-              random_psi_deg=(-20, 20), random_path_angle_deg=(-180, 180), random_time_offset=(0, 100))
+    kw = dict(
+        task="formation",
+        num_followers=2,
+        max_steps=120,
+        random_speed=(0.5, 1.5),
+        random_y_e=(-3, 3),
+        random_psi_deg=(-20, 20),
+        random_path_angle_deg=(-180, 180),
+        random_time_offset=(0, 100),
+    )
     e1, e2 = usv_fleet_v0.parallel_env(**kw), usv_fleet_v0.parallel_env(**kw)
     acts = _rand_actions(e1, 120)
     h1, h2 = _episode(e1, acts, 7), _episode(e2, acts, 7)
@@ -131,24 +148,34 @@ def test_randomisation_off_by_default():
 def test_random_path_length_sets_initial_along_track_error():
     """x_e is measured from the path's end point (Fig. 2): a path of length L starts at x_e = -L,
     whatever the path angle, and every L lies in the drawn range."""
-    env = UsvFleetEnv(task="path_following", num_followers=0, num_envs=64, initial_y_e=0.0, seed=3,
-                      random_path_length=(50.0, 150.0), random_path_angle_deg=(-180.0, 180.0))  # fmt: skip
+    env = UsvFleetEnv(
+        task="path_following",
+        num_followers=0,
+        num_envs=64,
+        initial_y_e=0.0,
+        seed=3,
+        random_path_length=(50.0, 150.0),
+        random_path_angle_deg=(-180.0, 180.0),
+    )
     td = env.reset()
     L = (env.task.scen.end - env.task.scen.start).norm(dim=-1)[:, 0]
     assert float(L.min()) >= 50.0 and float(L.max()) <= 150.0 and float(L.max() - L.min()) > 50.0
-    x_e = td["leader", "observation"][:, 0, 4]  # X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot]
+    # X_PF = [psi_e, psi_e_dot, y_e, y_e_dot, x_e, x_e_dot]
+    x_e = td["leader", "observation"][:, 0, 4]
     torch.testing.assert_close(x_e, -L.to(x_e.dtype), atol=1e-3, rtol=0)
 
 
 # ---------------------------------------------------------------- agents leaving
 def test_fault_follower_leaves_mid_episode():
-    env = usv_fleet_v0.parallel_env(task="formation", num_followers=3, max_steps=60, faults=[{"agent": "follower_1", "t": 1.0}])
+    env = usv_fleet_v0.parallel_env(
+        task="formation", num_followers=3, max_steps=60, faults=[{"agent": "follower_1", "t": 1.0}]
+    )
     env.reset(seed=0)
     seen = None
     for k in range(60):
         acts = {a: np.ones(1, np.float32) for a in env.agents}
         _, rew, term, trunc, _ = env.step(acts)
-        if "follower_1" in term and term["follower_1"]:
+        if term.get("follower_1"):
             seen = k
             assert not any(term[a] for a in term if a != "follower_1")
         if seen is not None and k > seen:
@@ -173,10 +200,16 @@ def test_remove_agent_and_wrapper_with_mask():
         env.remove_agent("follower_0")
     with pytest.raises(ValueError, match="known: leader_0, follower_0, follower_1"):
         env.remove_agent("follower_9")
-    # via TorchRL's wrapper (needs use_mask=True, done_on_any=False, see MODEL-NOTES section 5)
+    # via TorchRL's wrapper (needs use_mask=True, done_on_any=False, see docs/envs.md)
     w = PettingZooWrapper(
-        usv_fleet_v0.parallel_env(task="formation", num_followers=2, max_steps=30, faults=[{"agent": "follower_0", "t": 0.5}]),
-        use_mask=True, done_on_any=False,
+        usv_fleet_v0.parallel_env(
+            task="formation",
+            num_followers=2,
+            max_steps=30,
+            faults=[{"agent": "follower_0", "t": 0.5}],
+        ),
+        use_mask=True,
+        done_on_any=False,
     )
     td = w.rollout(40, break_when_any_done=True)
     mask = td["follower", "mask"]
@@ -206,7 +239,9 @@ def _one_step(task, action, **kw):
 
 @pytest.mark.parametrize("lx,ly,c", [(1.0, 1.0, 0.0), (0.5, 1.5, 0.02)])
 def test_r_pf_near_branch(lx, ly, c):
-    (obs, rew, _, _, _), env = _one_step("path_following", 0.3, num_followers=1, initial_y_e=0.5, lambda_x=lx, lambda_y=ly, c=c)
+    (obs, rew, _, _, _), _env = _one_step(
+        "path_following", 0.3, num_followers=1, initial_y_e=0.5, lambda_x=lx, lambda_y=ly, c=c
+    )
     psi_e, _, y_e, _, x_e, _ = (float(v) for v in obs["leader_0"])
     assert abs(math.degrees(psi_e)) < 90
     r_d_dot = (0.3 - 0.0) / DT  # r_d_prev is 0 after reset
@@ -217,7 +252,15 @@ def test_r_pf_near_branch(lx, ly, c):
 
 
 def test_r_pf_far_branch():
-    (obs, rew, _, _, _), _ = _one_step("path_following", 0.1, num_followers=1, initial_psi_deg=150.0, c=0.02, lambda_x=0.5, lambda_y=1.5)
+    (obs, rew, _, _, _), _ = _one_step(
+        "path_following",
+        0.1,
+        num_followers=1,
+        initial_psi_deg=150.0,
+        c=0.02,
+        lambda_x=0.5,
+        lambda_y=1.5,
+    )
     psi_deg = abs(math.degrees(float(obs["leader_0"][0])))
     assert psi_deg >= 90
     assert rew["leader_0"] == pytest.approx(-math.exp(0.1 * (psi_deg - 180.0)), abs=1e-5)
@@ -227,8 +270,16 @@ def test_r_pf_far_branch():
 def test_r_f_both_branches(alpha_deg):
     along = 10.0 * math.tan(math.radians(alpha_deg))  # bearing from the leader = 90 - alpha_deg
     fol = [{"offset": 10.0, "alpha_d_deg": 90.0, "start_along": along}]
-    (obs, rew, _, _, _), _ = _one_step("formation", 1.0, num_followers=1, followers=fol, disturbance=False, uncertainty=False,
-                                        initial_u=1.0, speed=0.3)  # leader slows down: alpha_e_dot != 0
+    (obs, rew, _, _, _), _ = _one_step(
+        "formation",
+        1.0,
+        num_followers=1,
+        followers=fol,
+        disturbance=False,
+        uncertainty=False,
+        initial_u=1.0,
+        speed=0.3,
+    )  # leader slows down: alpha_e_dot != 0
     a = math.degrees(float(obs["follower_0"][0]))
     a_dot = math.degrees(float(obs["follower_0"][1]))
     assert a == pytest.approx(alpha_deg, abs=0.05)
@@ -248,7 +299,9 @@ def test_formation_leader_scripted_and_speed_burst():
     for env, lead in ((e1, 0.0), (e2, 2.0)):
         env.reset(seed=0)
         for _ in range(40):
-            o, *_ = env.step({"leader_0": np.full(1, lead, np.float32), "follower_0": np.ones(1, np.float32)})
+            _o, *_ = env.step(
+                {"leader_0": np.full(1, lead, np.float32), "follower_0": np.ones(1, np.float32)}
+            )
         h.append(env.state())
     np.testing.assert_array_equal(h[0], h[1])  # leader's action ignored
     e3 = usv_fleet_v0.parallel_env(leader_controlled=True, **kw)
@@ -270,7 +323,9 @@ def test_callable_heading_policy():
         calls.append(errors.y_e.shape)
         return (-0.1 * errors.y_e).clamp(-0.5, 0.5)
 
-    env = usv_fleet_v0.parallel_env(task="formation", num_followers=2, heading_policy=policy, max_steps=10)
+    env = usv_fleet_v0.parallel_env(
+        task="formation", num_followers=2, heading_policy=policy, max_steps=10
+    )
     env.reset(seed=0)
     for _ in range(10):
         env.step({a: np.ones(1, np.float32) for a in env.agents})
@@ -300,8 +355,15 @@ def test_bad_inputs():
         env.step({"leader_0": np.zeros(1, np.float32)})
     with pytest.raises(ValueError, match="known: leader_0, follower_0"):
         env.observation_space("follower_3")
-    clip = usv_fleet_v0.parallel_env(task="path_following", num_followers=1, action_out_of_bounds="clip", sim={"dtype": "float64"})
-    ref = usv_fleet_v0.parallel_env(task="path_following", num_followers=1, sim={"dtype": "float64"})
+    clip = usv_fleet_v0.parallel_env(
+        task="path_following",
+        num_followers=1,
+        action_out_of_bounds="clip",
+        sim={"dtype": "float64"},
+    )
+    ref = usv_fleet_v0.parallel_env(
+        task="path_following", num_followers=1, sim={"dtype": "float64"}
+    )
     clip.reset(seed=0), ref.reset(seed=0)
     o1, *_ = clip.step({"leader_0": np.array([9.0]), "follower_0": np.array([-9.0])})
     o2, *_ = ref.step({"leader_0": np.array([0.5]), "follower_0": np.array([-0.5])})
@@ -361,7 +423,9 @@ def test_partial_reset():
     assert torch.equal(o[0], obs_before[0]) and torch.equal(o[2], obs_before[2])
     assert not torch.equal(o[1], obs_before[1])
     assert o[1, 0, 2] == pytest.approx(-10.0)  # back at the start
-    assert float(env.task.core.t[1, 0]) == 0.0 and float(env.task.core.t[0, 0]) == pytest.approx(5 * DT)
+    assert float(env.task.core.t[1, 0]) == 0.0 and float(env.task.core.t[0, 0]) == pytest.approx(
+        5 * DT
+    )
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA")
@@ -379,11 +443,17 @@ def test_cuda():
 def test_parity_pettingzoo_wrapper_native(task):
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
-    kw = dict(task=task, num_followers=2, sim={"dtype": "float64"}, random_y_e=(-2, 2), random_speed=(0.5, 1.5))
+    kw = dict(
+        task=task,
+        num_followers=2,
+        sim={"dtype": "float64"},
+        random_y_e=(-2, 2),
+        random_speed=(0.5, 1.5),
+    )
     pz = usv_fleet_v0.parallel_env(**kw)
     w = PettingZooWrapper(usv_fleet_v0.parallel_env(**kw), seed=5)
     nat = UsvFleetEnv(num_envs=1, seed=5, **kw)
-    obs, _ = pz.reset(seed=5)
+    _obs, _ = pz.reset(seed=5)
     tw, tn = w.reset(seed=5), nat.reset()  # the wrapper already drew one reset at construction
     rng = np.random.default_rng(1)
     lo = pz.action_space("follower_0").low
@@ -404,8 +474,12 @@ def test_parity_pettingzoo_wrapper_native(task):
                 torch.testing.assert_close(td[g, "observation"][lead], po, rtol=1e-6, atol=1e-6)
                 torch.testing.assert_close(td[g, "reward"][lead], pr, rtol=1e-6, atol=1e-6)
                 assert torch.equal(td[g, "done"][lead], pd)
-                assert torch.equal(td[g, "terminated"][lead], torch.tensor([[te[n]] for n in names]))
-            torch.testing.assert_close(tw["next", g, "info", "y_e"], tn["next", g, "info", "y_e"][0])
+                assert torch.equal(
+                    td[g, "terminated"][lead], torch.tensor([[te[n]] for n in names])
+                )
+            torch.testing.assert_close(
+                tw["next", g, "info", "y_e"], tn["next", g, "info", "y_e"][0]
+            )
         assert torch.equal(tw["next", "done"], tn["next", "done"][0])
         tw, tn = tw["next"].clone(), tn["next"].clone()
         steps += 1
@@ -414,7 +488,9 @@ def test_parity_pettingzoo_wrapper_native(task):
 
 # ------------------------------------------------------------------------- render
 def test_render_rgb_array_and_gif(tmp_path):
-    env = usv_fleet_v0.parallel_env(task="formation", num_followers=2, render_mode="rgb_array", max_steps=10)
+    env = usv_fleet_v0.parallel_env(
+        task="formation", num_followers=2, render_mode="rgb_array", max_steps=10
+    )
     env.reset(seed=0)
     frames = [env.render()]
     for _ in range(3):
@@ -438,12 +514,14 @@ def test_compiled_step_matches_eager():
     tolerance, and a bad action raises in "raise" mode without advancing the state."""
     from usv_marl.envs.fleet import FleetConfig, FleetTask
 
-    kw = dict(task="formation", num_followers=2, max_steps=40, faults=[{"agent": "follower_1", "t": 0.5}])
+    kw = dict(
+        task="formation", num_followers=2, max_steps=40, faults=[{"agent": "follower_1", "t": 0.5}]
+    )
     eager = FleetTask(FleetConfig(**kw), num_envs=2)
     comp = FleetTask(FleetConfig(**kw, sim={"compile": True}), num_envs=2)
     eager.reset(seed=3), comp.reset(seed=3)
     g = torch.Generator().manual_seed(0)
-    for k in range(25):
+    for _k in range(25):
         a = eager.act_high * torch.rand(2, 3, generator=g)
         oe, oc = eager.step(a), comp.step(a)
         for x, y in zip(oe, oc):

@@ -11,16 +11,29 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = [
-    "cross_track_rmse_after_25s", "cross_track_rmse", "max_overshoot_m", "settling_time_s",
-    "final_cross_track_m", "heading_error_final_deg", "surge_error_rmse", "yaw_rate_error_rmse",
-    "tau_u_abs_max", "tau_r_abs_max", "saturation_fraction", "weight_norm_max",
-    "command_total_variation", "mean_reward_target", "config",
-]  # fmt: skip
+    "cross_track_rmse_after_25s",
+    "cross_track_rmse",
+    "max_overshoot_m",
+    "settling_time_s",
+    "final_cross_track_m",
+    "heading_error_final_deg",
+    "surge_error_rmse",
+    "yaw_rate_error_rmse",
+    "tau_u_abs_max",
+    "tau_r_abs_max",
+    "saturation_fraction",
+    "weight_norm_max",
+    "command_total_variation",
+    "mean_reward_target",
+    "config",
+]
 
 
 def cli(*args, module="usv_marl.evaluate"):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, env=env
+    )
 
 
 def test_evaluate_writes_metrics_series_and_figures(tmp_path):
@@ -36,15 +49,27 @@ def test_evaluate_writes_metrics_series_and_figures(tmp_path):
 
 def test_public_overrides(tmp_path):
     p = cli(
-        "scenario.path.start=[0,0]", "scenario.path.end=[0,100]", "scenario.initial_pose=[-6,0,90]",
-        "scenario.speed=1.2", "scenario.duration=20", "scenario.disturbance.enabled=false",
-        "scenario.disturbance.scale=0.5", "scenario.uncertainty.enabled=false", "controller=pid", "seed=3",
-        "figures=false", f"hydra.run.dir={tmp_path}",
-    )  # fmt: skip
+        "scenario.path.start=[0,0]",
+        "scenario.path.end=[0,100]",
+        "scenario.initial_pose=[-6,0,90]",
+        "scenario.speed=1.2",
+        "scenario.duration=20",
+        "scenario.disturbance.enabled=false",
+        "scenario.disturbance.scale=0.5",
+        "scenario.uncertainty.enabled=false",
+        "controller=pid",
+        "seed=3",
+        "figures=false",
+        f"hydra.run.dir={tmp_path}",
+    )
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     c = m["config"]
-    assert c["scenario"]["path"]["end"] == [0, 100] and c["controller"]["name"] == "pid" and c["seed"] == 3
+    assert (
+        c["scenario"]["path"]["end"] == [0, 100]
+        and c["controller"]["name"] == "pid"
+        and c["seed"] == 3
+    )
     assert m["duration_s"] == pytest.approx(20.0)
     # path to the east, vessel 6 m south of it = 6 m to starboard: y_e(0) = +6
     import numpy as np
@@ -81,12 +106,26 @@ def test_bad_input_is_one_clear_line(override, key, tmp_path):
 @pytest.fixture(scope="module")
 def baseline_sweep(tmp_path_factory):
     d = tmp_path_factory.mktemp("sweep")
-    p = cli("-m", "scenario=paper_pf", "guidance=los,plos,ilos,alos", "figures=false", f"hydra.sweep.dir={d}")
+    p = cli(
+        "-m",
+        "scenario=paper_pf",
+        "guidance=los,plos,ilos,alos",
+        "figures=false",
+        f"hydra.sweep.dir={d}",
+    )
     assert p.returncode == 0, p.stderr
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    q = subprocess.run([sys.executable, str(ROOT / "experiments/compare_baselines.py"), str(d)], capture_output=True, text=True, env=env)
+    q = subprocess.run(
+        [sys.executable, str(ROOT / "experiments/compare_baselines.py"), str(d)],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert q.returncode == 0, q.stderr
-    runs = {json.loads(f.read_text())["guidance"]: json.loads(f.read_text()) for f in d.rglob("metrics.json")}
+    runs = {
+        json.loads(f.read_text())["guidance"]: json.loads(f.read_text())
+        for f in d.rglob("metrics.json")
+    }
     return d, runs
 
 
@@ -122,9 +161,18 @@ def test_measurement_noise_reaches_the_guidance_only(compose_eval, tmp_path):
     ov = ["scenario=paper_pf", "guidance=los", "scenario.duration=30"]
     clean = run(compose_eval(*ov), tmp_path / "c")
     zero = run(compose_eval(*ov, "scenario.measurement_noise.seed=7"), tmp_path / "z")
-    noisy = [run(compose_eval(*ov, "scenario.measurement_noise.y_e_std=0.5", "scenario.measurement_noise.psi_std_deg=2"),
-                 tmp_path / f"n{i}") for i in range(2)]  # fmt: skip
-    strip = lambda m: {k: v for k, v in m.items() if k != "config"}  # noqa: E731
+    noisy = [
+        run(
+            compose_eval(
+                *ov,
+                "scenario.measurement_noise.y_e_std=0.5",
+                "scenario.measurement_noise.psi_std_deg=2",
+            ),
+            tmp_path / f"n{i}",
+        )
+        for i in range(2)
+    ]
+    strip = lambda m: {k: v for k, v in m.items() if k != "config"}
     assert strip(clean) == strip(zero)
     assert strip(noisy[0]) == strip(noisy[1])
     assert noisy[0]["command_total_variation"] > 3 * clean["command_total_variation"]
@@ -138,7 +186,7 @@ def test_disturbance_phase_reaches_the_vessels(compose_eval, tmp_path):
     from usv_marl.evaluate import run
 
     ov = ["scenario=paper_pf", "guidance=los", "scenario.duration=30"]
-    strip = lambda m: {k: v for k, v in m.items() if k != "config"}  # noqa: E731
+    strip = lambda m: {k: v for k, v in m.items() if k != "config"}
     on0 = run(compose_eval(*ov), tmp_path / "a")
     on100 = run(compose_eval(*ov, "scenario.disturbance.time_offset=100"), tmp_path / "b")
     # omega(100 s) - omega(0) is about 0.8 N south and 1.2 N west: LOS's steady offset moves with it
@@ -163,11 +211,11 @@ def _train_cfg():
 def test_episodes_of_the_training_distribution_lie_in_its_ranges():
     """draw_pf_episodes draws what conf/train.yaml documents (by the training env's reset), the
     same episodes for the same seed, other ones for another."""
-    from usv_marl.geometry import path_angle, path_errors
-    from usv_marl.episodes import draw_pf_episodes
-    from usv_marl.vessel import VesselState
-
     import torch
+
+    from usv_marl.episodes import draw_pf_episodes
+    from usv_marl.geometry import path_angle, path_errors
+    from usv_marl.vessel import VesselState
 
     cfg = _train_cfg()
     ep = draw_pf_episodes(cfg, 256, 5, path_length=150.0)
@@ -176,13 +224,21 @@ def test_episodes_of_the_training_distribution_lie_in_its_ranges():
     z = torch.zeros_like(x)
     e = path_errors(VesselState(x, y, psi, z, z, z), ep["end"], gamma)
     assert torch.allclose((ep["end"] - ep["start"]).norm(dim=-1), torch.tensor(150.0))
-    assert torch.allclose(e.x_e, torch.tensor(-150.0), atol=1e-3)  # every vessel starts at the start of its path
-    for v, (lo, hi) in ((ep["speed"], cfg.env.random_speed), (e.y_e, cfg.env.random_y_e),
-                        (torch.rad2deg(-e.psi_e), cfg.env.random_psi_deg), (ep["time_offset"], cfg.env.random_time_offset),
-                        (torch.rad2deg(gamma), cfg.env.random_path_angle_deg)):  # fmt: skip
+    # every vessel starts at the start of its path
+    assert torch.allclose(e.x_e, torch.tensor(-150.0), atol=1e-3)
+    for v, (lo, hi) in (
+        (ep["speed"], cfg.env.random_speed),
+        (e.y_e, cfg.env.random_y_e),
+        (torch.rad2deg(-e.psi_e), cfg.env.random_psi_deg),
+        (ep["time_offset"], cfg.env.random_time_offset),
+        (torch.rad2deg(gamma), cfg.env.random_path_angle_deg),
+    ):
         assert lo - 1e-3 <= float(v.min()) and float(v.max()) <= hi + 1e-3
         assert float(v.max() - v.min()) > 0.8 * (hi - lo)  # spread over the range, not one value
-    again, other = draw_pf_episodes(cfg, 256, 5, path_length=150.0), draw_pf_episodes(cfg, 256, 6, path_length=150.0)
+    again, other = (
+        draw_pf_episodes(cfg, 256, 5, path_length=150.0),
+        draw_pf_episodes(cfg, 256, 6, path_length=150.0),
+    )
     assert torch.equal(again["speed"], ep["speed"]) and not torch.equal(other["speed"], ep["speed"])
 
 
@@ -192,29 +248,55 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     convergence with the generalisation tests' criterion (pf_metrics' settling time <= 40 s)."""
     from usv_marl.config import GuidanceConfig
     from usv_marl.core import make_core
-    from usv_marl.evaluation import BaselineGuidance, pf_episodes_summary, pf_metrics, simulate_pf, take
-    from usv_marl.guidance import make_guidance
     from usv_marl.episodes import draw_pf_episodes
+    from usv_marl.evaluation import (
+        BaselineGuidance,
+        pf_episodes_summary,
+        pf_metrics,
+        simulate_pf,
+        take,
+    )
+    from usv_marl.guidance import make_guidance
 
     cfg = _train_cfg()
     sc = compose_eval("scenario=paper_pf").scenario
     ep = draw_pf_episodes(cfg, 3, 11, path_length=150.0)
 
     def sim(idx, phase=True):
-        core = make_core(cfg.vessel, cfg.controller, cfg.sim, (len(idx),), sc.disturbance, sc.uncertainty)
+        core = make_core(
+            cfg.vessel, cfg.controller, cfg.sim, (len(idx),), sc.disturbance, sc.uncertainty
+        )
         law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
-        return simulate_pf(core, law, ep["start"][idx], ep["end"][idx], tuple(p[idx] for p in ep["pose"]),
-                           ep["speed"][idx], 45.0, time_offset=ep["time_offset"][idx] if phase else 0.0)  # fmt: skip
+        return simulate_pf(
+            core,
+            law,
+            ep["start"][idx],
+            ep["end"][idx],
+            tuple(p[idx] for p in ep["pose"]),
+            ep["speed"][idx],
+            45.0,
+            time_offset=ep["time_offset"][idx] if phase else 0.0,
+        )
 
     batch = sim([0, 1, 2])
     for i in range(3):
         np.testing.assert_allclose(take(batch, i)["y_e"], take(sim([i]), 0)["y_e"], atol=1e-4)
     # each vessel's own phase of omega(t) reaches it (the episodes' phases lie 0-600 s apart)
     no_phase = sim([0, 1, 2], phase=False)
-    assert all(np.abs(take(batch, i)["y_e"] - take(no_phase, i)["y_e"]).max() > 0.05 for i in range(3))
+    assert all(
+        np.abs(take(batch, i)["y_e"] - take(no_phase, i)["y_e"]).max() > 0.05 for i in range(3)
+    )
     summ = pf_episodes_summary(batch, cfg.sim.dt)
     per = [pf_metrics(take(batch, i), cfg.sim.dt) for i in range(3)]
-    assert summ["episodes"] == 3 and summ["per_episode"][1]["settling_time_s"] == per[1]["settling_time_s"]
-    assert summ["converged"] == sum(m["settling_time_s"] is not None and m["settling_time_s"] <= 40 for m in per)
-    assert summ["rmse_after_25s_median"] == np.median([m["cross_track_rmse_after_25s"] for m in per])
-    assert summ["converged"] == 2  # (seed 11: ILOS settles at 22.3 and 31.5 s and ends 0.97 m off in the third)
+    assert (
+        summ["episodes"] == 3
+        and summ["per_episode"][1]["settling_time_s"] == per[1]["settling_time_s"]
+    )
+    assert summ["converged"] == sum(
+        m["settling_time_s"] is not None and m["settling_time_s"] <= 40 for m in per
+    )
+    assert summ["rmse_after_25s_median"] == np.median(
+        [m["cross_track_rmse_after_25s"] for m in per]
+    )
+    # (seed 11: ILOS settles at 22.3 and 31.5 s and ends 0.97 m off in the third)
+    assert summ["converged"] == 2

@@ -16,11 +16,20 @@ D = math.pi / 180
 
 
 def test_potential_function_eq5_values():
-    rho = lambda a: 0.2 * (1 + math.cos(math.pi * (a - 1) / 4))  # noqa: E731
-    phi = lambda a: a / math.sqrt(1 + a * a)  # noqa: E731
+    rho = lambda a: 0.2 * (1 + math.cos(math.pi * (a - 1) / 4))
+    phi = lambda a: a / math.sqrt(1 + a * a)
     a = torch.tensor([0.5, -0.5, 0.99, -0.2, 1.0, -1.5, 3.0, 0.0], dtype=torch.float64) * D
     z = potential_speed(a)
-    expect = [-rho(0.5) * phi(0.5), rho(0.5) * phi(0.5), -rho(0.99) * phi(0.99), rho(0.2) * phi(0.2), 0, 0, 0, 0]
+    expect = [
+        -rho(0.5) * phi(0.5),
+        rho(0.5) * phi(0.5),
+        -rho(0.99) * phi(0.99),
+        rho(0.2) * phi(0.2),
+        0,
+        0,
+        0,
+        0,
+    ]
     assert torch.allclose(z, torch.tensor(expect, dtype=torch.float64), atol=1e-12)
     assert z[0] < 0  # ahead of the slot: slow down
 
@@ -34,14 +43,21 @@ def test_switch_after_eq5():
 def test_u_c_is_exchanged_once_per_follower_and_burst_is_not_communicated():
     from usv_marl.envs.fleet import FleetConfig, FleetTask
 
-    cfg = FleetConfig(task="formation", num_followers=3, speed=1.0, speed_burst={"start": 0.0, "end": 10.0, "speed": 1.3},
-                      potential_field=True, max_steps=50)  # fmt: skip
+    cfg = FleetConfig(
+        task="formation",
+        num_followers=3,
+        speed=1.0,
+        speed_burst={"start": 0.0, "end": 10.0, "speed": 1.3},
+        potential_field=True,
+        max_steps=50,
+    )
     task = FleetTask(cfg, num_envs=2)
     task.reset()
     assert task.communication_events.tolist() == [[0, 1, 1, 1], [0, 1, 1, 1]]
     out = task.step(torch.ones(2, 4, dtype=task.dtype))
     assert task.last_command[0, 0] == pytest.approx(1.3)  # the leader bursts...
-    assert bool((task.scen.u_c_known[:, 1:] == 1.0).all())  # ...the followers still know only u_c = 1
+    # ...the followers still know only u_c = 1
+    assert bool((task.scen.u_c_known[:, 1:] == 1.0).all())
     task.reset(mask=torch.tensor([True, False]))
     assert task.communication_events.tolist() == [[0, 2, 2, 2], [0, 1, 1, 1]]
     del out
@@ -49,17 +65,32 @@ def test_u_c_is_exchanged_once_per_follower_and_burst_is_not_communicated():
 
 def cli(*args):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "usv_marl.evaluate", *args], cwd=ROOT, capture_output=True, text=True, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "usv_marl.evaluate", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
 
 
 @pytest.mark.parametrize(
     "override,key",
     [
         ("scenario.followers=[]", "scenario.followers"),
-        ("scenario.followers=[{offset: 10, alpha_d_deg: 0, start_along: 0}]", "scenario.followers[0].alpha_d_deg"),
-        ("scenario.followers=[{offset: 10, alpha_d_deg: 180, start_along: 0}]", "scenario.followers[0].alpha_d_deg"),
-        ("scenario.followers=[{offset: 10, alpha_d_deg: 90, start_along: 0},{offset: 10, alpha_d_deg: 90, start_along: 5}]",
-         "scenario.followers[1]"),  # fmt: skip
+        (
+            "scenario.followers=[{offset: 10, alpha_d_deg: 0, start_along: 0}]",
+            "scenario.followers[0].alpha_d_deg",
+        ),
+        (
+            "scenario.followers=[{offset: 10, alpha_d_deg: 180, start_along: 0}]",
+            "scenario.followers[0].alpha_d_deg",
+        ),
+        (
+            "scenario.followers=[{offset: 10, alpha_d_deg: 90, start_along: 0},"
+            "{offset: 10, alpha_d_deg: 90, start_along: 5}]",
+            "scenario.followers[1]",
+        ),
         ("formation.facn_checkpoint=/nonexistent/facn.pt", "/nonexistent/facn.pt"),
         ("scenario.leaves=[{follower: 2, t: 10}]", "scenario.leaves[0].follower"),
         ("scenario.leaves=[{follower: 0, t: -1}]", "scenario.leaves[0].t"),
@@ -79,11 +110,18 @@ def shipped(tmp_path_factory):
     from tests.conftest import CONF_DIR
     from usv_marl.evaluate import run
 
-    four = ("scenario.followers=[{offset: 10, alpha_d_deg: 60, start_along: 5},{offset: -10, alpha_d_deg: -60, start_along: -5},"
-            "{offset: 20, alpha_d_deg: 120, start_along: -5},{offset: -20, alpha_d_deg: -120, start_along: 5}]")  # fmt: skip
+    four = (
+        "scenario.followers=[{offset: 10, alpha_d_deg: 60, start_along: 5},"
+        "{offset: -10, alpha_d_deg: -60, start_along: -5},"
+        "{offset: 20, alpha_d_deg: 120, start_along: -5},{offset: -20, alpha_d_deg: -120, start_along: 5}]"
+    )
     out = {}
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        for name, ov in {"potential": [], "facn_only": ["formation.potential=false"], "four": [four]}.items():
+        for name, ov in {
+            "potential": [],
+            "facn_only": ["formation.potential=false"],
+            "four": [four],
+        }.items():
             cfg = compose("evaluate", overrides=["scenario=paper_formation", "figures=false", *ov])
             out[name] = run(cfg, tmp_path_factory.mktemp(name))
     return out
@@ -94,19 +132,30 @@ def test_shipped_formation_forms_and_recovers(shipped):
     ahead = m["followers"][0]  # Follower1: starboard, starts 10 m ahead and waits for the leader
     assert ahead["formation_time_s"] is not None and ahead["formation_time_s"] <= 20.0
     assert m["recovery_time_s"] is not None and m["recovery_time_s"] <= 40.0  # both followers
-    assert m["communication_events"] == 2 and all(f["communication_events"] == 1 for f in m["followers"])
+    assert m["communication_events"] == 2 and all(
+        f["communication_events"] == 1 for f in m["followers"]
+    )
 
 
 def test_both_followers_form_by_20s(shipped):
     # measured: Follower1 11.6 s, Follower2 (10 m behind) 17.5 s; over 3 training seeds 1 of 3 (report)
-    assert shipped["potential"]["formation_time_s"] is not None and shipped["potential"]["formation_time_s"] <= 20.0
+    assert (
+        shipped["potential"]["formation_time_s"] is not None
+        and shipped["potential"]["formation_time_s"] <= 20.0
+    )
 
 
-@pytest.mark.xfail(strict=True, reason="measured miss: eq. (5) raises the shipped FACN's fleet-worst u_d total "
-                   "variation (10.37 vs 7.59 m/s; over 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
-                   "where a smooth FACN hovers near the band's edge (docs/formation.md)")  # fmt: skip
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured miss: eq. (5) raises the shipped FACN's fleet-worst u_d total "
+    "variation (10.37 vs 7.59 m/s; over 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
+    "where a smooth FACN hovers near the band's edge (docs/formation.md)",
+)
 def test_potential_lowers_the_speed_command_variation(shipped):
-    assert shipped["potential"]["speed_command_total_variation"] < shipped["facn_only"]["speed_command_total_variation"]
+    assert (
+        shipped["potential"]["speed_command_total_variation"]
+        < shipped["facn_only"]["speed_command_total_variation"]
+    )
 
 
 def test_plug_and_play_four_followers_recover(shipped):
@@ -118,7 +167,8 @@ def test_plug_and_play_four_followers_recover(shipped):
 
 
 def test_plug_and_play_four_followers_all_form_by_25s(shipped):
-    m = shipped["four"]  # measured: all four by 19.6 s, all recover by 30.1 s (3 seeds: 1 of 3 by 25 s, report)
+    # measured: all four by 19.6 s, all recover by 30.1 s (3 seeds: 1 of 3 by 25 s, report)
+    m = shipped["four"]
     assert m["formation_time_s"] is not None and m["formation_time_s"] <= 25.0
 
 
@@ -137,7 +187,7 @@ def test_follower2_can_reach_its_slot_by_20s_at_full_thrust():
     register_configs()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("evaluate", overrides=["scenario=paper_formation", "figures=false"])
-    full = lambda obs: torch.full(obs.shape[:-1], 2.0)  # noqa: E731
+    full = lambda obs: torch.full(obs.shape[:-1], 2.0)
     s = simulate_formation(cfg, full, "los", potential=False)
     inside = np.flatnonzero(np.abs(s["alpha_e"][:, 1]) * 180 / math.pi < 1.0)
     assert inside.size and s["t"][inside[0]] < 20.0, s["t"][inside[0]] if inside.size else None
@@ -154,12 +204,29 @@ def test_a_follower_that_leaves_leaves_the_rest_in_formation(tmp_path):
     from usv_marl.evaluate import run
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        base = run(compose("evaluate", overrides=["scenario=paper_formation", "figures=false"]), tmp_path / "a")
-        left = run(compose("evaluate", overrides=["scenario=paper_formation", "figures=false",
-                                                  "scenario.leaves=[{follower: 1, t: 12.0}]"]), tmp_path / "b")  # fmt: skip
+        base = run(
+            compose("evaluate", overrides=["scenario=paper_formation", "figures=false"]),
+            tmp_path / "a",
+        )
+        left = run(
+            compose(
+                "evaluate",
+                overrides=[
+                    "scenario=paper_formation",
+                    "figures=false",
+                    "scenario.leaves=[{follower: 1, t: 12.0}]",
+                ],
+            ),
+            tmp_path / "b",
+        )
     a, b = np.load(tmp_path / "a" / "timeseries.npz"), np.load(tmp_path / "b" / "timeseries.npz")
-    assert np.array_equal(a["alpha_e"][:, 0], b["alpha_e"][:, 0]) and np.array_equal(a["x"][:, :2], b["x"][:, :2])
+    assert np.array_equal(a["alpha_e"][:, 0], b["alpha_e"][:, 0]) and np.array_equal(
+        a["x"][:, :2], b["x"][:, :2]
+    )
     assert left["followers"][0] == base["followers"][0]
-    assert left["followers"][1]["left_at_s"] == 12.0 and left["followers"][1]["recovery_time_s"] is None
+    assert (
+        left["followers"][1]["left_at_s"] == 12.0
+        and left["followers"][1]["recovery_time_s"] is None
+    )
     assert left["formation_time_s"] == base["followers"][0]["formation_time_s"] is not None
     assert left["recovery_time_s"] == base["followers"][0]["recovery_time_s"] is not None

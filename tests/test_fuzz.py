@@ -45,14 +45,17 @@ BAD = {
     "sim.method": st.just("midpoint"),
     "scenario.speed": st.one_of(NON_FINITE, st.just(-1.0)),
     "scenario.duration": st.sampled_from([-1.0, 0.0, 0.01, NAN]),
-    "scenario.initial_pose": st.one_of(st.lists(st.floats(-40, 40), max_size=2), st.just([0.0, NAN, 0.0])),
+    "scenario.initial_pose": st.one_of(
+        st.lists(st.floats(-40, 40), max_size=2), st.just([0.0, NAN, 0.0])
+    ),
     "scenario.disturbance.scale": st.one_of(NON_FINITE, st.just(-1.0)),
     "scenario.uncertainty.scale": st.one_of(NON_FINITE, st.just(-1.0)),
     "controller.K1": st.one_of(NON_FINITE, st.just(0.0), st.just(-1.0)),
     "controller.K3": st.one_of(NON_FINITE, st.just(0.0), st.just(400.0)),
     "controller.gamma1": st.one_of(NON_FINITE, st.just(-1.0)),
     "controller.filter_T_r": st.one_of(NON_FINITE, st.just(-0.1), st.just(0.0)),
-    "guidance": st.just("nope"),  # given as guidance.name=nope (guidance=nope is Hydra's own list of options)
+    # given as guidance.name=nope (guidance=nope is Hydra's own list of options)
+    "guidance": st.just("nope"),
     "guidance.delta": st.one_of(NON_FINITE, st.just(0.0)),
     "guidance.r_max": st.one_of(NON_FINITE, st.just(0.0)),
 }
@@ -78,7 +81,12 @@ def _override(k, v) -> str:
     return f"{k}={v}"
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(OVERRIDES)
 def test_evaluate_ends_in_finite_metrics_or_one_line_naming_a_key(capsys, draw):
     from hydra import compose, initialize_config_dir
@@ -88,7 +96,9 @@ def test_evaluate_ends_in_finite_metrics_or_one_line_naming_a_key(capsys, draw):
     # the shortest scenarios keep each draw under a second; guidance goes first (a group)
     ov = [_override(k, v) for k, v in sorted(draw.items(), key=lambda kv: kv[0] != "guidance")]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = compose("evaluate", overrides=["scenario.duration=3", *ov, "figures=false", "threads=1"])
+        cfg = compose(
+            "evaluate", overrides=["scenario.duration=3", *ov, "figures=false", "threads=1"]
+        )
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "run"
         capsys.readouterr()
@@ -100,7 +110,10 @@ def test_evaluate_ends_in_finite_metrics_or_one_line_naming_a_key(capsys, draw):
             assert len(err) == 1 and KEY.search(err[0]), (ov, err)
             assert not (out / "metrics.json").exists(), ov
             return
-        written = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in metrics.json: {ov}"))
+        written = json.loads(
+            (out / "metrics.json").read_text(),
+            parse_constant=lambda c: pytest.fail(f"{c} in metrics.json: {ov}"),
+        )
         for k, v in written.items():
             if isinstance(v, float):
                 assert math.isfinite(v), (ov, k, v)
@@ -125,9 +138,13 @@ def test_pettingzoo_step_takes_a_valid_action_or_names_the_agent(actions):
     try:
         obs, rew, *_ = env.step(acts)
     except ValueError as e:
-        assert len(str(e).splitlines()) == 1 and any(a in str(e) for a in env.possible_agents), str(e)
+        assert len(str(e).splitlines()) == 1 and any(a in str(e) for a in env.possible_agents), str(
+            e
+        )
         return
-    assert all(np.isfinite(o).all() for o in obs.values()) and all(math.isfinite(r) for r in rew.values())
+    assert all(np.isfinite(o).all() for o in obs.values()) and all(
+        math.isfinite(r) for r in rew.values()
+    )
     assert usv_fleet_v0 is not None
 
 
@@ -144,7 +161,9 @@ def _pz_env():
 
 TENSOR = st.tuples(  # mostly the right shape and a real dtype, so that the values get checked too
     st.sampled_from([(4, 1, 1)] * 4 + [(4, 1), (4, 2, 1), (3, 1, 1), (1,)]),
-    st.sampled_from([torch.float32] * 3 + [torch.float64, torch.int64, torch.bool, torch.complex64]),
+    st.sampled_from(
+        [torch.float32] * 3 + [torch.float64, torch.int64, torch.bool, torch.complex64]
+    ),
     st.sampled_from([0.1, NAN, INF, 5.0, -0.3]),
 )
 
@@ -158,7 +177,8 @@ def test_torchrl_step_takes_a_valid_action_or_names_the_group(leader, follower):
     td = env.reset()
     for g, (shape, dtype, value) in (("leader", leader), ("follower", follower)):
         n = env.groups[g]
-        shape = (*shape[:1], n, *shape[2:]) if len(shape) > 1 and shape[1] == 1 else shape  # the group's own width
+        # the group's own width
+        shape = (*shape[:1], n, *shape[2:]) if len(shape) > 1 and shape[1] == 1 else shape
         x = torch.full(shape, value, dtype=torch.float64)
         x = x > 0 if dtype == torch.bool else x.to(dtype)
         try:  # any shape the tensordict holds, as a user may build it (one it refuses never reaches the env)
@@ -168,7 +188,9 @@ def test_torchrl_step_takes_a_valid_action_or_names_the_group(leader, follower):
     try:
         out = env.step(td)
     except ValueError as e:
-        assert len(str(e).splitlines()) == 1 and ("leader" in str(e) or "follower" in str(e)), str(e)
+        assert len(str(e).splitlines()) == 1 and ("leader" in str(e) or "follower" in str(e)), str(
+            e
+        )
         return
     for g in ("leader", "follower"):
         assert torch.isfinite(out["next", g, "observation"]).all()
@@ -181,5 +203,7 @@ def _trl_env():
     from usv_marl.envs import UsvFleetEnv
 
     if "env" not in _TRL:
-        _TRL["env"] = UsvFleetEnv(num_envs=4, task="formation", num_followers=2, max_steps=50, seed=0)
+        _TRL["env"] = UsvFleetEnv(
+            num_envs=4, task="formation", num_followers=2, max_steps=50, seed=0
+        )
     return _TRL["env"]

@@ -1,11 +1,17 @@
-"""Geometry of Fig. 2 and the formation sign rule (MODEL-NOTES section 4)."""
+"""Geometry of Fig. 2 and the formation sign rule (docs/model.md, "Geometry")."""
 
 import math
 
 import numpy as np
 import torch
 
-from usv_marl.config import ControllerConfig, GuidanceConfig, SimConfig, UncertaintyConfig, VesselConfig
+from usv_marl.config import (
+    ControllerConfig,
+    GuidanceConfig,
+    SimConfig,
+    UncertaintyConfig,
+    VesselConfig,
+)
 from usv_marl.core import make_core
 from usv_marl.evaluation import BaselineGuidance, simulate_pf
 from usv_marl.geometry import bearing_errors, offset_path, path_angle, path_errors
@@ -44,7 +50,9 @@ def test_psi_e_is_wrapped():
 
 def test_offset_path_is_to_starboard():
     s, e = offset_path(torch.tensor([0.0, 0.0]), torch.tensor([100.0, 0.0]), 10.0)
-    assert torch.allclose(s, torch.tensor([0.0, 10.0])) and torch.allclose(e, torch.tensor([100.0, 10.0]))
+    assert torch.allclose(s, torch.tensor([0.0, 10.0])) and torch.allclose(
+        e, torch.tensor([100.0, 10.0])
+    )
 
 
 def test_alpha_e_positive_when_ahead_on_both_sides_and_derivative():
@@ -60,11 +68,19 @@ def test_alpha_e_positive_when_ahead_on_both_sides_and_derivative():
         assert float(b_ahead.alpha_e) > 0, alpha_d
     # alpha_e_dot against a finite difference of alpha_e
     ad = torch.tensor([math.radians(-90)], dtype=F64)
-    f = lambda t: _state(5 + 0.7 * t, -8 + 0.2 * t, 0.4, u=math.hypot(0.7, 0.2) * 0 + 0.7 * math.cos(0.4) + 0.2 * math.sin(0.4),
-                         v=-0.7 * math.sin(0.4) + 0.2 * math.cos(0.4))  # fmt: skip
-    L = lambda t: _state(1.0 * t, 0.0, 0.0, u=1.0)  # noqa: E731
+    f = lambda t: _state(
+        5 + 0.7 * t,
+        -8 + 0.2 * t,
+        0.4,
+        u=math.hypot(0.7, 0.2) * 0 + 0.7 * math.cos(0.4) + 0.2 * math.sin(0.4),
+        v=-0.7 * math.sin(0.4) + 0.2 * math.cos(0.4),
+    )
+    L = lambda t: _state(1.0 * t, 0.0, 0.0, u=1.0)
     h = 1e-6
-    fd = (float(bearing_errors(L(h), f(h), ad, g).alpha_e) - float(bearing_errors(L(-h), f(-h), ad, g).alpha_e)) / (2 * h)
+    fd = (
+        float(bearing_errors(L(h), f(h), ad, g).alpha_e)
+        - float(bearing_errors(L(-h), f(-h), ad, g).alpha_e)
+    ) / (2 * h)
     assert math.isclose(float(bearing_errors(L(0), f(0), ad, g).alpha_e_dot), fd, rel_tol=1e-6)
 
 
@@ -72,14 +88,30 @@ def test_rotating_path_and_pose_leaves_y_e_unchanged():
     """With omega(t) off (it is fixed in the earth frame), the closed loop is rotation invariant."""
     angles = torch.tensor([0.0, 0.3, 1.0, 2.5, -2.0, math.pi], dtype=F64)
     B = len(angles)
-    core = make_core(VesselConfig(), ControllerConfig(), SimConfig(dtype="float64"), (B,), None, UncertaintyConfig())
+    core = make_core(
+        VesselConfig(),
+        ControllerConfig(),
+        SimConfig(dtype="float64"),
+        (B,),
+        None,
+        UncertaintyConfig(),
+    )
     c, s = torch.cos(angles), torch.sin(angles)
-    rot = lambda x, y: (c * x - s * y, s * x + c * y)  # noqa: E731
+    rot = lambda x, y: (c * x - s * y, s * x + c * y)
     start = torch.stack(rot(torch.tensor(5.0, dtype=F64), torch.tensor(3.0, dtype=F64)), -1)
     end = torch.stack(rot(torch.tensor(105.0, dtype=F64), torch.tensor(3.0, dtype=F64)), -1)
     x0, y0 = rot(torch.tensor(0.0, dtype=F64), torch.tensor(-8.0, dtype=F64))
     pose = (x0, y0, angles + 0.2)
-    out = simulate_pf(core, BaselineGuidance(make_guidance(GuidanceConfig(name="los"))), start, end, pose, 1.0, 30.0)
+    out = simulate_pf(
+        core,
+        BaselineGuidance(make_guidance(GuidanceConfig(name="los"))),
+        start,
+        end,
+        pose,
+        1.0,
+        30.0,
+    )
     y_e = out["y_e"]
     assert np.abs(y_e - y_e[:, :1]).max() < 1e-8
-    assert abs(y_e[0, 0] - (-11.0)) < 1e-9 and abs(y_e[-1, 0]) < 3.0  # and it did converge towards the path
+    # and it did converge towards the path
+    assert abs(y_e[0, 0] - (-11.0)) < 1e-9 and abs(y_e[-1, 0]) < 3.0

@@ -9,7 +9,13 @@ import torch
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, load_actor
 from usv_marl.agents.guidance import ActorGuidance, ActorHeading, load_pf_guidance
 from usv_marl.envs.fleet import FleetConfig, FleetTask
-from usv_marl.geometry import PF_INTEGRAL_BAND, PF_INTEGRAL_LEAK, PathErrors, pf_integral_rate, pf_integral_step
+from usv_marl.geometry import (
+    PF_INTEGRAL_BAND,
+    PF_INTEGRAL_LEAK,
+    PathErrors,
+    pf_integral_rate,
+    pf_integral_step,
+)
 
 
 def test_integral_of_a_constant_offset_is_the_analytic_one():
@@ -23,14 +29,24 @@ def test_integral_of_a_constant_offset_is_the_analytic_one():
         y = pf_integral_step(y, y_e, dt)
     torch.testing.assert_close(y, T * g * (1 - (1 - dt / T) ** 400))
     assert y[3] == 0 and torch.equal(y, -y.flip(0))  # odd in y_e, zero on the path
-    assert abs(float(y[4])) > 3.5 and abs(float(y[6])) < 0.01  # 0.3 m integrates, 5 m (approach) does not
-    torch.testing.assert_close(pf_integral_rate(y_e, T * g), torch.zeros_like(y_e))  # the fixed point
+    # 0.3 m integrates, 5 m (approach) does not
+    assert abs(float(y[4])) > 3.5 and abs(float(y[6])) < 0.01
+    # the fixed point
+    torch.testing.assert_close(pf_integral_rate(y_e, T * g), torch.zeros_like(y_e))
 
 
 def _pf_task(integral: bool, E=4):
     """Episodes that start within 1.5 m of the path, where the band integrates."""
-    cfg = FleetConfig(task="path_following", num_followers=0, pf_integral=integral, initial_y_e=0.0,
-                      random_y_e=(-1.5, 1.5), random_psi_deg=(-45.0, 45.0), random_speed=(0.5, 1.5), max_steps=50)  # fmt: skip
+    cfg = FleetConfig(
+        task="path_following",
+        num_followers=0,
+        pf_integral=integral,
+        initial_y_e=0.0,
+        random_y_e=(-1.5, 1.5),
+        random_psi_deg=(-45.0, 45.0),
+        random_speed=(0.5, 1.5),
+        max_steps=50,
+    )
     return FleetTask(cfg, num_envs=E)
 
 
@@ -46,7 +62,8 @@ def test_env_appends_y_int_and_advances_it_from_the_observed_y_e():
         oa, ob = a.step(act), b.step(act)
         # the first six inputs are the letter's X_PF, unchanged by the flag
         torch.testing.assert_close(oa.obs_pf[..., :6], ob.obs_pf)
-        y_int = pf_integral_step(y_int, oa.obs_pf[..., 2], a.dt)  # y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k)
+        # y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k)
+        y_int = pf_integral_step(y_int, oa.obs_pf[..., 2], a.dt)
         torch.testing.assert_close(oa.obs_pf[..., 6], y_int)
     assert y_int.abs().min() > 1e-2  # every episode integrated something
     # a masked reset zeroes y_int of those episodes only
@@ -101,7 +118,9 @@ def test_formation_heading_gets_each_vehicles_y_int():
             seen.append((e.y_e.clone(), y_int.clone()))
             return (-0.05 * e.y_e).clamp(-0.5, 0.5)
 
-    cfg = FleetConfig(task="formation", num_followers=2, heading_policy=Heading(None, integral=True), max_steps=30)
+    cfg = FleetConfig(
+        task="formation", num_followers=2, heading_policy=Heading(None, integral=True), max_steps=30
+    )
     task = FleetTask(cfg, num_envs=1)
     assert task.obs_dims == (6, 2)  # the formation task's own observations do not change
     task.reset(seed=0)
@@ -158,7 +177,8 @@ def test_integral_stage_key_and_config():
     with pytest.raises(ConfigError, match="algorithm.pf_int_scale"):
         validate_train(cfg("algorithm.pf_int_scale=0"))
 
-    def formation_key(*ov):  # the formation stage, from a given parent: its frozen PFACN's inputs follow the checkpoint
+    # the formation stage, from a given parent: its frozen PFACN's inputs follow the checkpoint
+    def formation_key(*ov):
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             c = compose("train", overrides=["+experiment=formation", *ov])
         return stage_key(c, c.curriculum.stages[2], "parent")
@@ -168,24 +188,30 @@ def test_integral_stage_key_and_config():
 
 def test_integral_actor_in_training_env_shapes():
     """A 7-input actor drives the TorchRL env made by the training helpers."""
-    from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.episodes import make_train_env
-
     from hydra import compose, initialize_config_dir
 
     from tests.conftest import CONF_DIR
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.episodes import make_train_env
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        c = compose("train", overrides=["+experiment=pf_source", "env.pf_integral=true", "budget.num_envs=3"])
+        c = compose(
+            "train",
+            overrides=["+experiment=pf_source", "env.pf_integral=true", "budget.num_envs=3"],
+        )
     env = make_train_env(c, c.curriculum.stages[0], 0)
     assert env.full_observation_spec["leader", "observation"].shape[-1] == 7
-    ag = ActorCriticAgent(c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale])
+    ag = ActorCriticAgent(
+        c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale]
+    )
     td = env.reset()
     td["leader"] = ag.actor(td["leader"])
     td = env.step(td)
     obs = td["next", "leader", "observation"]
     assert obs.shape == (3, 1, 7)
-    torch.testing.assert_close(obs[..., 6], pf_integral_step(torch.zeros(3, 1), obs[..., 2], env.task.dt))
+    torch.testing.assert_close(
+        obs[..., 6], pf_integral_step(torch.zeros(3, 1), obs[..., 2], env.task.dt)
+    )
 
 
 def test_integral_actor_evaluates_and_steers_the_formation():
@@ -198,20 +224,29 @@ def test_integral_actor_evaluates_and_steers_the_formation():
     from usv_marl.stage_eval import PFLiveEval
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        c = compose("train", overrides=["+experiment=pf_source", "env.pf_integral=true", "scenario.duration=5"])
-    ag = ActorCriticAgent(c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale])
+        c = compose(
+            "train",
+            overrides=["+experiment=pf_source", "env.pf_integral=true", "scenario.duration=5"],
+        )
+    ag = ActorCriticAgent(
+        c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale]
+    )
     m = PFLiveEval(c)(ag.actor)
     assert math.isfinite(m["cross_track_rmse"]) and len(m["_series"]["t"]) == 100
     rec = _Recorder()
     heading = ActorHeading(rec, integral=True)
-    cfg = FleetConfig(task="formation", num_followers=2, heading_policy=heading, max_steps=30, initial_y_e=0.5)
+    cfg = FleetConfig(
+        task="formation", num_followers=2, heading_policy=heading, max_steps=30, initial_y_e=0.5
+    )
     task = FleetTask(cfg, num_envs=1)
     task.reset(seed=0)
     for _ in range(10):
         task.step(torch.ones(1, 3))
     assert rec.seen[0].shape == (1, 3, 7) and torch.all(rec.seen[0][..., 6] == 0)
     for prev, cur in zip(rec.seen, rec.seen[1:]):  # each vehicle's y_int follows its own y_e
-        torch.testing.assert_close(cur[..., 6], pf_integral_step(prev[..., 6], cur[..., 2], task.dt))
+        torch.testing.assert_close(
+            cur[..., 6], pf_integral_step(prev[..., 6], cur[..., 2], task.dt)
+        )
     assert rec.seen[-1][..., 6].abs().min() > 1e-3
 
 

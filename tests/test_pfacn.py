@@ -23,7 +23,10 @@ def evaluate(tmp_path_factory):
     def _e(*ov):
         if ov not in cache:
             with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-                cache[ov] = run(compose("evaluate", overrides=[*ov, "figures=false"]), tmp_path_factory.mktemp("e"))
+                cache[ov] = run(
+                    compose("evaluate", overrides=[*ov, "figures=false"]),
+                    tmp_path_factory.mktemp("e"),
+                )
         return cache[ov]
 
     return _e
@@ -38,11 +41,17 @@ def test_policy_is_shipped_with_its_card():
     card = json.loads(PFACN_PATH.with_suffix(".json").read_text())
     ck = safe_load(PFACN_PATH)  # torch.load(weights_only=True)
     assert ck["kind"] == "ensemble" and len(ck["members"]) == len(card["members"]) == 3
-    assert card["command"].startswith("python experiments/pretrained.py") and json.loads(ck["card"])["seeds"] == [0, 1, 2]
+    assert card["command"].startswith("python experiments/pretrained.py") and json.loads(
+        ck["card"]
+    )["seeds"] == [0, 1, 2]
     # every member is a different policy, and the card's ensemble metrics are those of this file
     w = [next(v for k, v in m["actor"].items() if k.endswith("weight")) for m in ck["members"]]
     assert not any(w[i].equal(w[j]) for i in range(3) for j in range(i))
-    assert {m["seed"] for m in card["members"]} == {0, 1, 2} and "cross_track_rmse_after_25s" in card["metrics_paper_pf"]
+    assert {m["seed"] for m in card["members"]} == {
+        0,
+        1,
+        2,
+    } and "cross_track_rmse_after_25s" in card["metrics_paper_pf"]
     assert json.loads(ck["card"]) == card  # the card inside the checkpoint is the one beside it
 
 
@@ -75,10 +84,13 @@ MISS = "measured miss of the shipped fast-budget ensemble (see docs/training.md)
         ("scenario.path.end=[-70.71,70.71]", f"scenario.initial_pose=[{10 * S},{10 * S},135]"),
         ("scenario.initial_pose=[0,15,0]",),  # 15 m to starboard
         ("scenario.speed=0.7",),
-        pytest.param(("scenario.speed=1.3",), marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.54 m")),
+        pytest.param(
+            ("scenario.speed=1.3",),
+            marks=pytest.mark.xfail(strict=True, reason=MISS + "|y_e| ends at 0.54 m"),
+        ),
     ],
     ids=["path45", "path135", "offset+15", "speed0.7", "speed1.3"],
-)  # fmt: skip
+)
 def test_converges_inside_training_distribution(evaluate, overrides):
     m = evaluate("guidance=ddpg", *overrides)
     assert m["settling_time_s"] is not None and m["settling_time_s"] <= 40.0, m["settling_time_s"]
@@ -92,21 +104,40 @@ def test_over_episodes_of_the_training_distribution():
 
     from tests.conftest import CONF_DIR
     from usv_marl.core import make_core
+    from usv_marl.episodes import draw_pf_episodes
     from usv_marl.evaluate import make_pf_guidance
     from usv_marl.evaluation import pf_episodes_summary, simulate_pf
-    from usv_marl.episodes import draw_pf_episodes
 
     out = {}
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        ep = draw_pf_episodes(compose("train", overrides=["+experiment=pf_target"]), 64, 2026, path_length=150.0)
+        ep = draw_pf_episodes(
+            compose("train", overrides=["+experiment=pf_target"]), 64, 2026, path_length=150.0
+        )
         for g in ("ddpg", "los", "ilos", "alos"):
             cfg = compose("evaluate", overrides=["scenario=paper_pf", f"guidance={g}"])
-            core = make_core(cfg.vessel, cfg.controller, cfg.sim, (64,), cfg.scenario.disturbance, cfg.scenario.uncertainty)
-            s = simulate_pf(core, make_pf_guidance(cfg), ep["start"], ep["end"], ep["pose"], ep["speed"], 60.0,
-                            time_offset=ep["time_offset"])  # fmt: skip
+            core = make_core(
+                cfg.vessel,
+                cfg.controller,
+                cfg.sim,
+                (64,),
+                cfg.scenario.disturbance,
+                cfg.scenario.uncertainty,
+            )
+            s = simulate_pf(
+                core,
+                make_pf_guidance(cfg),
+                ep["start"],
+                ep["end"],
+                ep["pose"],
+                ep["speed"],
+                60.0,
+                time_offset=ep["time_offset"],
+            )
             out[g] = pf_episodes_summary(s, cfg.sim.dt)
     ddpg = out["ddpg"]
-    assert ddpg["converged"] > 32 and ddpg["converged"] >= out["los"]["converged"] + 20, {g: o["converged"] for g, o in out.items()}
+    assert ddpg["converged"] > 32 and ddpg["converged"] >= out["los"]["converged"] + 20, {
+        g: o["converged"] for g, o in out.items()
+    }
     for law in ("ilos", "alos"):
         assert abs(ddpg["converged"] - out[law]["converged"]) <= 8
         assert ddpg["rmse_after_25s_median"] < 0.8 * out[law]["rmse_after_25s_median"]

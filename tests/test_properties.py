@@ -16,7 +16,9 @@ from usv_marl.config import register_configs
 from usv_marl.core import NonFiniteStateError, make_core
 
 register_configs()
-SETTINGS = settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 
 
 def eval_cfg(*ov):
@@ -37,7 +39,7 @@ def make(scale: float, check_finite: bool = False, dtype: str = "float32"):
     return make_core(CFG.vessel, CFG.controller, OmegaConf.create(sim), (B,), dist, sc.uncertainty)
 
 
-floats = lambda lo, hi: st.floats(lo, hi, allow_nan=False, allow_infinity=False)  # noqa: E731
+floats = lambda lo, hi: st.floats(lo, hi, allow_nan=False, allow_infinity=False)
 
 
 @SETTINGS
@@ -63,16 +65,24 @@ def test_bounded_commands_never_give_nan_and_respect_saturation(u0, r0, psi0, u_
             assert float(info.tau_r.abs().max()) <= core.tau_r_max + 1e-4
     s = core.state
     assert all(bool(torch.isfinite(x).all()) for x in s)
-    assert float(s.u.abs().max()) < 3.0 and float(s.v.abs().max()) < 2.0 and float(s.r.abs().max()) < 2.0
+    assert (
+        float(s.u.abs().max()) < 3.0
+        and float(s.v.abs().max()) < 2.0
+        and float(s.r.abs().max()) < 2.0
+    )
 
 
 @SETTINGS
-@given(bad=st.integers(0, B - 1), at=st.integers(1, 30), value=st.sampled_from([math.nan, math.inf, -math.inf]))
+@given(
+    bad=st.integers(0, B - 1),
+    at=st.integers(1, 30),
+    value=st.sampled_from([math.nan, math.inf, -math.inf]),
+)
 def test_non_finite_command_is_caught_at_the_step_with_vehicle_and_time(bad, at, value):
     core = make(1.0, check_finite=True)
     core.reset(0.0, 0.0, 0.0, 1.0)
     u = torch.ones(B)
-    for k in range(at):
+    for _k in range(at):
         core.step(u, torch.zeros(B))
     u_bad = u.clone()
     u_bad[bad] = value
@@ -87,7 +97,9 @@ def test_non_finite_command_is_caught_at_the_step_with_vehicle_and_time(bad, at,
 def fleet(task, **kw):
     from usv_marl.envs.fleet import FleetConfig, FleetTask
 
-    return FleetTask(FleetConfig(task=task, num_followers=2 if task == "formation" else 0, **kw), num_envs=3)
+    return FleetTask(
+        FleetConfig(task=task, num_followers=2 if task == "formation" else 0, **kw), num_envs=3
+    )
 
 
 @SETTINGS
@@ -123,7 +135,10 @@ def test_out_of_space_action_raises_or_is_clipped_as_documented(excess, sign, ag
     with pytest.raises(ValueError, match=rf"action of '{names[agent]}' \(env 1\)"):
         r.step(a)
     assert torch.equal(r.core.state.x, x0)
-    c1, c2 = fleet("formation", leader_controlled=True, action_out_of_bounds="clip"), fleet("formation", leader_controlled=True)
+    c1, c2 = (
+        fleet("formation", leader_controlled=True, action_out_of_bounds="clip"),
+        fleet("formation", leader_controlled=True),
+    )
     c1.reset(seed=1)
     c2.reset(seed=1)
     o1 = c1.step(a)

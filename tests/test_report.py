@@ -21,7 +21,9 @@ XTE = {"los": [1.0, 2.0, 3.0], "plos": [0.5, 0.5, 2.0]}
 SETTLE = {"los": [10.0, None, math.inf], "plos": [4.0, 6.0, 8.0]}
 
 
-def write_job(job: Path, overrides: list[str] | None, metrics: dict, params: dict | None = None) -> Path:
+def write_job(
+    job: Path, overrides: list[str] | None, metrics: dict, params: dict | None = None
+) -> Path:
     """A Hydra-like job folder: .hydra/overrides.yaml, metrics.json, optional params.json."""
     job.mkdir(parents=True, exist_ok=True)
     if overrides is not None:
@@ -51,20 +53,31 @@ def multirun(tmp_path: Path) -> Path:
     k = 0
     for g in ("plos", "los"):
         for seed in range(3):
-            write_job(root / f"{k}_{g}", [f"guidance={g}", f"seed={seed}", "threads=2", "+experiment=pf"], pf_metrics(g, seed))
+            write_job(
+                root / f"{k}_{g}",
+                [f"guidance={g}", f"seed={seed}", "threads=2", "+experiment=pf"],
+                pf_metrics(g, seed),
+            )
             k += 1
     return root
 
 
 def row(rows: list[dict], metric: str, **setting) -> dict:
-    (r,) = [r for r in rows if r["metric"] == metric and all(r["setting"].get(k) == v for k, v in setting.items())]
+    (r,) = [
+        r
+        for r in rows
+        if r["metric"] == metric and all(r["setting"].get(k) == v for k, v in setting.items())
+    ]
     return r
 
 
 def test_means_std_and_ci(multirun: Path):
     rows = aggregate(multirun, resamples=2000)
     xte = [r for r in rows if r["metric"] == "cross_track_rmse_after_25s"]
-    assert [r["setting"] for r in xte] == [{"experiment": "pf", "guidance": "los"}, {"experiment": "pf", "guidance": "plos"}]
+    assert [r["setting"] for r in xte] == [
+        {"experiment": "pf", "guidance": "los"},
+        {"experiment": "pf", "guidance": "plos"},
+    ]
     for r, g in zip(xte, ("los", "plos")):
         vals = XTE[g]
         assert r["n_valid"] == 3 and r["n_missing"] == 0 and r["n_runs"] == 3
@@ -86,21 +99,36 @@ def test_missing_values_counted_and_single_value_ci(multirun: Path):
     plos = row(rows, "settling_time_s", guidance="plos")
     assert (plos["n_valid"], plos["n_missing"], plos["mean"], plos["std"]) == (3, 0, 6.0, 2.0)
     never = row(rows, "followers.1.formation_time_s", guidance="los")
-    assert (never["n_valid"], never["n_missing"], never["mean"], never["ci_method"]) == (0, 3, None, "")
+    assert (never["n_valid"], never["n_missing"], never["mean"], never["ci_method"]) == (
+        0,
+        3,
+        None,
+        "",
+    )
 
 
 def test_nested_flattened_bools_and_non_metrics(multirun: Path):
     rows = aggregate(multirun, resamples=200)
     names = list(dict.fromkeys(r["metric"] for r in rows))
-    assert names == ["cross_track_rmse_after_25s", "settling_time_s", "reached",
-                     "followers.0.formation_time_s", "followers.1.formation_time_s"]  # fmt: skip
+    assert names == [
+        "cross_track_rmse_after_25s",
+        "settling_time_s",
+        "reached",
+        "followers.0.formation_time_s",
+        "followers.1.formation_time_s",
+    ]
     assert row(rows, "followers.0.formation_time_s", guidance="los")["mean"] == pytest.approx(6.0)
     assert row(rows, "reached", guidance="plos")["mean"] == pytest.approx(2 / 3)
 
 
 def test_metric_filter_and_by(multirun: Path):
-    rows = aggregate(multirun, by=["guidance"], metrics=["followers.*.formation_time_s"], resamples=200)
-    assert {r["metric"] for r in rows} == {"followers.0.formation_time_s", "followers.1.formation_time_s"}
+    rows = aggregate(
+        multirun, by=["guidance"], metrics=["followers.*.formation_time_s"], resamples=200
+    )
+    assert {r["metric"] for r in rows} == {
+        "followers.0.formation_time_s",
+        "followers.1.formation_time_s",
+    }
     assert [r["label"] for r in rows[:2]] == ["guidance=los", "guidance=plos"]
     pooled = aggregate(multirun, by=[], metrics=["cross_track_rmse_after_25s"], resamples=200)
     assert len(pooled) == 1 and pooled[0]["label"] == "all" and pooled[0]["n_valid"] == 6
@@ -114,7 +142,10 @@ def test_n1_setting_and_params_json(tmp_path: Path):
     # params.json wins over the Hydra overrides of the same folder
     write_job(root / "r3", ["lr=0.5", "seed=9"], {"score": 5.0}, params={"lr": 0.01})
     rows = aggregate(root, resamples=1000)
-    assert [(r["setting"], r["n_valid"], r["mean"]) for r in rows] == [({"lr": 0.001}, 2, 2.0), ({"lr": 0.01}, 2, 6.0)]
+    assert [(r["setting"], r["n_valid"], r["mean"]) for r in rows] == [
+        ({"lr": 0.001}, 2, 2.0),
+        ({"lr": 0.01}, 2, 6.0),
+    ]
     (pooled,) = aggregate(root, ignore=["seed", "lr"], resamples=10)
     assert pooled["n_valid"] == 4 and pooled["label"] == "all"
     solo = aggregate(root / "r0", resamples=10)
@@ -131,7 +162,9 @@ def test_overrides_parsing_and_parent_overrides(tmp_path: Path):
     job = write_job(tmp_path / "m" / "0", ["guidance=ilos", "seed=0"], {"x": 1.0})
     write_job(job / "sub", None, {"x": 3.0})
     (r,) = aggregate(tmp_path / "m", resamples=100)
-    assert r["setting"] == {"guidance": "ilos"} and r["n_valid"] == 2 and r["runs"] == ["0", "0/sub"]
+    assert (
+        r["setting"] == {"guidance": "ilos"} and r["n_valid"] == 2 and r["runs"] == ["0", "0/sub"]
+    )
 
 
 def test_train_summary_runs(tmp_path: Path):
@@ -143,10 +176,22 @@ def test_train_summary_runs(tmp_path: Path):
         write_job(stage, None, {"cross_track_rmse_after_25s": 9.0})
         (job / ".hydra").mkdir(parents=True)
         (job / ".hydra" / "overrides.yaml").write_text(f"- +experiment=pf_target\n- seed={seed}\n")
-        summary = {"stages": [{"name": "pf_target", "dir": str(stage), "metrics": {"cross_track_rmse_after_25s": v}}]}
+        summary = {
+            "stages": [
+                {
+                    "name": "pf_target",
+                    "dir": str(stage),
+                    "metrics": {"cross_track_rmse_after_25s": v},
+                }
+            ]
+        }
         (job / "train_summary.json").write_text(json.dumps(summary))
     (r,) = aggregate(root, resamples=100)
-    assert r["setting"] == {"experiment": "pf_target"} and r["n_valid"] == 2 and r["mean"] == pytest.approx(0.3)
+    assert (
+        r["setting"] == {"experiment": "pf_target"}
+        and r["n_valid"] == 2
+        and r["mean"] == pytest.approx(0.3)
+    )
 
 
 def test_deterministic(multirun: Path, tmp_path: Path):
@@ -168,7 +213,12 @@ def test_outputs(multirun: Path, tmp_path: Path):
     assert list(table[0])[:3] == ["setting", "experiment", "guidance"]
     first = table[0]
     assert (first["guidance"], first["metric"], first["n_valid"], first["mean"], first["std"]) == (
-        "los", "cross_track_rmse_after_25s", "3", "2.0", "1.0")  # fmt: skip
+        "los",
+        "cross_track_rmse_after_25s",
+        "3",
+        "2.0",
+        "1.0",
+    )
     solo = next(t for t in table if t["metric"] == "settling_time_s" and t["guidance"] == "los")
     assert (solo["std"], solo["ci_method"], solo["n_missing"]) == ("", "single value", "2")
     md = (out / "report.md").read_text()
@@ -182,13 +232,22 @@ def test_outputs(multirun: Path, tmp_path: Path):
     assert runs == {"000-experiment=pf,_guidance=los", "001-experiment=pf,_guidance=plos"}
     assert any(b"hparams" in e.read_bytes() for e in events)
     # a second report replaces the TensorBoard runs instead of adding to them
-    assert main([str(multirun), "--out", str(out), "--resamples", "50", "--plot-metric", "reached"]) == 0
+    assert (
+        main([str(multirun), "--out", str(out), "--resamples", "50", "--plot-metric", "reached"])
+        == 0
+    )
     assert len(sorted((out / "tb").rglob("events.out.tfevents.*"))) == len(events)
     assert (out / "reached.png").is_file()
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "usv_marl.report", *args], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "usv_marl.report", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
 
 
 def test_cli_errors(tmp_path: Path):
@@ -220,4 +279,6 @@ def test_bootstrap_ci_many_runs(tmp_path: Path):
     assert r["mean"] == pytest.approx(5.5) and r["std"] == pytest.approx(math.sqrt(13.0))
     assert 0.0 < r["ci_low"] < 5.5 < r["ci_high"] < 11.0
     half = 1.96 * math.sqrt(13.0 * 11 / 12) / math.sqrt(12)  # the bootstrap uses the ddof=0 spread
-    assert r["ci_low"] == pytest.approx(5.5 - half, abs=0.3) and r["ci_high"] == pytest.approx(5.5 + half, abs=0.3)
+    assert r["ci_low"] == pytest.approx(5.5 - half, abs=0.3) and r["ci_high"] == pytest.approx(
+        5.5 + half, abs=0.3
+    )

@@ -24,16 +24,36 @@ from usv_marl.agents.checkpoint import CheckpointError, atomic_save, safe_load
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
-    "+experiment=pf_source", "budget.pf_frames=1200", "budget.init_random_frames=200",
-    "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=300", "budget.updates_per_step=2",
-    "budget.num_envs=4", "algorithm.hidden=[32,32]", "scenario.duration=30", "threads=1", "progress=false",
+    "+experiment=pf_source",
+    "budget.pf_frames=1200",
+    "budget.init_random_frames=200",
+    "live_eval.points=1",
+    "live_eval.gif=false",
+    "budget.checkpoint_every_frames=300",
+    "budget.updates_per_step=2",
+    "budget.num_envs=4",
+    "algorithm.hidden=[32,32]",
+    "scenario.duration=30",
+    "threads=1",
+    "progress=false",
     # the stage selects its best policy: validations before and after each interruption
-    "curriculum.stages.0.select=best", "budget.validation_every_frames=400", "budget.validation_episodes=4", "env.max_steps=200",
-]  # fmt: skip
+    "curriculum.stages.0.select=best",
+    "budget.validation_every_frames=400",
+    "budget.validation_episodes=4",
+    "env.max_steps=200",
+]
 
 
 def train_cmd(runs: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "usv_marl.train", *TINY, f"runs_dir={runs}", f"hydra.run.dir={runs}/out", *extra]
+    return [
+        sys.executable,
+        "-m",
+        "usv_marl.train",
+        *TINY,
+        f"runs_dir={runs}",
+        f"hydra.run.dir={runs}/out",
+        *extra,
+    ]
 
 
 def run(cmd):
@@ -50,7 +70,9 @@ def stage_metrics(runs: Path) -> dict:
 
 def same(a: dict, b: dict) -> bool:
     def eq(x, y):
-        return x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
+        return x == y or (
+            isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)
+        )
 
     return a.keys() == b.keys() and all(eq(a[k], b[k]) for k in a)
 
@@ -58,8 +80,14 @@ def same(a: dict, b: dict) -> bool:
 def interrupt(cmd, runs: Path, sig: int) -> subprocess.CompletedProcess:
     """Start a run, wait for its next resume checkpoint, send ``sig``; returns the finished process."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    last = lambda: list((runs / "stages").glob("pf_source-*/stage_last.pt")) if (runs / "stages").exists() else []  # noqa: E731
+    p = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+    last = lambda: (
+        list((runs / "stages").glob("pf_source-*/stage_last.pt"))
+        if (runs / "stages").exists()
+        else []
+    )
     before = {f: f.stat().st_mtime_ns for f in last()}
     deadline = time.time() + 300
     while time.time() < deadline and p.poll() is None:
@@ -112,7 +140,9 @@ def test_killed_twice_and_resumed_equals_uninterrupted(uninterrupted, tmp_path):
     assert returns(tmp_path) == returns(uninterrupted)
 
 
-def test_resume_false_starts_over_deterministically_and_old_checkpoints_are_refused(uninterrupted, tmp_path):
+def test_resume_false_starts_over_deterministically_and_old_checkpoints_are_refused(
+    uninterrupted, tmp_path
+):
     cmd = train_cmd(tmp_path)
     p1 = interrupt(cmd, tmp_path, signal.SIGTERM)
     assert p1.returncode == 128 + signal.SIGTERM, p1.stderr[-2000:]
@@ -139,7 +169,9 @@ def test_env_state_round_trip_continues_identically():
     from usv_marl.envs import UsvFleetEnv
 
     def make():
-        return UsvFleetEnv(num_envs=3, task="formation", num_followers=2, seed=5, random_start_along=(-5.0, 5.0))
+        return UsvFleetEnv(
+            num_envs=3, task="formation", num_followers=2, seed=5, random_start_along=(-5.0, 5.0)
+        )
 
     a = make()
     td = a.reset()
@@ -151,9 +183,12 @@ def test_env_state_round_trip_continues_identically():
         return td
 
     for _ in range(30):
-        td, td = a.step_and_maybe_reset(act(td))
+        _, td = a.step_and_maybe_reset(act(td))
     saved = a.task.state_dict()
-    path = atomic_save({"format": 1, "env": saved}, Path(os.environ.get("TMPDIR", "/tmp")) / f"env_state_{os.getpid()}.pt")
+    path = atomic_save(
+        {"format": 1, "env": saved},
+        Path(os.environ.get("TMPDIR", "/tmp")) / f"env_state_{os.getpid()}.pt",
+    )
     loaded = torch.load(path, weights_only=True)["env"]  # tensors and dicts only
     path.unlink()
     b = make()
@@ -164,8 +199,14 @@ def test_env_state_round_trip_continues_identically():
         g = torch.Generator().manual_seed(1)  # the same actions for both
         t = td.clone()
         for _ in range(700):  # past the 600-step truncation: resets draw from the restored RNG
-            t, t = env.step_and_maybe_reset(act(t))
-        outs.append((env.task.core.state.x.clone(), env.task.core.state.psi.clone(), t["follower", "observation"].clone()))
+            _, t = env.step_and_maybe_reset(act(t))
+        outs.append(
+            (
+                env.task.core.state.x.clone(),
+                env.task.core.state.psi.clone(),
+                t["follower", "observation"].clone(),
+            )
+        )
     for x, y in zip(*outs):
         assert torch.equal(x, y)
 
@@ -185,10 +226,21 @@ def test_evaluation_is_deterministic(tmp_path):
     outs = []
     for d in ("a", "b"):
         p = subprocess.run(
-            [sys.executable, "-m", "usv_marl.evaluate", "scenario=paper_pf", "guidance=ddpg", "scenario.duration=30",
-             "figures=false", f"hydra.run.dir={tmp_path / d}"],
-            cwd=ROOT, capture_output=True, text=True, env=env,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "usv_marl.evaluate",
+                "scenario=paper_pf",
+                "guidance=ddpg",
+                "scenario.duration=30",
+                "figures=false",
+                f"hydra.run.dir={tmp_path / d}",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            env=env,
+        )
         assert p.returncode == 0, p.stderr[-2000:]
         outs.append((tmp_path / d / "metrics.json").read_text())
     assert outs[0] == outs[1]

@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from usv_marl.config import ConfigError, ControllerConfig, GuidanceConfig, SimConfig, UncertaintyConfig, VesselConfig
+from usv_marl.config import (
+    ConfigError,
+    ControllerConfig,
+    GuidanceConfig,
+    SimConfig,
+    UncertaintyConfig,
+    VesselConfig,
+)
 from usv_marl.core import make_core
 from usv_marl.evaluation import BaselineGuidance, route_metrics, simulate_route
 from usv_marl.geometry import path_errors
@@ -26,7 +33,11 @@ from usv_marl.route import (
 from usv_marl.vessel import VesselState
 
 F64 = torch.float64
-ROUTE = [[0.0, 0.0], [100.0, 0.0], [100.0, 60.0]]  # north 100 m, then a 90 deg turn to starboard (east)
+ROUTE = [
+    [0.0, 0.0],
+    [100.0, 0.0],
+    [100.0, 60.0],
+]  # north 100 m, then a 90 deg turn to starboard (east)
 
 
 def _switch_time(rule: str, d: float, R: float = 5.0, u: float = 1.0, dt: float = 0.05) -> float:
@@ -46,7 +57,9 @@ def _switch_time(rule: str, d: float, R: float = 5.0, u: float = 1.0, dt: float 
 @pytest.mark.parametrize("d", [0.0, 3.0, -4.0])
 def test_switch_happens_at_the_acceptance_circle_or_the_along_track_line(d):
     # circle: (x - 100)^2 + d^2 <= R^2 first at x = 100 - sqrt(R^2 - d^2); along-track: x_e >= -R at x = 95
-    assert _switch_time("circle", d) == pytest.approx((100 - math.sqrt(25 - d * d)), abs=0.05 + 1e-9)
+    assert _switch_time("circle", d) == pytest.approx(
+        (100 - math.sqrt(25 - d * d)), abs=0.05 + 1e-9
+    )
     assert _switch_time("along_track", d) == pytest.approx(95.0, abs=0.05 + 1e-9)
 
 
@@ -59,22 +72,44 @@ def test_a_circle_passed_wide_is_missed_but_the_along_track_rule_is_not():
 def _core(disturbance=False):
     from usv_marl.config import DisturbanceConfig
 
-    return make_core(VesselConfig(), ControllerConfig(), SimConfig(), (1,), DisturbanceConfig(enabled=disturbance),
-                     UncertaintyConfig(enabled=False))  # fmt: skip
+    return make_core(
+        VesselConfig(),
+        ControllerConfig(),
+        SimConfig(),
+        (1,),
+        DisturbanceConfig(enabled=disturbance),
+        UncertaintyConfig(enabled=False),
+    )
 
 
 def test_closed_loop_switch_time_on_the_line_and_the_law_restarts():
     # at speed on the first leg with no disturbance, the vessel stays on it: it meets the circle
     # after (L - R) / u = 95 s, then turns onto the second leg and completes the route
     law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
-    s = simulate_route(_core(), law, as_waypoints(ROUTE), 1, 5.0, "circle", (0.0, 0.0, 0.0), 1.0, 200.0,
-                       velocity=(1.0, 0.0, 0.0), stop_when_completed=True)  # fmt: skip
+    s = simulate_route(
+        _core(),
+        law,
+        as_waypoints(ROUTE),
+        1,
+        5.0,
+        "circle",
+        (0.0, 0.0, 0.0),
+        1.0,
+        200.0,
+        velocity=(1.0, 0.0, 0.0),
+        stop_when_completed=True,
+    )
     t, leg, x, y = s["t"][:, 0], s["leg"][:, 0], s["x"][:, 0], s["y"][:, 0]
     k = int(np.argmax(leg == 1))  # row k: the first whose command was made for leg 1
     assert abs(y[:k]).max() < 0.05  # on the line...
-    assert x[k] >= 95.0 > x[k - 1]  # ...it switched in the first period that ended inside the circle
+    # ...it switched in the first period that ended inside the circle
+    assert x[k] >= 95.0 > x[k - 1]
     assert t[k] == pytest.approx(95.0, abs=1.0)  # (L - R) / u, u held at 1 m/s to within 1 %
-    m = route_metrics({k: v[:, 0] for k, v in s.items() if np.ndim(v) == 2}, turn_angles(as_waypoints(ROUTE)).numpy(), 0.05)
+    m = route_metrics(
+        {k: v[:, 0] for k, v in s.items() if np.ndim(v) == 2},
+        turn_angles(as_waypoints(ROUTE)).numpy(),
+        0.05,
+    )
     assert m["route_completed"] and m["legs_reached"] == 2
     assert m["legs"][0]["max_cross_track_m"] < 0.05  # it held the first leg
     assert m["route_time_s"] < 200.0 and t[-1] < 200.0  # stopped once completed
@@ -83,7 +118,9 @@ def test_closed_loop_switch_time_on_the_line_and_the_law_restarts():
 
 def test_offset_route_legs_are_parallel_at_the_offset():
     wp = as_waypoints(lawnmower(4, 150.0, 40.0), dtype=F64)
-    assert wp.shape == (8, 2) and torch.allclose(leg_lengths(wp), torch.tensor([150.0, 40.0] * 3 + [150.0], dtype=F64))
+    assert wp.shape == (8, 2) and torch.allclose(
+        leg_lengths(wp), torch.tensor([150.0, 40.0] * 3 + [150.0], dtype=F64)
+    )
     assert torch.allclose(turn_angles(wp).abs(), torch.full((6,), math.pi / 2, dtype=F64))
     for off in (10.0, -10.0):
         o = offset_route(wp, off)
@@ -92,8 +129,11 @@ def test_offset_route_legs_are_parallel_at_the_offset():
             n = torch.stack((-(b - a)[1], (b - a)[0])) / (b - a).norm()
             for p in (o[k], o[k + 1]):
                 assert float(((p - a) * n).sum()) == pytest.approx(off, abs=1e-9)
-    inner = leg_lengths(offset_route(wp, 10.0))  # the starboard follower is inside the first two turns
-    assert float(inner[1]) == pytest.approx(20.0) and float(leg_lengths(offset_route(wp, -10.0))[1]) == pytest.approx(60.0)
+    # the starboard follower is inside the first two turns
+    inner = leg_lengths(offset_route(wp, 10.0))
+    assert float(inner[1]) == pytest.approx(20.0) and float(
+        leg_lengths(offset_route(wp, -10.0))[1]
+    ) == pytest.approx(60.0)
 
 
 def test_random_routes_follow_the_documented_distribution():
@@ -113,8 +153,15 @@ def test_two_waypoint_route_reproduces_paper_pf(compose_eval, tmp_path):
     from usv_marl.evaluate import run
 
     pf = run(compose_eval("scenario=paper_pf", "guidance=ilos"), tmp_path / "pf")
-    route = run(compose_eval("scenario=route", "guidance=ilos", "scenario.route.waypoints=[[0,0],[100,0]]", "scenario.duration=60"),
-                tmp_path / "route")  # fmt: skip
+    route = run(
+        compose_eval(
+            "scenario=route",
+            "guidance=ilos",
+            "scenario.route.waypoints=[[0,0],[100,0]]",
+            "scenario.duration=60",
+        ),
+        tmp_path / "route",
+    )
     assert not route["route_completed"] and route["legs_reached"] == 1
     for k, v in pf.items():
         if k not in ("config", "scenario"):
@@ -128,7 +175,10 @@ def test_two_waypoint_route_reproduces_paper_pf(compose_eval, tmp_path):
         ("scenario.route.waypoints=[[0,0],[50,0],[50,0]]", "scenario.route.waypoints[2]"),
         ("scenario.route.waypoints=[[0,0],[50,nan]]", "scenario.route.waypoints[1]"),
         ("scenario.route.acceptance_radius=0", "scenario.route.acceptance_radius"),
-        ("scenario.route.acceptance_radius=31", "scenario.route.acceptance_radius"),  # the shortest leg is 60 m
+        (
+            "scenario.route.acceptance_radius=31",
+            "scenario.route.acceptance_radius",
+        ),  # the shortest leg is 60 m
         ("scenario.route.switching=nope", "scenario.route.switching"),
     ],
 )
@@ -159,14 +209,22 @@ def test_survey_metrics_on_a_known_series():
     leg[t >= 100.0] = 1  # the leader switches at 100 s (one turn)
     alpha = np.zeros((T, 1))
     alpha[t < 10.0] = math.radians(5.0)  # forms at 10 s
-    alpha[(t >= 95.0) & (t < 112.0)] = math.radians(8.0)  # out in the turn, back 12 s after the switch
-    s = {"t": t, "leg": leg, "completed": (t >= 190.0)[:, None].repeat(2, 1), "alpha_e": alpha, "y_e": np.zeros((T, 2))}
+    # out in the turn, back 12 s after the switch
+    alpha[(t >= 95.0) & (t < 112.0)] = math.radians(8.0)
+    s = {
+        "t": t,
+        "leg": leg,
+        "completed": (t >= 190.0)[:, None].repeat(2, 1),
+        "alpha_e": alpha,
+        "y_e": np.zeros((T, 2)),
+    }
     m = survey_metrics(s, OmegaConf.create({"sim": {"dt": dt}}), np.array([math.pi / 2]))
     f = m["followers"][0]
     assert f["formed_at_s"] == pytest.approx(10.0)
     assert f["turn_recovery_s"] == [pytest.approx(12.0)]
     assert f["max_alpha_error_in_turns_deg"] == pytest.approx(8.0)
-    assert f["formation_kept_fraction"] == pytest.approx(1 - 17.0 / 180.0, abs=1e-3)  # out 17 of the 180 s from 10 to 190
+    # out 17 of the 180 s from 10 to 190
+    assert f["formation_kept_fraction"] == pytest.approx(1 - 17.0 / 180.0, abs=1e-3)
     assert m["route_completed"] and m["route_time_s"] == pytest.approx(190.0)
 
 
@@ -184,8 +242,14 @@ def test_envs_draw_a_random_route_per_episode_and_switch_legs():
     task.reset(seed=1)
     assert not torch.equal(first, task.scen.waypoints)
     # on a fixed route, a vessel on the line at speed switches at the circle; its X_PF is then the new leg's
-    cfg = FleetConfig(route=[[0.0, 0.0], [12.0, 0.0], [12.0, 50.0]], num_followers=0, initial_y_e=0.0, initial_u=1.0,
-                      disturbance=False, uncertainty=False)  # fmt: skip
+    cfg = FleetConfig(
+        route=[[0.0, 0.0], [12.0, 0.0], [12.0, 50.0]],
+        num_followers=0,
+        initial_y_e=0.0,
+        initial_u=1.0,
+        disturbance=False,
+        uncertainty=False,
+    )
     task = FleetTask(cfg)
     task.reset()
     for k in range(200):
@@ -193,10 +257,12 @@ def test_envs_draw_a_random_route_per_episode_and_switch_legs():
         out = task.step(torch.zeros(1, 1))
         if int(task.carry.leg[0, 0]) == 1:
             break
-    assert x_before < 7.0 <= float(task.core.state.x[0, 0])  # the first step that ends inside the circle
+    # the first step that ends inside the circle
+    assert x_before < 7.0 <= float(task.core.state.x[0, 0])
     assert (k + 1) * 0.05 == pytest.approx(7.0, abs=1.0)  # (12 - 5) m at about 1 m/s
     x_e, y_e = float(out.obs_pf[0, 0, 4]), float(out.obs_pf[0, 0, 2])
-    assert x_e == pytest.approx(-50.0, abs=0.5) and y_e == pytest.approx(5.0, abs=0.5)  # 5 m to starboard of the east leg
+    # 5 m to starboard of the east leg
+    assert x_e == pytest.approx(-50.0, abs=0.5) and y_e == pytest.approx(5.0, abs=0.5)
 
 
 def test_torchrl_env_with_random_routes_passes_check_env_specs():
@@ -205,13 +271,19 @@ def test_torchrl_env_with_random_routes_passes_check_env_specs():
     from usv_marl.envs.torchrl_env import UsvFleetEnv
 
     check_env_specs(UsvFleetEnv(num_envs=4, random_route={}))
-    check_env_specs(UsvFleetEnv(num_envs=4, task="formation", random_route={"max_turn_deg": 90, "leg_length": [60, 150]}))
+    check_env_specs(
+        UsvFleetEnv(
+            num_envs=4, task="formation", random_route={"max_turn_deg": 90, "leg_length": [60, 150]}
+        )
+    )
 
 
 def test_random_route_too_sharp_for_the_formation_is_one_line():
     from usv_marl.envs.fleet import FleetConfig
 
-    with pytest.raises(ValueError, match=r"^random_route: with followers 10 m off the route, turns up to 150 deg"):
+    with pytest.raises(
+        ValueError, match=r"^random_route: with followers 10 m off the route, turns up to 150 deg"
+    ):
         FleetConfig(task="formation", random_route={})
     with pytest.raises(ValueError, match=r"^route and random_route: set one of"):
         FleetConfig(route=[[0, 0], [50, 0]], random_route={})

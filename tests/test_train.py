@@ -30,13 +30,22 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
-        (["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"], "curriculum.stages[1].init_from"),
-        (["+experiment=pf_target", "curriculum.stages.0.select=worst"], "curriculum.stages[0].select"),
+        (
+            ["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"],
+            "curriculum.stages[1].init_from",
+        ),
+        (
+            ["+experiment=pf_target", "curriculum.stages.0.select=worst"],
+            "curriculum.stages[0].select",
+        ),
         (["+experiment=pf_source", "budget.validation_episodes=0"], "budget.validation_episodes"),
         (["+experiment=pf_source", "algorithm.hidden=[]"], "algorithm.hidden"),
         (["+experiment=pf_source", "algorithm.hidden=[64,0]"], "algorithm.hidden"),
         (["+experiment=pf_source", "algorithm.name=sac"], "algorithm.name"),
-        (["+experiment=pf_source", "algorithm=td3", "algorithm.policy_delay=0"], "algorithm.policy_delay"),
+        (
+            ["+experiment=pf_source", "algorithm=td3", "algorithm.policy_delay=0"],
+            "algorithm.policy_delay",
+        ),
         (["+experiment=pf_source", "device=cuda:7"], "device"),
         ([], "curriculum.stages"),
     ],
@@ -66,7 +75,9 @@ def test_stage_hash_covers_validation_only_when_it_selects():
     # select: last runs no validation: its keys cannot change the stage (and old caches stay valid)
     assert key("budget.validation_episodes=8") == last and key("budget.validation_seed=7") == last
     best = key("curriculum.stages.0.select=best")
-    assert best != last and key("curriculum.stages.0.select=best", "budget.validation_seed=7") != best
+    assert (
+        best != last and key("curriculum.stages.0.select=best", "budget.validation_seed=7") != best
+    )
 
 
 def test_checkpoint_errors_name_the_file(tmp_path):
@@ -84,14 +95,14 @@ def test_checkpoint_errors_name_the_file(tmp_path):
 
 
 def test_actor_checkpoint_task_and_shape_mismatch(tmp_path):
-    from usv_marl.agents.checkpoint import actor_payload
     from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.agents.checkpoint import actor_payload
     from usv_marl.config import AlgorithmConfig
 
     cfg = AlgorithmConfig(hidden=[32, 32])
     ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
     p = atomic_save(actor_payload(ag, "path_following", 6, cfg.pf_obs_scale), tmp_path / "a.pt")
-    actor, ck = load_actor(p, "path_following", 6)
+    _actor, _ck = load_actor(p, "path_following", 6)
     assert torch.load(p, weights_only=True)["obs_dim"] == 6
     with pytest.raises(CheckpointError, match="for task 'path_following', not 'formation'"):
         load_actor(p, "formation", 2)
@@ -104,18 +115,30 @@ def test_actor_checkpoint_task_and_shape_mismatch(tmp_path):
 # run for two seeds, one on one thread and one on two (the thread count changes the order of
 # float sums), and each must halve the untrained actor's error and beat LOS on paper_pf. The
 # same configuration was measured over seeds 0-4 before it was adopted (experiments/results/LOG.md).
-SHORT = ["+experiment=pf_source", "budget.num_envs=64", "budget.pf_frames=64000", "budget.init_random_frames=4000",
-         "budget.updates_per_step=8", "algorithm.batch_size=256", "algorithm.annealing_frames=64000",
-         "live_eval.points=1", "live_eval.gif=false", "budget.checkpoint_every_frames=32000", "progress=false"]  # fmt: skip
-LOS_PAPER_PF_RMSE_25S = 0.818  # LOS on paper_pf (Table 1, tests/test_clos.py checks it is above 0.5)
+SHORT = [
+    "+experiment=pf_source",
+    "budget.num_envs=64",
+    "budget.pf_frames=64000",
+    "budget.init_random_frames=4000",
+    "budget.updates_per_step=8",
+    "algorithm.batch_size=256",
+    "algorithm.annealing_frames=64000",
+    "live_eval.points=1",
+    "live_eval.gif=false",
+    "budget.checkpoint_every_frames=32000",
+    "progress=false",
+]
+LOS_PAPER_PF_RMSE_25S = (
+    0.818  # LOS on paper_pf (Table 1, tests/test_clos.py checks it is above 0.5)
+)
 
 
 def _short_run(tmp_path_factory, seed, threads, *extra):
     d = tmp_path_factory.mktemp(f"train_s{seed}")
     cfg = train_cfg(*SHORT, f"seed={seed}", f"threads={threads}", f"runs_dir={d}/runs", *extra)
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.train import run_curriculum
     from usv_marl.stage_eval import PFLiveEval
+    from usv_marl.train import run_curriculum
 
     previous = torch.get_num_threads()
     try:
@@ -131,8 +154,14 @@ def _short_run(tmp_path_factory, seed, threads, *extra):
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     """Seed 0 on two threads, with select: best validating every 16000 frames."""
-    return _short_run(tmp_path_factory, 0, 2, "curriculum.stages.0.select=best", "budget.validation_every_frames=16000",
-                      "budget.validation_episodes=16")  # fmt: skip
+    return _short_run(
+        tmp_path_factory,
+        0,
+        2,
+        "curriculum.stages.0.select=best",
+        "budget.validation_every_frames=16000",
+        "budget.validation_episodes=16",
+    )
 
 
 @pytest.fixture(scope="module")
@@ -142,12 +171,15 @@ def short_run_one_thread(tmp_path_factory):
 
 @pytest.mark.parametrize("run", ["short_run", "short_run_one_thread"])
 def test_short_training_run_learns(run, request):
-    cfg, d, before, summary = request.getfixturevalue(run)
+    _cfg, _d, before, summary = request.getfixturevalue(run)
     after = summary["stages"][0]["metrics"]
     # the untrained actor drifts off (RMSE after 25 s of metres); a minute of learning must at
     # least halve it, end below LOS, and raise the letter's target reward (measured: 0.12-0.70 m
     # over seeds 0-4 and both thread counts, experiments/results/LOG.md)
-    assert after["cross_track_rmse_after_25s"] < 0.5 * before["cross_track_rmse_after_25s"], (before, after)
+    assert after["cross_track_rmse_after_25s"] < 0.5 * before["cross_track_rmse_after_25s"], (
+        before,
+        after,
+    )
     assert after["cross_track_rmse_after_25s"] < LOS_PAPER_PF_RMSE_25S, after
     assert after["mean_reward_target"] > before["mean_reward_target"]
 
@@ -157,7 +189,7 @@ def test_select_best_hands_on_the_best_validated_policy(short_run):
     and exports (and would transfer) the best one, not the last."""
     from usv_marl.stage_eval import validate_actor
 
-    cfg, d, _, summary = short_run
+    cfg, _d, _, summary = short_run
     st, stage = summary["stages"][0], cfg.curriculum.stages[0]
     m = st["metrics"]
     vals = m["validations"]
@@ -191,11 +223,20 @@ def test_select_best_exports_an_earlier_policy_when_it_validates_best(tmp_path, 
 
     monkeypatch.setattr(tr, "validate_actor", fake_validate)
     cfg = train_cfg(
-        "+experiment=pf_source", "curriculum.stages.0.select=best", "budget.pf_frames=1200", "budget.num_envs=4",
-        "budget.init_random_frames=200", "budget.updates_per_step=2", "live_eval.points=1", "live_eval.gif=false",
-        "budget.validation_every_frames=400", "algorithm.hidden=[32,32]", "scenario.duration=10",
-        f"runs_dir={tmp_path}/runs", "progress=false",
-    )  # fmt: skip
+        "+experiment=pf_source",
+        "curriculum.stages.0.select=best",
+        "budget.pf_frames=1200",
+        "budget.num_envs=4",
+        "budget.init_random_frames=200",
+        "budget.updates_per_step=2",
+        "live_eval.points=1",
+        "live_eval.gif=false",
+        "budget.validation_every_frames=400",
+        "algorithm.hidden=[32,32]",
+        "scenario.duration=10",
+        f"runs_dir={tmp_path}/runs",
+        "progress=false",
+    )
     st = run_curriculum(cfg, tmp_path / "out")["stages"][0]
     assert len(seen) == 3 and st["metrics"]["selected_frames"] == 400
     assert any(not torch.equal(seen[0][k], seen[-1][k]) for k in seen[0])  # the policy did change
@@ -209,8 +250,13 @@ def test_stage_artifacts_and_cache(short_run, capsys):
     st = summary["stages"][0]
     ck = torch.load(st["checkpoint"], weights_only=True)  # a stage checkpoint never executes code
     assert ck["counters"]["frames"] == 64000 and ck["kind"] == "stage" and ck["algorithm"] == "ddpg"
-    run = Path((Path(st["dir"]) / "tensorboard_run.txt").read_text())  # its TensorBoard run (tests/test_dashboard.py)
-    assert run.parts[-4:-2] == ("pf_source", "ddpg") and run.name == "pf_source" and any(run.glob("events.*"))
+    # its TensorBoard run (tests/test_dashboard.py)
+    run = Path((Path(st["dir"]) / "tensorboard_run.txt").read_text())
+    assert (
+        run.parts[-4:-2] == ("pf_source", "ddpg")
+        and run.name == "pf_source"
+        and any(run.glob("events.*"))
+    )
     load_actor(st["actor"], "path_following", 6)
     from usv_marl.train import run_curriculum
 
@@ -221,12 +267,21 @@ def test_stage_artifacts_and_cache(short_run, capsys):
 def test_train_cli_bad_value_is_one_line(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     p = subprocess.run(
-        [sys.executable, "-m", "usv_marl.train", "+experiment=pf_source", "algorithm.tau=-1", f"hydra.run.dir={tmp_path}"],
-        cwd=ROOT, capture_output=True, text=True, env=env,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "usv_marl.train",
+            "+experiment=pf_source",
+            "algorithm.tau=-1",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "algorithm.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1
-
 
 
 def _agent_pair(cfg_a, cfg_b):
@@ -266,9 +321,9 @@ def test_soft_update_matches_torchrl_after_a_load():
             reference.step()
         mine = getattr(ours.loss, f"target_{net}_network_params").flatten_keys()
         theirs = getattr(ref.loss, f"target_{net}_network_params").flatten_keys()
-        moved = [k for k in mine.keys() if not torch.equal(mine[k], t0[k])]
+        moved = [k for k in mine if not torch.equal(mine[k], t0[k])]
         assert len(moved) == 6, f"{net}: the targets of 3 weights and 3 biases move, not {moved}"
-        for k in mine.keys():
+        for k in mine:
             assert torch.equal(mine[k], theirs[k]), (net, k)
 
 
@@ -281,22 +336,34 @@ def test_fused_adam_takes_the_same_steps():
 
     torch.manual_seed(1)
     cfg = replace(AlgorithmConfig(), weight_decay=0.01)
-    assert not cfg.fused_adam  # the default: the unfused Adam the shipped policies were trained with
+    # the default: the unfused Adam the shipped policies were trained with
+    assert not cfg.fused_adam
     f, u = _agent_pair(replace(cfg, fused_adam=True), cfg)
     assert f.opt_critic.defaults["fused"] and not u.opt_critic.defaults["fused"]
     B = 64
-    batch = TensorDict({"observation": torch.randn(B, 6), "action": torch.rand(B, 1) - 0.5,
-                        "next": {"observation": torch.randn(B, 6), "reward": torch.randn(B, 1),
-                                 "done": torch.zeros(B, 1, dtype=torch.bool),
-                                 "terminated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])  # fmt: skip
-    before = {n: getattr(f.loss, f"{n}_network_params").flatten_keys().clone() for n in ("actor", "value")}
+    batch = TensorDict(
+        {
+            "observation": torch.randn(B, 6),
+            "action": torch.rand(B, 1) - 0.5,
+            "next": {
+                "observation": torch.randn(B, 6),
+                "reward": torch.randn(B, 1),
+                "done": torch.zeros(B, 1, dtype=torch.bool),
+                "terminated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+        },
+        [B],
+    )
+    before = {
+        n: getattr(f.loss, f"{n}_network_params").flatten_keys().clone() for n in ("actor", "value")
+    }
     for ag in (f, u):
         for _ in range(3):
             ag.update(batch)
     for n, b0 in before.items():  # the change of every parameter agrees to rounding
         x = getattr(f.loss, f"{n}_network_params").flatten_keys()
         y = getattr(u.loss, f"{n}_network_params").flatten_keys()
-        for k in x.keys():
+        for k in x:
             dx, dy = x[k] - b0[k], y[k] - b0[k]
             if "weight" in k or "bias" in k:
                 assert dx.abs().max() > 0, (n, k)
@@ -323,10 +390,19 @@ def test_foreach_adam_takes_bit_for_bit_the_steps_of_the_loop_adam():
         for g in o.param_groups:
             g["foreach"] = False
     B = 64
-    batch = TensorDict({"observation": torch.randn(B, 6), "action": torch.rand(B, 1) - 0.5,
-                        "next": {"observation": torch.randn(B, 6), "reward": torch.randn(B, 1),
-                                 "done": torch.zeros(B, 1, dtype=torch.bool),
-                                 "terminated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])  # fmt: skip
+    batch = TensorDict(
+        {
+            "observation": torch.randn(B, 6),
+            "action": torch.rand(B, 1) - 0.5,
+            "next": {
+                "observation": torch.randn(B, 6),
+                "reward": torch.randn(B, 1),
+                "done": torch.zeros(B, 1, dtype=torch.bool),
+                "terminated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+        },
+        [B],
+    )
     before = fe.loss.actor_network_params.flatten_keys().clone()
     for ag in (fe, loop):
         for _ in range(3):
@@ -334,21 +410,32 @@ def test_foreach_adam_takes_bit_for_bit_the_steps_of_the_loop_adam():
     for n in ("actor", "value", "target_actor", "target_value"):
         x = getattr(fe.loss, f"{n}_network_params").flatten_keys()
         y = getattr(loop.loss, f"{n}_network_params").flatten_keys()
-        assert all(torch.equal(x[k], y[k]) for k in x.keys()), n
+        assert all(torch.equal(x[k], y[k]) for k in x), n
     moved = fe.loss.actor_network_params.flatten_keys()
-    weights = [k for k in moved.keys() if k.endswith(("weight", "bias"))]
-    assert len(weights) == 6 and all(not torch.equal(moved[k], before[k]) for k in weights)  # the steps moved them
-    fe.load_state_dict(loop.state_dict())  # a checkpoint saved with the loop: this config's kernel flags stay
+    weights = [k for k in moved if k.endswith(("weight", "bias"))]
+    # the steps moved them
+    assert len(weights) == 6 and all(not torch.equal(moved[k], before[k]) for k in weights)
+    # a checkpoint saved with the loop: this config's kernel flags stay
+    fe.load_state_dict(loop.state_dict())
     assert all(g["foreach"] is True for o in (fe.opt_actor, fe.opt_critic) for g in o.param_groups)
 
 
 def _batch(B=64):
     from tensordict import TensorDict
 
-    return TensorDict({"observation": torch.randn(B, 6), "action": torch.rand(B, 1) - 0.5,
-                       "next": {"observation": torch.randn(B, 6), "reward": torch.randn(B, 1),
-                                "done": torch.zeros(B, 1, dtype=torch.bool),
-                                "terminated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])  # fmt: skip
+    return TensorDict(
+        {
+            "observation": torch.randn(B, 6),
+            "action": torch.rand(B, 1) - 0.5,
+            "next": {
+                "observation": torch.randn(B, 6),
+                "reward": torch.randn(B, 1),
+                "done": torch.zeros(B, 1, dtype=torch.bool),
+                "terminated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+        },
+        [B],
+    )
 
 
 def test_td3_has_twin_critics_and_delays_the_actor_and_the_targets():
@@ -364,11 +451,16 @@ def test_td3_has_twin_critics_and_delays_the_actor_and_the_targets():
     ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
     assert isinstance(ag.loss, TD3Loss) and ag.loss.num_qvalue_nets == 2
     critics = ag.loss.qvalue_network_params.flatten_keys()
-    w = [k for k in critics.keys() if k.endswith("weight")][0]
-    assert critics[w].shape[0] == 2 and not torch.equal(critics[w][0], critics[w][1])  # two different critics
-    snap = lambda name: getattr(ag.loss, name).flatten_keys().clone()  # noqa: E731
+    w = next(k for k in critics if k.endswith("weight"))
+    # two different critics
+    assert critics[w].shape[0] == 2 and not torch.equal(critics[w][0], critics[w][1])
+    snap = lambda name: getattr(ag.loss, name).flatten_keys().clone()
     b = _batch()
-    actor0, target0, critic0 = snap("actor_network_params"), snap("target_actor_network_params"), snap("qvalue_network_params")
+    actor0, target0, critic0 = (
+        snap("actor_network_params"),
+        snap("target_actor_network_params"),
+        snap("qvalue_network_params"),
+    )
     out = ag.update(b)  # critic step 1: the critics move, the actor and every target stay
     assert set(out) == {"loss_actor", "loss_critic", "q_value"}
     assert any(not torch.equal(v, critic0[k]) for k, v in snap("qvalue_network_params").items())
@@ -376,7 +468,9 @@ def test_td3_has_twin_critics_and_delays_the_actor_and_the_targets():
     assert all(torch.equal(v, target0[k]) for k, v in snap("target_actor_network_params").items())
     ag.update(b)  # critic step 2: now the actor and the targets move too
     assert any(not torch.equal(v, actor0[k]) for k, v in snap("actor_network_params").items())
-    assert any(not torch.equal(v, target0[k]) for k, v in snap("target_actor_network_params").items())
+    assert any(
+        not torch.equal(v, target0[k]) for k, v in snap("target_actor_network_params").items()
+    )
     # the counter of critic steps is part of the agent's state (a resumed run keeps the phase)
     other = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
     other.load_state_dict(ag.state_dict())
@@ -393,7 +487,9 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
 
     cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[16, 16])
     ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
-    p = atomic_save(actor_payload(ag, "path_following", 6, cfg.pf_obs_scale), tmp_path / "td3_actor.pt")
+    p = atomic_save(
+        actor_payload(ag, "path_following", 6, cfg.pf_obs_scale), tmp_path / "td3_actor.pt"
+    )
     assert torch.load(p, weights_only=True)["algorithm"] == "td3"
     g = load_pf_guidance(str(p))
     obs = torch.randn(5, 6)
@@ -404,12 +500,28 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
     # a DDPG stage given as init_from to a TD3 stage: one line saying what does not transfer
     from usv_marl.train import run_curriculum
 
-    tiny = ["budget.pf_frames=400", "budget.num_envs=4", "budget.init_random_frames=200", "budget.updates_per_step=1",
-            "live_eval.points=1", "live_eval.gif=false", "algorithm.hidden=[16,16]", "scenario.duration=5", "progress=false",
-            f"runs_dir={tmp_path}/runs"]  # fmt: skip
-    src = run_curriculum(train_cfg("+experiment=pf_source", *tiny), tmp_path / "a")["stages"][0]["checkpoint"]
-    cfg2 = train_cfg("+experiment=pf_source", *tiny, "algorithm=td3", f"curriculum.stages.0.init_from={src}")
-    with pytest.raises(CheckpointError, match="is a ddpg stage and this stage runs td3: its critic does not transfer"):
+    tiny = [
+        "budget.pf_frames=400",
+        "budget.num_envs=4",
+        "budget.init_random_frames=200",
+        "budget.updates_per_step=1",
+        "live_eval.points=1",
+        "live_eval.gif=false",
+        "algorithm.hidden=[16,16]",
+        "scenario.duration=5",
+        "progress=false",
+        f"runs_dir={tmp_path}/runs",
+    ]
+    src = run_curriculum(train_cfg("+experiment=pf_source", *tiny), tmp_path / "a")["stages"][0][
+        "checkpoint"
+    ]
+    cfg2 = train_cfg(
+        "+experiment=pf_source", *tiny, "algorithm=td3", f"curriculum.stages.0.init_from={src}"
+    )
+    with pytest.raises(
+        CheckpointError,
+        match="is a ddpg stage and this stage runs td3: its critic does not transfer",
+    ):
         run_curriculum(cfg2, tmp_path / "b")
 
 
@@ -421,11 +533,29 @@ def test_episode_bookkeeping_leaves_the_stored_actions_alone():
     from usv_marl.training import LoopState, _episode_bookkeeping, _transitions
 
     E, g = 3, "leader"
-    td = TensorDict({g: TensorDict({"observation": torch.zeros(E, 1, 6), "action": torch.full((E, 1, 1), 0.3)}, [E, 1]),
-                     "next": TensorDict({g: TensorDict({"observation": torch.zeros(E, 1, 6), "reward": torch.zeros(E, 1, 1),
-                                                        "done": torch.ones(E, 1, 1, dtype=torch.bool),
-                                                        "terminated": torch.ones(E, 1, 1, dtype=torch.bool)}, [E, 1]),
-                                         "done": torch.ones(E, 1, dtype=torch.bool)}, [E])}, [E])  # fmt: skip
+    td = TensorDict(
+        {
+            g: TensorDict(
+                {"observation": torch.zeros(E, 1, 6), "action": torch.full((E, 1, 1), 0.3)}, [E, 1]
+            ),
+            "next": TensorDict(
+                {
+                    g: TensorDict(
+                        {
+                            "observation": torch.zeros(E, 1, 6),
+                            "reward": torch.zeros(E, 1, 1),
+                            "done": torch.ones(E, 1, 1, dtype=torch.bool),
+                            "terminated": torch.ones(E, 1, 1, dtype=torch.bool),
+                        },
+                        [E, 1],
+                    ),
+                    "done": torch.ones(E, 1, dtype=torch.bool),
+                },
+                [E],
+            ),
+        },
+        [E],
+    )
     stored = _transitions(td, g)
     loop = LoopState(ep_ret=torch.zeros(E), ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E))
     _episode_bookkeeping(loop, td, g, "path_following", SOURCE_REWARD, 0.05, None, 0)

@@ -24,7 +24,8 @@ def test_constant_thrust_reaches_analytic_steady_surge(T):
     tau = torch.full((1,), T, dtype=F64)
     s = _run(s, tau, torch.zeros(1, dtype=F64), 120.0)
     u_ss = P.steady_surge_speed(T)
-    assert abs(float(P.d11(torch.tensor(u_ss, dtype=F64))) * u_ss - T) < 1e-9  # the bisection solves d11(u) u = T
+    # the bisection solves d11(u) u = T
+    assert abs(float(P.d11(torch.tensor(u_ss, dtype=F64))) * u_ss - T) < 1e-9
     assert abs(float(s.u) - u_ss) / u_ss < 0.005
     assert abs(float(s.v)) < 1e-12 and abs(float(s.r)) < 1e-12  # pure surge stays pure surge
 
@@ -42,12 +43,18 @@ def test_kinetic_energy_decays_without_input():
     in coupled sway-yaw motion; it never exceeds its initial value and decays to rest.
     In pure surge D reduces to d11 > 0 and the decay is strictly monotonic."""
     g = torch.Generator().manual_seed(0)
-    s0 = VesselState(*(torch.zeros(16, dtype=F64) for _ in range(3)),
-                     torch.rand(16, generator=g, dtype=F64) * 2 - 0.5,
-                     torch.rand(16, generator=g, dtype=F64) - 0.5,
-                     torch.rand(16, generator=g, dtype=F64) - 0.5)  # fmt: skip
-    s0 = VesselState(*s0[:3], torch.cat([s0.u[:8], s0.u[8:]]), torch.cat([torch.zeros(8, dtype=F64), s0.v[8:]]),
-                     torch.cat([torch.zeros(8, dtype=F64), s0.r[8:]]))  # first 8: pure surge  # fmt: skip
+    s0 = VesselState(
+        *(torch.zeros(16, dtype=F64) for _ in range(3)),
+        torch.rand(16, generator=g, dtype=F64) * 2 - 0.5,
+        torch.rand(16, generator=g, dtype=F64) - 0.5,
+        torch.rand(16, generator=g, dtype=F64) - 0.5,
+    )
+    s0 = VesselState(
+        *s0[:3],
+        torch.cat([s0.u[:8], s0.u[8:]]),
+        torch.cat([torch.zeros(8, dtype=F64), s0.v[8:]]),
+        torch.cat([torch.zeros(8, dtype=F64), s0.r[8:]]),
+    )  # first 8: pure surge
     z = torch.zeros(16, dtype=F64)
     s, E = s0, [kinetic_energy(P, s0)]
     for k in range(1200):  # 60 s: low-speed surge damping has a time constant of m11 / -X_u = 36 s
@@ -55,7 +62,7 @@ def test_kinetic_energy_decays_without_input():
         E.append(kinetic_energy(P, s))
     E = torch.stack(E)
     assert bool((E[1:, :8] < E[:-1, :8]).all())  # pure surge: strictly decreasing
-    assert bool((E <= E[0] + 1e-12).all())  # never above the initial energy
+    assert bool((E[0] + 1e-12 >= E).all())  # never above the initial energy
     assert bool((E[-1] < 0.1 * E[0]).all())  # and decays towards rest
 
 
@@ -69,8 +76,16 @@ def _matrix_model_rhs(eta, nu, tau, t, disturbance=True, uncertainty=True):
     D = np.array(
         [
             [-P.X_u - P.X_uu * abs(u) - P.X_uuu * u * u, 0, 0],
-            [0, -P.Y_v - P.Y_vv * abs(v) - P.Y_rv * abs(r), -P.Y_r - P.Y_vr * abs(v) - P.Y_rr * abs(r)],
-            [0, -P.N_v - P.N_vv * abs(v) - P.N_rv * abs(r), -P.N_r - P.N_vr * abs(v) - P.N_rr * abs(r)],
+            [
+                0,
+                -P.Y_v - P.Y_vv * abs(v) - P.Y_rv * abs(r),
+                -P.Y_r - P.Y_vr * abs(v) - P.Y_rr * abs(r),
+            ],
+            [
+                0,
+                -P.N_v - P.N_vv * abs(v) - P.N_rv * abs(r),
+                -P.N_r - P.N_vr * abs(v) - P.N_rr * abs(r),
+            ],
         ]
     )
     psi = eta[2]
@@ -91,7 +106,7 @@ def test_constant_inputs_match_independent_fine_step_integration():
     eta, nu, h = np.array([1.0, -2.0, 0.3]), np.array([0.2, 0.0, 0.0]), 0.001
     for k in range(int(20.0 / h)):
         t = k * h
-        f = lambda e, n, tt: _matrix_model_rhs(e, n, tau, tt)  # noqa: E731
+        f = lambda e, n, tt: _matrix_model_rhs(e, n, tau, tt)
         a1, b1 = f(eta, nu, t)
         a2, b2 = f(eta + 0.5 * h * a1, nu + 0.5 * h * b1, t + 0.5 * h)
         a3, b3 = f(eta + 0.5 * h * a2, nu + 0.5 * h * b2, t + 0.5 * h)
@@ -99,7 +114,13 @@ def test_constant_inputs_match_independent_fine_step_integration():
         eta = eta + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
         nu = nu + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
     s = VesselState(*(torch.tensor([a], dtype=F64) for a in (1.0, -2.0, 0.3, 0.2, 0.0, 0.0)))
-    s = _run(s, torch.tensor([tau[0]], dtype=F64), torch.tensor([tau[1]], dtype=F64), 20.0, ext=ExternalForces())
+    s = _run(
+        s,
+        torch.tensor([tau[0]], dtype=F64),
+        torch.tensor([tau[1]], dtype=F64),
+        20.0,
+        ext=ExternalForces(),
+    )
     ours = np.array([float(a) for a in s])
     ref = np.concatenate([eta, nu])
     assert np.allclose(ours, ref, rtol=1e-5, atol=1e-5), (ours, ref)
@@ -125,7 +146,9 @@ def test_batch_equals_one_by_one():
     ext = ExternalForces()
     batch = _run(s, tu, tr, 3.0, ext=ext)
     for i in range(B):
-        one = _run(VesselState(*(a[i : i + 1] for a in s)), tu[i : i + 1], tr[i : i + 1], 3.0, ext=ext)
+        one = _run(
+            VesselState(*(a[i : i + 1] for a in s)), tu[i : i + 1], tr[i : i + 1], 3.0, ext=ext
+        )
         for a, b in zip(one, batch):
             assert float((a[0] - b[i]).abs()) < 1e-12
 
@@ -133,6 +156,12 @@ def test_batch_equals_one_by_one():
 def test_float32_and_float64_agree():
     s64 = VesselState(*(torch.tensor([a], dtype=F64) for a in (0.0, 0.0, 0.2, 0.3, 0.0, 0.0)))
     s32 = VesselState(*(a.float() for a in s64))
-    a = _run(s64, torch.tensor([12.0], dtype=F64), torch.tensor([0.3], dtype=F64), 10.0, ext=ExternalForces())
+    a = _run(
+        s64,
+        torch.tensor([12.0], dtype=F64),
+        torch.tensor([0.3], dtype=F64),
+        10.0,
+        ext=ExternalForces(),
+    )
     b = _run(s32, torch.tensor([12.0]), torch.tensor([0.3]), 10.0, ext=ExternalForces())
     assert max(abs(float(x) - float(y)) for x, y in zip(a, b)) < 1e-3

@@ -20,7 +20,13 @@ from pathlib import Path
 
 import torch
 
-from usv_marl.config import ControllerConfig, DisturbanceConfig, SimConfig, UncertaintyConfig, VesselConfig
+from usv_marl.config import (
+    ControllerConfig,
+    DisturbanceConfig,
+    SimConfig,
+    UncertaintyConfig,
+    VesselConfig,
+)
 from usv_marl.core import make_core
 
 BATCHES = (1, 64, 4096, 65536)
@@ -32,12 +38,18 @@ def _emit(rec: dict) -> dict:
     return rec
 
 
-def time_core(batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu", check_finite: bool = True) -> float:
+def time_core(
+    batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu", check_finite: bool = True
+) -> float:
     """Closed-loop vehicle-steps/s: disturbance + RBF controller + saturation + RK4."""
     core = make_core(
-        VesselConfig(), ControllerConfig(), SimConfig(compile=compile, device=device, check_finite=check_finite), (batch,),
-        DisturbanceConfig(), UncertaintyConfig(),
-    )  # fmt: skip
+        VesselConfig(),
+        ControllerConfig(),
+        SimConfig(compile=compile, device=device, check_finite=check_finite),
+        (batch,),
+        DisturbanceConfig(),
+        UncertaintyConfig(),
+    )
     core.reset(0.0, -10.0, 0.0, 0.5)
     g = torch.Generator(device="cpu").manual_seed(0)
     u_d = (torch.rand(batch, generator=g) * 2.0).to(device)
@@ -67,15 +79,36 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
         v = time_core(b, False, 0.3 if quick else 1.0, device)
         eager[b] = v
         base = base or v
-        out.append(_emit({"name": "core_closed_loop_vehicle_steps_per_s", "batch": b, "compiled": False,
-                          "value": v, "unit": "vehicle-steps/s", "device": device,
-                          "ratio_vs_batch1_eager": v / base}))  # fmt: skip
+        out.append(
+            _emit(
+                {
+                    "name": "core_closed_loop_vehicle_steps_per_s",
+                    "batch": b,
+                    "compiled": False,
+                    "value": v,
+                    "unit": "vehicle-steps/s",
+                    "device": device,
+                    "ratio_vs_batch1_eager": v / base,
+                }
+            )
+        )
     if not quick:
         for b in BATCHES:
             v = time_core(b, True, 1.0, device)
-            out.append(_emit({"name": "core_closed_loop_vehicle_steps_per_s", "batch": b, "compiled": True,
-                              "value": v, "unit": "vehicle-steps/s", "device": device,
-                              "ratio_vs_eager_same_batch": v / eager[b], "ratio_vs_batch1_eager": v / base}))  # fmt: skip
+            out.append(
+                _emit(
+                    {
+                        "name": "core_closed_loop_vehicle_steps_per_s",
+                        "batch": b,
+                        "compiled": True,
+                        "value": v,
+                        "unit": "vehicle-steps/s",
+                        "device": device,
+                        "ratio_vs_eager_same_batch": v / eager[b],
+                        "ratio_vs_batch1_eager": v / base,
+                    }
+                )
+            )
     return out
 
 
@@ -86,17 +119,41 @@ def bench_finite_check(quick: bool = False, device: str = "cpu") -> list[dict]:
     from usv_marl.envs.bench import _pettingzoo, _torchrl
 
     reps = 1 if quick else 5
-    cases = [(f"core_batch{b}", lambda on, b=b: time_core(b, False, 0.3 if quick else 1.0, device, on)) for b in (1, 4096, 65536)]
-    cases += [("pettingzoo_env", lambda on: _pettingzoo(300 if quick else 2000, False, check_finite=on)["value"]),
-              ("torchrl_env_4096", lambda on: _torchrl(4096, 20 if quick else 100, False, device, check_finite=on)["value"])]  # fmt: skip
+    cases = [
+        (f"core_batch{b}", lambda on, b=b: time_core(b, False, 0.3 if quick else 1.0, device, on))
+        for b in (1, 4096, 65536)
+    ]
+    cases += [
+        (
+            "pettingzoo_env",
+            lambda on: _pettingzoo(300 if quick else 2000, False, check_finite=on)["value"],
+        ),
+        (
+            "torchrl_env_4096",
+            lambda on: _torchrl(4096, 20 if quick else 100, False, device, check_finite=on)[
+                "value"
+            ],
+        ),
+    ]
     out = []
     for name, fn in cases:
         best = {True: 0.0, False: 0.0}
         for _ in range(reps):
             for on in (False, True):
                 best[on] = max(best[on], fn(on))
-        out.append(_emit({"name": "finite_check_cost", "case": name, "value": best[True], "value_unchecked": best[False],
-                          "unit": "steps/s", "device": device, "ratio_checked_vs_unchecked": best[True] / best[False]}))  # fmt: skip
+        out.append(
+            _emit(
+                {
+                    "name": "finite_check_cost",
+                    "case": name,
+                    "value": best[True],
+                    "value_unchecked": best[False],
+                    "unit": "steps/s",
+                    "device": device,
+                    "ratio_checked_vs_unchecked": best[True] / best[False],
+                }
+            )
+        )
     return out
 
 
@@ -111,7 +168,7 @@ def _plain_ddpg(agent):
     critic = copy.deepcopy(agent.critic.module)
     actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
     lo, hi = agent.low, agent.high
-    squash = lambda x: lo + (hi - lo) * (torch.tanh(x) + 1) / 2  # noqa: E731
+    squash = lambda x: lo + (hi - lo) * (torch.tanh(x) + 1) / 2
     c = agent.cfg
     gamma, tau = c.gamma, c.tau
     oa = make_adam(actor.parameters(), c.actor_lr, c, agent.device)
@@ -160,14 +217,24 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     agent = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
     B = cfg.batch_size
     g = torch.Generator().manual_seed(0)
-    r = lambda *s: torch.randn(*s, generator=g).to(device)  # noqa: E731
+    r = lambda *s: torch.randn(*s, generator=g).to(device)
     batch = TensorDict(
-        {"observation": r(B, 6), "action": (torch.rand(B, 1, generator=g) - 0.5).to(device),
-         "next": TensorDict({"observation": r(B, 6), "reward": r(B, 1),
-                             "done": torch.zeros(B, 1, dtype=torch.bool, device=device),
-                             "terminated": torch.zeros(B, 1, dtype=torch.bool, device=device)}, [B])},
-        [B], device=device,
-    )  # fmt: skip
+        {
+            "observation": r(B, 6),
+            "action": (torch.rand(B, 1, generator=g) - 0.5).to(device),
+            "next": TensorDict(
+                {
+                    "observation": r(B, 6),
+                    "reward": r(B, 1),
+                    "done": torch.zeros(B, 1, dtype=torch.bool, device=device),
+                    "terminated": torch.zeros(B, 1, dtype=torch.bool, device=device),
+                },
+                [B],
+            ),
+        },
+        [B],
+        device=device,
+    )
     plain = _plain_ddpg(agent)
     n = 50 if quick else 300
 
@@ -184,27 +251,67 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
 
     ours, base = rate(agent.update), rate(plain)
     out = [
-        _emit({"name": "ddpg_updates_per_s", "impl": "plain_pytorch", "value": base, "unit": "updates/s", "batch": B}),
-        _emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl", "value": ours, "unit": "updates/s",
-               "batch": B, "ratio_vs_plain_pytorch": ours / base}),  # fmt: skip
+        _emit(
+            {
+                "name": "ddpg_updates_per_s",
+                "impl": "plain_pytorch",
+                "value": base,
+                "unit": "updates/s",
+                "batch": B,
+            }
+        ),
+        _emit(
+            {
+                "name": "ddpg_updates_per_s",
+                "impl": "usv_marl_torchrl",
+                "value": ours,
+                "unit": "updates/s",
+                "batch": B,
+                "ratio_vs_plain_pytorch": ours / base,
+            }
+        ),
     ]
     # where the difference goes: the loss forward (TorchRL's DDPGLoss swaps functional parameters
     # into the modules and moves TensorDicts; both compute the same 15 matmuls) and the soft update
     fwd_ours, fwd_plain = rate(agent.loss), rate(plain.forward)
     soft = rate(lambda b: agent.target.step())  # ForeachSoftUpdate
-    stock = SoftUpdate(ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau)
+    stock = SoftUpdate(
+        ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau
+    )
     soft_stock = rate(lambda b: stock.step())  # TorchRL's own step, on another agent's networks
-    out.append(_emit({"name": "ddpg_update_breakdown_ms", "batch": B, "unit": "ms",
-                      "update_torchrl": 1e3 / ours, "update_plain": 1e3 / base,
-                      "loss_forward_torchrl": 1e3 / fwd_ours, "loss_forward_plain": 1e3 / fwd_plain,
-                      "soft_update_foreach": 1e3 / soft, "soft_update_torchrl_stock": 1e3 / soft_stock}))  # fmt: skip
+    out.append(
+        _emit(
+            {
+                "name": "ddpg_update_breakdown_ms",
+                "batch": B,
+                "unit": "ms",
+                "update_torchrl": 1e3 / ours,
+                "update_plain": 1e3 / base,
+                "loss_forward_torchrl": 1e3 / fwd_ours,
+                "loss_forward_plain": 1e3 / fwd_plain,
+                "soft_update_foreach": 1e3 / soft,
+                "soft_update_torchrl_stock": 1e3 / soft_stock,
+            }
+        )
+    )
     # algorithm.fused_adam=true: the fused Adam kernel, in the agent and in its plain baseline
     fa = ActorCriticAgent(replace(cfg, fused_adam=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
     plain_f = _plain_ddpg(fa)
     ours_f, base_f = rate(fa.update), rate(plain_f)
-    out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_fused_adam", "value": ours_f,
-                      "unit": "updates/s", "batch": B, "ratio_vs_plain_pytorch": ours_f / base_f,
-                      "plain_pytorch_fused_adam": base_f, "ratio_vs_default": ours_f / ours}))  # fmt: skip
+    out.append(
+        _emit(
+            {
+                "name": "ddpg_updates_per_s",
+                "impl": "usv_marl_torchrl_fused_adam",
+                "value": ours_f,
+                "unit": "updates/s",
+                "batch": B,
+                "ratio_vs_plain_pytorch": ours_f / base_f,
+                "plain_pytorch_fused_adam": base_f,
+                "ratio_vs_default": ours_f / ours,
+            }
+        )
+    )
     # the default's multi-tensor Adam against PyTorch's CPU default, a loop over the tensors
     # (the same steps bit for bit: tests/test_train.py)
     la = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
@@ -212,21 +319,46 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
         for group in o.param_groups:
             group["foreach"] = False
     ours_l = rate(la.update)
-    out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_loop_adam", "value": ours_l,
-                      "unit": "updates/s", "batch": B, "ratio_default_vs_this": ours / ours_l}))  # fmt: skip
+    out.append(
+        _emit(
+            {
+                "name": "ddpg_updates_per_s",
+                "impl": "usv_marl_torchrl_loop_adam",
+                "value": ours_l,
+                "unit": "updates/s",
+                "batch": B,
+                "ratio_default_vs_this": ours / ours_l,
+            }
+        )
+    )
     if not quick:  # algorithm.compile=true: TorchRL's DDPGLoss as one compiled graph
-        comp = ActorCriticAgent(replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+        comp = ActorCriticAgent(
+            replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device
+        )
         t0 = time.perf_counter()
         comp.update(batch)
         warm = time.perf_counter() - t0
         ours_c, base2 = rate(comp.update), rate(plain)  # the baseline again, right after
-        out.append(_emit({"name": "ddpg_updates_per_s", "impl": "usv_marl_torchrl_compiled", "value": ours_c,
-                          "unit": "updates/s", "batch": B, "compile_s": warm,
-                          "ratio_vs_plain_pytorch": ours_c / base2, "plain_pytorch_rerun": base2}))  # fmt: skip
+        out.append(
+            _emit(
+                {
+                    "name": "ddpg_updates_per_s",
+                    "impl": "usv_marl_torchrl_compiled",
+                    "value": ours_c,
+                    "unit": "updates/s",
+                    "batch": B,
+                    "compile_s": warm,
+                    "ratio_vs_plain_pytorch": ours_c / base2,
+                    "plain_pytorch_rerun": base2,
+                }
+            )
+        )
     return out
 
 
-def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str = "pf_target") -> list[dict]:
+def bench_curriculum(
+    quick: bool = False, device: str = "cpu", experiment: str = "pf_target"
+) -> list[dict]:
     """Wall-clock of a whole default-budget curriculum from scratch (``cache=false``, a fresh
     runs_dir), per stage and in total, against the issue's goals (opt-in: minutes)."""
     import json
@@ -236,19 +368,49 @@ def bench_curriculum(quick: bool = False, device: str = "cpu", experiment: str =
 
     goal = {"pf_target": 300.0, "formation": 600.0}.get(experiment)
     with tempfile.TemporaryDirectory() as d:
-        cmd = [sys.executable, "-m", "usv_marl.train", f"+experiment={experiment}", "cache=false", f"runs_dir={d}",
-               f"hydra.run.dir={d}/out", "progress=false", f"device={device}", f"threads={torch.get_num_threads()}"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "usv_marl.train",
+            f"+experiment={experiment}",
+            "cache=false",
+            f"runs_dir={d}",
+            f"hydra.run.dir={d}/out",
+            "progress=false",
+            f"device={device}",
+            f"threads={torch.get_num_threads()}",
+        ]
         if quick:
-            cmd += ["budget.pf_frames=4000", "budget.pf_transfer_frames=2000", "budget.formation_frames=4000",
-                    "live_eval.points=1"]  # fmt: skip
+            cmd += [
+                "budget.pf_frames=4000",
+                "budget.pf_transfer_frames=2000",
+                "budget.formation_frames=4000",
+                "live_eval.points=1",
+            ]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         total = time.perf_counter() - t0
         summary = json.loads((Path(d) / "out" / "train_summary.json").read_text())
-    out = [_emit({"name": "curriculum_stage_wall_s", "experiment": experiment, "stage": st["name"],
-                  "value": st["metrics"]["wall_s"], "unit": "s"}) for st in summary["stages"]]  # fmt: skip
-    rec = {"name": "curriculum_wall_s", "experiment": experiment, "value": total, "unit": "s", "quick": quick,
-           "threads": torch.get_num_threads()}  # fmt: skip
+    out = [
+        _emit(
+            {
+                "name": "curriculum_stage_wall_s",
+                "experiment": experiment,
+                "stage": st["name"],
+                "value": st["metrics"]["wall_s"],
+                "unit": "s",
+            }
+        )
+        for st in summary["stages"]
+    ]
+    rec = {
+        "name": "curriculum_wall_s",
+        "experiment": experiment,
+        "value": total,
+        "unit": "s",
+        "quick": quick,
+        "threads": torch.get_num_threads(),
+    }
     if goal and not quick:
         rec |= {"goal_s": goal, "ratio_vs_goal": total / goal}
     out.append(_emit(rec))
@@ -270,8 +432,13 @@ def bench_live_eval(quick: bool = False, device: str = "cpu") -> list[dict]:
     from usv_marl.training import _setup, _transitions
 
     register_configs()
-    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=["+experiment=formation", f"device={device}", f"sim.device={device}"])
+    with initialize_config_dir(
+        config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"
+    ):
+        cfg = compose(
+            "train", overrides=["+experiment=formation", f"device={device}", f"sim.device={device}"]
+        )
+
     def step_time(stage, n: int) -> tuple:
         """(seconds per batched training step of the stage, its setup)."""
         su = _setup(cfg, stage, None, None)
@@ -309,34 +476,93 @@ def bench_live_eval(quick: bool = False, device: str = "cpu") -> list[dict]:
     pf_s = timed(lambda: pf(su.agent.actor))
     alone = PFLiveEval(OmegaConf.merge(cfg, {"live_eval": {"episodes": 0}}))
     alone_s = timed(lambda: alone(su.agent.actor))
-    out = [_emit({"name": "live_eval_pf_s", "value": pf_s, "unit": "s", "episodes": int(cfg.live_eval.episodes),
-                  "duration_s": float(cfg.scenario.duration), "vs_scenario_alone": pf_s / alone_s,
-                  "scenario_alone_s": alone_s, "vs_training_step": pf_s / step_s})]  # fmt: skip
-    out.append(_emit({"name": "training_step_s", "stage": "pf_source", "value": step_s, "unit": "s",
-                      "num_envs": int(cfg.budget.num_envs), "updates_per_step": su.updates_per_step}))  # fmt: skip
-    rows = [("pf_source", cfg.budget.pf_frames, pf_s, step_s), ("pf_target", cfg.budget.pf_transfer_frames, pf_s, step_s)]
+    out = [
+        _emit(
+            {
+                "name": "live_eval_pf_s",
+                "value": pf_s,
+                "unit": "s",
+                "episodes": int(cfg.live_eval.episodes),
+                "duration_s": float(cfg.scenario.duration),
+                "vs_scenario_alone": pf_s / alone_s,
+                "scenario_alone_s": alone_s,
+                "vs_training_step": pf_s / step_s,
+            }
+        )
+    ]
+    out.append(
+        _emit(
+            {
+                "name": "training_step_s",
+                "stage": "pf_source",
+                "value": step_s,
+                "unit": "s",
+                "num_envs": int(cfg.budget.num_envs),
+                "updates_per_step": su.updates_per_step,
+            }
+        )
+    )
+    rows = [
+        ("pf_source", cfg.budget.pf_frames, pf_s, step_s),
+        ("pf_target", cfg.budget.pf_transfer_frames, pf_s, step_s),
+    ]
     if not quick:  # the formation stage: the shipped PFACN steers, an untrained FACN
         f_step_s, fsu = step_time(f_stage, n)
         form = FormationLiveEval(cfg, fsu.pf_heading)
         form_s = timed(lambda: form(fsu.agent.actor))
-        out.append(_emit({"name": "live_eval_formation_s", "value": form_s, "unit": "s",
-                          "duration_s": float(cfg.eval_formation.duration), "vs_training_step": form_s / f_step_s}))  # fmt: skip
-        out.append(_emit({"name": "training_step_s", "stage": "formation", "value": f_step_s, "unit": "s",
-                          "num_envs": int(cfg.budget.num_envs), "updates_per_step": fsu.updates_per_step}))  # fmt: skip
+        out.append(
+            _emit(
+                {
+                    "name": "live_eval_formation_s",
+                    "value": form_s,
+                    "unit": "s",
+                    "duration_s": float(cfg.eval_formation.duration),
+                    "vs_training_step": form_s / f_step_s,
+                }
+            )
+        )
+        out.append(
+            _emit(
+                {
+                    "name": "training_step_s",
+                    "stage": "formation",
+                    "value": f_step_s,
+                    "unit": "s",
+                    "num_envs": int(cfg.budget.num_envs),
+                    "updates_per_step": fsu.updates_per_step,
+                }
+            )
+        )
         followers = len(cfg.env.formation_followers)
         rows.append(("formation", cfg.budget.formation_frames // followers, form_s, f_step_s))
     points = int(cfg.live_eval.points)
     for name, frames, ev_s, st_s in rows:
         train_s = frames / cfg.budget.num_envs * st_s
-        out.append(_emit({"name": "live_eval_share_projected", "stage": name, "value": points * ev_s / (points * ev_s + train_s),
-                          "points": points, "unit": "fraction of the stage's wall-clock"}))  # fmt: skip
+        out.append(
+            _emit(
+                {
+                    "name": "live_eval_share_projected",
+                    "stage": name,
+                    "value": points * ev_s / (points * ev_s + train_s),
+                    "points": points,
+                    "unit": "fraction of the stage's wall-clock",
+                }
+            )
+        )
     return out
 
 
-GROUPS = {"core": bench_core, "ddpg": bench_ddpg, "finite_check": bench_finite_check, "live_eval": bench_live_eval}
+GROUPS = {
+    "core": bench_core,
+    "ddpg": bench_ddpg,
+    "finite_check": bench_finite_check,
+    "live_eval": bench_live_eval,
+}
 OPT_IN = {  # minutes each: only with --only
     "curriculum": bench_curriculum,
-    "curriculum_formation": lambda quick=False, device="cpu": bench_curriculum(quick, device, "formation"),
+    "curriculum_formation": lambda quick=False, device="cpu": bench_curriculum(
+        quick, device, "formation"
+    ),
 }
 
 
@@ -344,15 +570,23 @@ def _register_optional_groups() -> None:
     try:  # the environments' figures (usv_marl.envs)
         from usv_marl.envs.bench import bench_envs
 
-        GROUPS["envs"] = lambda quick=False, device="cpu": [_emit(r) for r in bench_envs(quick=quick)]
+        GROUPS["envs"] = lambda quick=False, device="cpu": [
+            _emit(r) for r in bench_envs(quick=quick)
+        ]
     except ImportError:
         pass
 
 
 def main(argv=None) -> None:
     _register_optional_groups()
-    ap = argparse.ArgumentParser(prog="python -m usv_marl.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default="", help=f"comma-separated groups ({', '.join(GROUPS)}; opt-in: {', '.join(OPT_IN)})")
+    ap = argparse.ArgumentParser(
+        prog="python -m usv_marl.bench", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument(
+        "--only",
+        default="",
+        help=f"comma-separated groups ({', '.join(GROUPS)}; opt-in: {', '.join(OPT_IN)})",
+    )
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")

@@ -45,7 +45,9 @@ def check_finite_metrics(metrics: Mapping[str, Any], prefix: str = "") -> None:
         elif isinstance(v, (list, tuple)):
             check_finite_metrics({str(i): x for i, x in enumerate(v)}, key + ".")
         elif isinstance(v, float) and not math.isfinite(v):
-            raise NonFiniteResult(f"metric {key} is {v}: the run did not give a meaningful result (no metrics written)")
+            raise NonFiniteResult(
+                f"metric {key} is {v}: the run did not give a meaningful result (no metrics written)"
+            )
 
 
 def _in_multirun() -> bool:
@@ -71,7 +73,9 @@ def guarded(program: str, fn: Callable[[], Any], out_dir: Path) -> Any:
     print(line, file=sys.stderr)
     if _in_multirun():
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / FAILED_FILE).write_text(json.dumps({"program": program, "error": line, "exit_code": code}, indent=2))
+        (out_dir / FAILED_FILE).write_text(
+            json.dumps({"program": program, "error": line, "exit_code": code}, indent=2)
+        )
         return None
     sys.exit(code)
 
@@ -85,6 +89,9 @@ class FailedJobs(Callback):
         failed = sorted(root.rglob(FAILED_FILE))
         if failed:
             first = json.loads(failed[0].read_text())["error"]
-            print(f"{len(failed)} job(s) of the sweep in {root} failed (each folder's {FAILED_FILE} says why; "
-                  f"first: {first})", file=sys.stderr)  # fmt: skip
+            print(
+                f"{len(failed)} job(s) of the sweep in {root} failed (each folder's {FAILED_FILE} says why; "
+                f"first: {first})",
+                file=sys.stderr,
+            )
             sys.exit(1)

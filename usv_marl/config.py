@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from usv_marl.vessel import CyberShip2
-
 
 # how the actions of a seed ensemble of actors combine (guidance.ensemble_reduce, EnsembleActor)
 ENSEMBLE_RULES = ("mean", "median")
@@ -69,7 +68,9 @@ class SimConfig:
     dtype: str = "float32"  # float32 | float64
     device: str = "cpu"
     compile: bool = False  # torch.compile the closed-loop step
-    check_finite: bool = True  # stop at the step that produces a NaN/inf state (false: only for benchmarks)
+    check_finite: bool = (
+        True  # stop at the step that produces a NaN/inf state (false: only for benchmarks)
+    )
 
 
 @dataclass
@@ -122,12 +123,12 @@ class GuidanceConfig:
     gamma: float = 0.005  # ALOS adaptation gain
     k1: float = 0.9  # PLOS
     k2: float = 0.18  # PLOS
-    checkpoint: Optional[str] = None  # ddpg
+    checkpoint: str | None = None  # ddpg
     # ddpg: PFACN checkpoints whose r_d are combined (a seed ensemble; not in the letter), instead of checkpoint
     ensemble: list = field(default_factory=list)
     # ddpg: how an ensemble's r_d combine: mean or median; null: mean for guidance.ensemble, an
     # ensemble checkpoint's own rule (the shipped pfacn.pt: mean)
-    ensemble_reduce: Optional[str] = None
+    ensemble_reduce: str | None = None
 
 
 @dataclass
@@ -195,7 +196,9 @@ class RouteScenarioConfig:
     initial_pose: list = MISSING  # x, y (m), psi (deg)
     initial_velocity: list = MISSING  # u, v (m/s), r (rad/s)
     speed: float = MISSING  # u_d, m/s
-    duration: Optional[float] = None  # s; None: long enough for the route (usv_marl.route.route_duration)
+    duration: float | None = (
+        None  # s; None: long enough for the route (usv_marl.route.route_duration)
+    )
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
@@ -239,7 +242,7 @@ class FormationScenarioConfig:
     followers: list[FollowerSlot] = field(
         default_factory=lambda: [FollowerSlot(10.0, 90.0, 10.0), FollowerSlot(-10.0, -90.0, -10.0)]
     )
-    leader_burst: Optional[BurstConfig] = field(default_factory=BurstConfig)
+    leader_burst: BurstConfig | None = field(default_factory=BurstConfig)
     leaves: list[FollowerLeave] = field(default_factory=list)  # followers that leave mid-run
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
@@ -266,9 +269,9 @@ class SurveyScenarioConfig:
     task: str = "formation"
     route: RouteConfig = MISSING
     speed: float = MISSING  # u_c, m/s
-    duration: Optional[float] = None  # s; None: long enough for the route
+    duration: float | None = None  # s; None: long enough for the route
     followers: list[FollowerSlot] = MISSING
-    leader_burst: Optional[BurstConfig] = None
+    leader_burst: BurstConfig | None = None
     turn_speed: TurnSpeedConfig = MISSING
     leaves: list[FollowerLeave] = field(default_factory=list)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
@@ -280,7 +283,7 @@ class FormationConfig:
     """How followers choose u_d: the FACN, and the potential function of eq. (5)."""
 
     potential: bool = True  # |alpha_e| < 1 deg: u_d = u_c + zeta_u(alpha_e); else u_d = u_DRL
-    facn_checkpoint: Optional[str] = None  # None: the shipped usv_marl/pretrained/facn.pt
+    facn_checkpoint: str | None = None  # None: the shipped usv_marl/pretrained/facn.pt
     heading: str = "ddpg"  # every vehicle's path-following law (ddpg = the PFACN, or a baseline)
 
 
@@ -315,7 +318,9 @@ class AlgorithmConfig:
     noise: str = "gaussian"  # gaussian | ou
     sigma_init: float = 0.3  # fraction of the action half-range
     sigma_end: float = 0.05
-    annealing_frames: int = 0  # frames over which sigma goes from init to end; 0: the stage's frames
+    annealing_frames: int = (
+        0  # frames over which sigma goes from init to end; 0: the stage's frames
+    )
     ou_theta: float = 0.15
     weight_decay: float = 0.0
     pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
@@ -336,13 +341,15 @@ class BudgetConfig:
     name: str = "fast"
     num_envs: int = 16  # parallel episodes collected as one batch (UsvFleetEnv)
     pf_frames: int = 60_000  # transitions of a path-following stage from scratch (pf_source)
-    pf_transfer_frames: int = 30_000  # transitions of a transferred path-following stage (pf_target)
+    pf_transfer_frames: int = (
+        30_000  # transitions of a transferred path-following stage (pf_target)
+    )
     formation_frames: int = 80_000
     init_random_frames: int = 2_000  # uniform random actions first
     updates_per_step: int = 8  # gradient updates per batched env step (UTD = this / num_envs)
-    formation_updates_per_step: Optional[int] = None  # the formation stage's; None: updates_per_step
+    formation_updates_per_step: int | None = None  # the formation stage's; None: updates_per_step
     n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
-    tau: Optional[float] = None  # soft-update rate for this budget; None: algorithm.tau
+    tau: float | None = None  # soft-update rate for this budget; None: algorithm.tau
     checkpoint_every_frames: int = 10_000
     # stages with select: best score the deterministic actor on these held-out episodes of the
     # training distribution (cfg.env), the same episodes every time (their own seed)
@@ -359,22 +366,26 @@ class TrainEnvConfig:
     path_length: float = 100.0  # m, as paper_pf (the formation stage's leader path)
     # path following: the length of each episode's path, so that x_e (an input of the PFACN,
     # measured from the end point) covers what a 60 s evaluation on a 100 m path sees; null: path_length
-    random_path_length: Optional[list] = field(default_factory=lambda: [50.0, 150.0])
+    random_path_length: list | None = field(default_factory=lambda: [50.0, 150.0])
     random_speed: list = field(default_factory=lambda: [0.5, 1.5])  # constant u_d per episode, m/s
     random_y_e: list = field(default_factory=lambda: [-15.0, 15.0])  # initial cross-track offset, m
-    random_psi_deg: list = field(default_factory=lambda: [-45.0, 45.0])  # initial heading vs the path, deg
+    # initial heading vs the path, deg
+    random_psi_deg: list = field(default_factory=lambda: [-45.0, 45.0])
     random_path_angle_deg: list = field(default_factory=lambda: [-180.0, 180.0])
     random_time_offset: list = field(default_factory=lambda: [0.0, 600.0])  # phase of omega(t), s
     disturbance: bool = True
     uncertainty: bool = True
-    # path following: X_PF gets y_int, a banded leaky integral of y_e, as a seventh input (not in the letter; measured worse at budget=fast)
+    # path following: X_PF gets y_int, a banded leaky integral of y_e, as a seventh input
+    # (not in the letter; docs/model.md)
     pf_integral: bool = False
     # formation stage: leader + followers on offset paths, starting at random along-track
     # offsets from their slots; the leader holds formation_speed (u_c)
     formation_followers: list = field(
-        default_factory=lambda: [{"offset": 10.0, "alpha_d_deg": 90.0, "start_along": 0.0},
-                                 {"offset": -10.0, "alpha_d_deg": -90.0, "start_along": 0.0}]
-    )  # fmt: skip
+        default_factory=lambda: [
+            {"offset": 10.0, "alpha_d_deg": 90.0, "start_along": 0.0},
+            {"offset": -10.0, "alpha_d_deg": -90.0, "start_along": 0.0},
+        ]
+    )
     random_start_along: list = field(default_factory=lambda: [-10.0, 10.0])  # m, per follower
     formation_speed: float = 1.0
 
@@ -393,7 +404,7 @@ class StageConfig:
     name: str = MISSING
     task: str = "path_following"
     reward: RewardConfig = field(default_factory=RewardConfig)
-    init_from: Optional[str] = None  # name of an earlier stage, or a checkpoint path
+    init_from: str | None = None  # name of an earlier stage, or a checkpoint path
     frames: int = 0  # 0: the budget's frames for the task
     # which of the stage's policies it hands on (and exports): "last", or "best", the one with the
     # highest return on the budget's held-out validation episodes (drawn from cfg.env, never the
@@ -405,7 +416,7 @@ class StageConfig:
 class CurriculumConfig:
     stages: list[StageConfig] = field(default_factory=list)
     # the frozen PFACN of formation stages: null uses the last path-following stage before them
-    pf_checkpoint: Optional[str] = None
+    pf_checkpoint: str | None = None
 
 
 @dataclass
@@ -413,7 +424,9 @@ class LiveEvalConfig:
     """live_eval (conf/train.yaml): the evaluation every stage runs while it trains (values in YAML)."""
 
     points: int = MISSING  # evaluations per stage, evenly spaced in frames, the last at the end
-    episodes: int = MISSING  # path following: fixed training-distribution episodes beside the scenario
+    episodes: int = (
+        MISSING  # path following: fixed training-distribution episodes beside the scenario
+    )
     seed: int = MISSING  # ... drawn with this seed
     gif: bool = MISSING  # fleet.gif of the final evaluation in the stage folder
 
@@ -437,11 +450,13 @@ class TrainConfig:
     device: str = "cpu"
     threads: int = 0
     runs_dir: str = "runs"  # stage checkpoints live under here
-    tensorboard_dir: str = MISSING  # one TensorBoard run per stage under here (usv_marl/dashboard.py)
+    tensorboard_dir: str = (
+        MISSING  # one TensorBoard run per stage under here (usv_marl/dashboard.py)
+    )
     cache: bool = True  # skip a stage whose checkpoint for the same stage config exists
     resume: bool = True  # continue an interrupted stage from its last checkpoint (stage_last.pt)
     progress: bool = True
-    export: Optional[str] = None  # write the last stage's actor checkpoint here
+    export: str | None = None  # write the last stage's actor checkpoint here
 
 
 def register_configs() -> None:
@@ -487,13 +502,24 @@ def check_device(value, key: str) -> None:
     except (RuntimeError, TypeError, ValueError):
         raise ConfigError(f"{key}: {value!r} is not a device (cpu, cuda, cuda:N, mps)") from None
     if dev.type == "cuda":
-        check(torch.cuda.is_available(), key, f"{value!r} asked for, but this torch build ({torch.__version__}) has no "
-              "usable CUDA: use cpu, or install a CUDA build of torch (README)")  # fmt: skip
-        check(dev.index is None or dev.index < torch.cuda.device_count(), key,
-              f"{value!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")  # fmt: skip
+        check(
+            torch.cuda.is_available(),
+            key,
+            f"{value!r} asked for, but this torch build ({torch.__version__}) has no "
+            "usable CUDA: use cpu, or install a CUDA build of torch (README)",
+        )
+        check(
+            dev.index is None or dev.index < torch.cuda.device_count(),
+            key,
+            f"{value!r}: this machine has {torch.cuda.device_count()} CUDA device(s)",
+        )
     elif dev.type == "mps":
         mps = getattr(torch.backends, "mps", None)
-        check(mps is not None and mps.is_available(), key, f"{value!r} asked for, but MPS is not available here: use cpu")
+        check(
+            mps is not None and mps.is_available(),
+            key,
+            f"{value!r} asked for, but MPS is not available here: use cpu",
+        )
     else:
         check(dev.type == "cpu", key, f"{value!r}: only cpu, cuda[:N] and mps are supported")
 
@@ -501,7 +527,9 @@ def check_device(value, key: str) -> None:
 def validate_sim(c) -> None:
     check(_finite(c.dt) and c.dt > 0, "sim.dt", f"must be a finite number > 0 s, got {c.dt}")
     check(c.substeps >= 1, "sim.substeps", f"must be >= 1, got {c.substeps}")
-    check(c.method in KNOWN_METHODS, "sim.method", f"must be one of {KNOWN_METHODS}, got {c.method!r}")
+    check(
+        c.method in KNOWN_METHODS, "sim.method", f"must be one of {KNOWN_METHODS}, got {c.method!r}"
+    )
     check(c.dtype in KNOWN_DTYPES, "sim.dtype", f"must be one of {KNOWN_DTYPES}, got {c.dtype!r}")
     check_device(c.device, "sim.device")
 
@@ -510,22 +538,48 @@ def validate_closed_loop(sim, controller) -> None:
     """sim.dt within the range where the closed loop with this controller is stable."""
     bound = STABLE_DT_MAX.get(controller.name)
     if bound is not None:
-        check(sim.dt <= bound, "sim.dt", f"{sim.dt:g} s is above {bound:g} s, the largest control period at which the "
-              f"closed loop with controller={controller.name} is stable (docs/model.md)")  # fmt: skip
+        check(
+            sim.dt <= bound,
+            "sim.dt",
+            f"{sim.dt:g} s is above {bound:g} s, the largest control period at which the "
+            f"closed loop with controller={controller.name} is stable (docs/model.md)",
+        )
 
 
 def validate_controller(c) -> None:
-    check(c.name in KNOWN_CONTROLLERS, "controller.name", f"must be one of {KNOWN_CONTROLLERS}, got {c.name!r}")
-    check(c.adaptation_error in ("compensated", "tracking"), "controller.adaptation_error",
-          f"must be 'compensated' or 'tracking', got {c.adaptation_error!r}")  # fmt: skip
+    check(
+        c.name in KNOWN_CONTROLLERS,
+        "controller.name",
+        f"must be one of {KNOWN_CONTROLLERS}, got {c.name!r}",
+    )
+    check(
+        c.adaptation_error in ("compensated", "tracking"),
+        "controller.adaptation_error",
+        f"must be 'compensated' or 'tracking', got {c.adaptation_error!r}",
+    )
     check(c.nodes >= 1, "controller.nodes", f"must be >= 1 RBF node, got {c.nodes}")
-    for k in ("gamma1", "gamma3", "kappa1", "kappa3", "alpha1", "alpha3", "mu_u", "mu_r", "filter_T_u", "filter_T_r"):
+    for k in (
+        "gamma1",
+        "gamma3",
+        "kappa1",
+        "kappa3",
+        "alpha1",
+        "alpha3",
+        "mu_u",
+        "mu_r",
+        "filter_T_u",
+        "filter_T_r",
+    ):
         check(getattr(c, k) >= 0, f"controller.{k}", f"must be >= 0, got {getattr(c, k)}")
     for k in ("K1", "K3", "width"):
         check(getattr(c, k) > 0, f"controller.{k}", f"must be > 0, got {getattr(c, k)}")
     for k in ("u_range", "v_range", "r_range"):
         v = list(getattr(c, k))
-        check(len(v) == 2 and v[0] < v[1], f"controller.{k}", f"must be [low, high] with low < high, got {v}")
+        check(
+            len(v) == 2 and v[0] < v[1],
+            f"controller.{k}",
+            f"must be [low, high] with low < high, got {v}",
+        )
 
 
 def validate_guidance(c) -> None:
@@ -536,13 +590,29 @@ def validate_guidance(c) -> None:
     check(c.k1 > 0, "guidance.k1", f"must be > 0, got {c.k1}")
     ens = list(c.get("ensemble") or [])
     if ens:
-        check(c.name == "ddpg", "guidance.ensemble", f"combines PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
+        check(
+            c.name == "ddpg",
+            "guidance.ensemble",
+            f"combines PFACN checkpoints: needs guidance=ddpg, not {c.name!r}",
+        )
         check(len(ens) >= 2, "guidance.ensemble", f"needs two or more checkpoints, got {len(ens)}")
-        check(c.checkpoint is None, "guidance.ensemble", "set either guidance.checkpoint or guidance.ensemble, not both")
+        check(
+            c.checkpoint is None,
+            "guidance.ensemble",
+            "set either guidance.checkpoint or guidance.ensemble, not both",
+        )
     rule = c.get("ensemble_reduce")
     if rule is not None:
-        check(rule in ENSEMBLE_RULES, "guidance.ensemble_reduce", f"must be one of {', '.join(ENSEMBLE_RULES)} (or null), got {rule!r}")
-        check(c.name == "ddpg", "guidance.ensemble_reduce", f"combines PFACN checkpoints: needs guidance=ddpg, not {c.name!r}")
+        check(
+            rule in ENSEMBLE_RULES,
+            "guidance.ensemble_reduce",
+            f"must be one of {', '.join(ENSEMBLE_RULES)} (or null), got {rule!r}",
+        )
+        check(
+            c.name == "ddpg",
+            "guidance.ensemble_reduce",
+            f"combines PFACN checkpoints: needs guidance=ddpg, not {c.name!r}",
+        )
 
 
 def _point(v, key: str, n: int = 2) -> list[float]:
@@ -559,12 +629,18 @@ def validate_route(r, key: str = "scenario.route") -> None:
     try:
         wp = [list(p) for p in r.waypoints]
     except TypeError:
-        raise ConfigError(f"{key}.waypoints: must be a list of [x, y] points, got {r.waypoints}") from None
+        raise ConfigError(
+            f"{key}.waypoints: must be a list of [x, y] points, got {r.waypoints}"
+        ) from None
     try:
         check_waypoints(wp, r.acceptance_radius, key)
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    check(r.switching in SWITCHING, f"{key}.switching", f"must be one of {', '.join(SWITCHING)}, got {r.switching!r}")
+    check(
+        r.switching in SWITCHING,
+        f"{key}.switching",
+        f"must be one of {', '.join(SWITCHING)}, got {r.switching!r}",
+    )
 
 
 def resolve_route_duration(c) -> float:
@@ -573,7 +649,11 @@ def resolve_route_duration(c) -> float:
     from usv_marl.route import route_duration
 
     if c.duration is None:
-        check(_finite(c.speed) and c.speed > 0, "scenario.speed", f"must be > 0 m/s for a route without a duration, got {c.speed}")
+        check(
+            _finite(c.speed) and c.speed > 0,
+            "scenario.speed",
+            f"must be > 0 m/s for a route without a duration, got {c.speed}",
+        )
         c.duration = route_duration([list(p) for p in c.route.waypoints], float(c.speed))
     return float(c.duration)
 
@@ -586,58 +666,129 @@ def _validate_route_or_path(c) -> None:
     else:
         s = _point(c.path.start, "scenario.path.start")
         e = _point(c.path.end, "scenario.path.end")
-        check(math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6, "scenario.path", f"start equals end ({s}): a path needs two distinct points")
+        check(
+            math.hypot(e[0] - s[0], e[1] - s[1]) > 1e-6,
+            "scenario.path",
+            f"start equals end ({s}): a path needs two distinct points",
+        )
 
 
 def validate_formation_scenario(c) -> None:
     _validate_route_or_path(c)
-    check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")
-    check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
+    check(
+        _finite(c.duration) and c.duration > 0,
+        "scenario.duration",
+        f"must be a finite number > 0 s, got {c.duration}",
+    )
+    check(
+        _finite(c.speed) and c.speed >= 0,
+        "scenario.speed",
+        f"must be a finite number >= 0 m/s, got {c.speed}",
+    )
     ts = c.get("turn_speed")
     if ts is not None and ts.enabled:
         for k in ("speed", "before", "after"):
-            check(_finite(ts[k]) and ts[k] >= 0, f"scenario.turn_speed.{k}", f"must be a finite number >= 0, got {ts[k]}")
+            check(
+                _finite(ts[k]) and ts[k] >= 0,
+                f"scenario.turn_speed.{k}",
+                f"must be a finite number >= 0, got {ts[k]}",
+            )
     if c.get("route") is not None:
         from usv_marl.route import check_offset_routes
 
         try:
-            check_offset_routes(c.route.waypoints, float(c.route.acceptance_radius), [float(f.offset) for f in c.followers],
-                                "scenario.followers")  # fmt: skip
+            check_offset_routes(
+                c.route.waypoints,
+                float(c.route.acceptance_radius),
+                [float(f.offset) for f in c.followers],
+                "scenario.followers",
+            )
         except ValueError as err:
             raise ConfigError(str(err)) from None
-    check(len(c.followers) > 0, "scenario.followers", "is empty: the formation task needs at least one follower")
+    check(
+        len(c.followers) > 0,
+        "scenario.followers",
+        "is empty: the formation task needs at least one follower",
+    )
     slots = []
     for i, f in enumerate(c.followers):
         a = float(f.alpha_d_deg)
-        check(_finite(a) and 0 < abs(a) < 180, f"scenario.followers[{i}].alpha_d_deg",
-              f"must be in (-180, 0) or (0, 180) deg, got {a}")  # fmt: skip
-        check(_finite(f.offset) and _finite(f.start_along), f"scenario.followers[{i}]", "offset and start_along must be finite")
+        check(
+            _finite(a) and 0 < abs(a) < 180,
+            f"scenario.followers[{i}].alpha_d_deg",
+            f"must be in (-180, 0) or (0, 180) deg, got {a}",
+        )
+        check(
+            _finite(f.offset) and _finite(f.start_along),
+            f"scenario.followers[{i}]",
+            "offset and start_along must be finite",
+        )
         slot = (round(float(f.offset), 6), round(a, 6))
-        check(slot not in slots, f"scenario.followers[{i}]", f"has the same slot (offset {slot[0]} m, alpha_d {slot[1]} deg) as follower {slots.index(slot) if slot in slots else -1}")
+        check(
+            slot not in slots,
+            f"scenario.followers[{i}]",
+            f"has the same slot (offset {slot[0]} m, alpha_d {slot[1]} deg) as follower "
+            f"{slots.index(slot) if slot in slots else -1}",
+        )
         slots.append(slot)
     b = c.leader_burst
     if b is not None:
-        check(0 <= b.start < b.end, "scenario.leader_burst", f"needs 0 <= start < end, got start={b.start}, end={b.end}")
+        check(
+            0 <= b.start < b.end,
+            "scenario.leader_burst",
+            f"needs 0 <= start < end, got start={b.start}, end={b.end}",
+        )
         check(b.speed >= 0, "scenario.leader_burst.speed", f"must be >= 0 m/s, got {b.speed}")
     for i, lv in enumerate(c.get("leaves") or []):
-        check(0 <= int(lv.follower) < len(c.followers), f"scenario.leaves[{i}].follower",
-              f"must be a follower index in [0, {len(c.followers) - 1}], got {lv.follower}")  # fmt: skip
-        check(_finite(lv.t) and 0 <= lv.t <= c.duration, f"scenario.leaves[{i}].t", f"must be in [0, {c.duration}] s, got {lv.t}")
-    check(c.disturbance.scale >= 0, "scenario.disturbance.scale", f"must be >= 0, got {c.disturbance.scale}")
+        check(
+            0 <= int(lv.follower) < len(c.followers),
+            f"scenario.leaves[{i}].follower",
+            f"must be a follower index in [0, {len(c.followers) - 1}], got {lv.follower}",
+        )
+        check(
+            _finite(lv.t) and 0 <= lv.t <= c.duration,
+            f"scenario.leaves[{i}].t",
+            f"must be in [0, {c.duration}] s, got {lv.t}",
+        )
+    check(
+        c.disturbance.scale >= 0,
+        "scenario.disturbance.scale",
+        f"must be >= 0, got {c.disturbance.scale}",
+    )
 
 
 def validate_pf_scenario(c) -> None:
     _validate_route_or_path(c)
     _point(c.initial_pose, "scenario.initial_pose", 3)
     _point(c.initial_velocity, "scenario.initial_velocity", 3)
-    check(_finite(c.duration) and c.duration > 0, "scenario.duration", f"must be a finite number > 0 s, got {c.duration}")
-    check(_finite(c.speed) and c.speed >= 0, "scenario.speed", f"must be a finite number >= 0 m/s, got {c.speed}")
-    check(c.disturbance.scale >= 0, "scenario.disturbance.scale", f"must be >= 0, got {c.disturbance.scale}")
-    check(c.uncertainty.scale >= 0, "scenario.uncertainty.scale", f"must be >= 0, got {c.uncertainty.scale}")
+    check(
+        _finite(c.duration) and c.duration > 0,
+        "scenario.duration",
+        f"must be a finite number > 0 s, got {c.duration}",
+    )
+    check(
+        _finite(c.speed) and c.speed >= 0,
+        "scenario.speed",
+        f"must be a finite number >= 0 m/s, got {c.speed}",
+    )
+    check(
+        c.disturbance.scale >= 0,
+        "scenario.disturbance.scale",
+        f"must be >= 0, got {c.disturbance.scale}",
+    )
+    check(
+        c.uncertainty.scale >= 0,
+        "scenario.uncertainty.scale",
+        f"must be >= 0, got {c.uncertainty.scale}",
+    )
     n = c.get("measurement_noise")
     if n is not None:
         for k in ("y_e_std", "psi_std_deg"):
-            check(_finite(n[k]) and n[k] >= 0, f"scenario.measurement_noise.{k}", f"must be a finite number >= 0, got {n[k]}")
+            check(
+                _finite(n[k]) and n[k] >= 0,
+                f"scenario.measurement_noise.{k}",
+                f"must be a finite number >= 0, got {n[k]}",
+            )
 
 
 KNOWN_TASKS = ("path_following", "formation")
@@ -653,53 +804,130 @@ def validate_train(c) -> None:
     a, b = c.algorithm, c.budget
     from usv_marl.agents.actor_critic import ALGORITHMS
 
-    check(a.name in ALGORITHMS, "algorithm.name", f"must be one of {', '.join(ALGORITHMS)}, got {a.name!r}")
-    check(a.policy_delay >= 1, "algorithm.policy_delay", f"must be >= 1 critic step per actor step, got {a.policy_delay}")
-    check(a.target_noise >= 0 and a.target_noise_clip >= 0, "algorithm.target_noise",
-          f"target_noise and target_noise_clip must be >= 0, got {a.target_noise}, {a.target_noise_clip}")  # fmt: skip
-    check(len(a.hidden) >= 1 and all(int(h) >= 1 for h in a.hidden), "algorithm.hidden",
-          f"must be one or more layer widths >= 1, got {list(a.hidden)}")  # fmt: skip
-    check(a.noise in ("gaussian", "ou"), "algorithm.noise", f"must be 'gaussian' or 'ou', got {a.noise!r}")
+    check(
+        a.name in ALGORITHMS,
+        "algorithm.name",
+        f"must be one of {', '.join(ALGORITHMS)}, got {a.name!r}",
+    )
+    check(
+        a.policy_delay >= 1,
+        "algorithm.policy_delay",
+        f"must be >= 1 critic step per actor step, got {a.policy_delay}",
+    )
+    check(
+        a.target_noise >= 0 and a.target_noise_clip >= 0,
+        "algorithm.target_noise",
+        f"target_noise and target_noise_clip must be >= 0, got {a.target_noise}, {a.target_noise_clip}",
+    )
+    check(
+        len(a.hidden) >= 1 and all(int(h) >= 1 for h in a.hidden),
+        "algorithm.hidden",
+        f"must be one or more layer widths >= 1, got {list(a.hidden)}",
+    )
+    check(
+        a.noise in ("gaussian", "ou"),
+        "algorithm.noise",
+        f"must be 'gaussian' or 'ou', got {a.noise!r}",
+    )
     check(0 < a.tau <= 1, "algorithm.tau", f"must be in (0, 1], got {a.tau}")
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")
     for k in ("actor_lr", "critic_lr"):
         check(getattr(a, k) > 0, f"algorithm.{k}", f"must be > 0, got {getattr(a, k)}")
     check(a.batch_size >= 1, "algorithm.batch_size", f"must be >= 1, got {a.batch_size}")
-    check(a.buffer_size >= a.batch_size, "algorithm.buffer_size", f"must be >= algorithm.batch_size, got {a.buffer_size}")
-    check(len(a.pf_obs_scale) == 6 and all(x > 0 for x in a.pf_obs_scale), "algorithm.pf_obs_scale", "must be 6 numbers > 0")
+    check(
+        a.buffer_size >= a.batch_size,
+        "algorithm.buffer_size",
+        f"must be >= algorithm.batch_size, got {a.buffer_size}",
+    )
+    check(
+        len(a.pf_obs_scale) == 6 and all(x > 0 for x in a.pf_obs_scale),
+        "algorithm.pf_obs_scale",
+        "must be 6 numbers > 0",
+    )
     check(a.pf_int_scale > 0, "algorithm.pf_int_scale", f"must be > 0, got {a.pf_int_scale}")
     check(b.num_envs >= 1, "budget.num_envs", f"must be >= 1, got {b.num_envs}")
     check(b.n_step >= 1, "budget.n_step", f"must be >= 1, got {b.n_step}")
-    check(b.updates_per_step >= 0, "budget.updates_per_step", f"must be >= 0, got {b.updates_per_step}")
+    check(
+        b.updates_per_step >= 0,
+        "budget.updates_per_step",
+        f"must be >= 0, got {b.updates_per_step}",
+    )
     fu = b.get("formation_updates_per_step")
-    check(fu is None or fu >= 0, "budget.formation_updates_per_step", f"must be >= 0 or null, got {fu}")
+    check(
+        fu is None or fu >= 0,
+        "budget.formation_updates_per_step",
+        f"must be >= 0 or null, got {fu}",
+    )
     check(b.tau is None or 0 < b.tau <= 1, "budget.tau", f"must be null or in (0, 1], got {b.tau}")
-    check(c.live_eval.points >= 1, "live_eval.points", f"must be >= 1 evaluation per stage, got {c.live_eval.points}")
-    check(c.live_eval.episodes >= 0, "live_eval.episodes", f"must be >= 0, got {c.live_eval.episodes}")
-    for k in ("pf_frames", "pf_transfer_frames", "formation_frames", "checkpoint_every_frames",
-              "validation_every_frames", "validation_episodes"):
+    check(
+        c.live_eval.points >= 1,
+        "live_eval.points",
+        f"must be >= 1 evaluation per stage, got {c.live_eval.points}",
+    )
+    check(
+        c.live_eval.episodes >= 0, "live_eval.episodes", f"must be >= 0, got {c.live_eval.episodes}"
+    )
+    for k in (
+        "pf_frames",
+        "pf_transfer_frames",
+        "formation_frames",
+        "checkpoint_every_frames",
+        "validation_every_frames",
+        "validation_episodes",
+    ):
         check(getattr(b, k) > 0, f"budget.{k}", f"must be > 0, got {getattr(b, k)}")
-    check(len(c.curriculum.stages) > 0, "curriculum.stages", "is empty: choose an experiment, e.g. +experiment=pf_target")
+    check(
+        len(c.curriculum.stages) > 0,
+        "curriculum.stages",
+        "is empty: choose an experiment, e.g. +experiment=pf_target",
+    )
     seen, pf_seen = [], False
     for i, st in enumerate(c.curriculum.stages):
         key = f"curriculum.stages[{i}]"
-        check(st.task in KNOWN_TASKS, f"{key}.task", f"must be one of {KNOWN_TASKS}, got {st.task!r}")
+        check(
+            st.task in KNOWN_TASKS, f"{key}.task", f"must be one of {KNOWN_TASKS}, got {st.task!r}"
+        )
         check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
-        check(st.select in ("last", "best"), f"{key}.select", f"must be 'last' or 'best', got {st.select!r}")
+        check(
+            st.select in ("last", "best"),
+            f"{key}.select",
+            f"must be 'last' or 'best', got {st.select!r}",
+        )
         if st.init_from is not None and not str(st.init_from).endswith(".pt"):
-            check(st.init_from in seen, f"{key}.init_from", f"{st.init_from!r} is not an earlier stage ({seen}) nor a .pt file")
+            check(
+                st.init_from in seen,
+                f"{key}.init_from",
+                f"{st.init_from!r} is not an earlier stage ({seen}) nor a .pt file",
+            )
         if st.task == "formation":
-            check(pf_seen or c.curriculum.pf_checkpoint is not None, f"{key}",
-                  "a formation stage needs a PFACN: put a path_following stage before it, "
-                  "or set curriculum.pf_checkpoint=PATH")  # fmt: skip
+            check(
+                pf_seen or c.curriculum.pf_checkpoint is not None,
+                f"{key}",
+                "a formation stage needs a PFACN: put a path_following stage before it, "
+                "or set curriculum.pf_checkpoint=PATH",
+            )
         pf_seen = pf_seen or st.task == "path_following"
         seen.append(st.name)
-    for k in ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg", "random_time_offset"):
+    for k in (
+        "random_speed",
+        "random_y_e",
+        "random_psi_deg",
+        "random_path_angle_deg",
+        "random_time_offset",
+    ):
         v = list(getattr(c.env, k))
-        check(len(v) == 2 and v[0] <= v[1], f"env.{k}", f"must be [low, high] with low <= high, got {v}")
+        check(
+            len(v) == 2 and v[0] <= v[1],
+            f"env.{k}",
+            f"must be [low, high] with low <= high, got {v}",
+        )
     check(c.env.random_speed[0] >= 0, "env.random_speed", "speeds must be >= 0")
     check(c.env.path_length > 0, "env.path_length", f"must be > 0 m, got {c.env.path_length}")
     if c.env.random_path_length is not None:
         v = list(c.env.random_path_length)
-        check(len(v) == 2 and 0 < v[0] <= v[1], "env.random_path_length", f"must be null or [low, high] with 0 < low <= high (m), got {v}")
+        check(
+            len(v) == 2 and 0 < v[0] <= v[1],
+            "env.random_path_length",
+            f"must be null or [low, high] with 0 < low <= high (m), got {v}",
+        )
     check(c.env.max_steps >= 1, "env.max_steps", f"must be >= 1, got {c.env.max_steps}")

@@ -56,7 +56,8 @@ class RBFController:
     u_e = u_d - u and r_e = r_d - r. With ``adaptation_error="compensated"`` (default) eq. (4)
     is driven by z = e + beta instead of e: since beta integrates the actuator deficit, the
     deficit cancels in z_dot and the weights do not wind up while the input saturates
-    (``"tracking"`` is eq. (4) as printed; it winds up, see tests/test_controller.py). S(Z) has ``nodes`` Gaussian nodes on Z = [u, v, r],
+    (``"tracking"`` is eq. (4) as printed; it winds up, see tests/test_controller.py).
+    S(Z) has ``nodes`` Gaussian nodes on Z = [u, v, r],
     S_i = exp(-|Z - c_i|^2 / (2 b^2)), centres c_i spread evenly on the diagonal of the
     operating box ``[u_range] x [v_range] x [r_range]``. Gamma = gamma I. Weights and beta
     are integrated with explicit Euler at the control period.
@@ -87,7 +88,8 @@ class RBFController:
 
     def __post_init__(self) -> None:
         lin = lambda lo_hi: torch.linspace(lo_hi[0], lo_hi[1], self.nodes, dtype=torch.float64)
-        self._centres64 = torch.stack([lin(self.u_range), lin(self.v_range), lin(self.r_range)])  # (3, m)
+        # (3, m)
+        self._centres64 = torch.stack([lin(self.u_range), lin(self.v_range), lin(self.r_range)])
         self._cache: dict = {}
 
     def _centres(self, like: Tensor) -> Tensor:
@@ -127,7 +129,9 @@ class RBFController:
         r_e = r_f - nu.r
         S = self.regressor(nu.u, nu.v, nu.r)
         tau_u = p.m11 * (self.K1 * u_e + (st.W1 * S).sum(0) + u_f_dot + self.mu_u * st.beta1)
-        tau_r = p.m_r * (self.K3 * r_e + (st.W3 * S).sum(0) + r_f_dot + self.mu_r * st.beta3) / p.m22
+        tau_r = (
+            p.m_r * (self.K3 * r_e + (st.W3 * S).sum(0) + r_f_dot + self.mu_r * st.beta3) / p.m22
+        )
         # Saturation-compensation states driven by the actuator deficit delta(tau) - tau.
         du = tau_u.clamp(-self.tau_u_max, self.tau_u_max) - tau_u
         dr = tau_r.clamp(-self.tau_r_max, self.tau_r_max) - tau_r
@@ -200,19 +204,46 @@ class PIDController:
         return tau_u, tau_r, PIDState(i_u, i_r, e_u, e_r, u_f, r_f)
 
 
-def make_controller(cfg, vessel: CyberShip2, tau_u_max: float, tau_r_max: float) -> RBFController | PIDController:
+def make_controller(
+    cfg, vessel: CyberShip2, tau_u_max: float, tau_r_max: float
+) -> RBFController | PIDController:
     """Build the controller named by ``cfg.name`` from a ``ControllerConfig``."""
-    common = dict(vessel=vessel, tau_u_max=tau_u_max, tau_r_max=tau_r_max, filter_T_u=cfg.filter_T_u, filter_T_r=cfg.filter_T_r)
+    common = dict(
+        vessel=vessel,
+        tau_u_max=tau_u_max,
+        tau_r_max=tau_r_max,
+        filter_T_u=cfg.filter_T_u,
+        filter_T_r=cfg.filter_T_r,
+    )
     if cfg.name == "rbf":
         return RBFController(
             **common,
-            nodes=cfg.nodes, gamma1=cfg.gamma1, gamma3=cfg.gamma3, kappa1=cfg.kappa1, kappa3=cfg.kappa3,
-            K1=cfg.K1, K3=cfg.K3, alpha1=cfg.alpha1, alpha3=cfg.alpha3, mu_u=cfg.mu_u, mu_r=cfg.mu_r,
-            width=cfg.width, u_range=tuple(cfg.u_range), v_range=tuple(cfg.v_range), r_range=tuple(cfg.r_range),
-            adapt=cfg.adapt, adaptation_error=cfg.adaptation_error,
-        )  # fmt: skip
+            nodes=cfg.nodes,
+            gamma1=cfg.gamma1,
+            gamma3=cfg.gamma3,
+            kappa1=cfg.kappa1,
+            kappa3=cfg.kappa3,
+            K1=cfg.K1,
+            K3=cfg.K3,
+            alpha1=cfg.alpha1,
+            alpha3=cfg.alpha3,
+            mu_u=cfg.mu_u,
+            mu_r=cfg.mu_r,
+            width=cfg.width,
+            u_range=tuple(cfg.u_range),
+            v_range=tuple(cfg.v_range),
+            r_range=tuple(cfg.r_range),
+            adapt=cfg.adapt,
+            adaptation_error=cfg.adaptation_error,
+        )
     if cfg.name == "pid":
         return PIDController(
-            **common, kp_u=cfg.kp_u, ki_u=cfg.ki_u, kd_u=cfg.kd_u, kp_r=cfg.kp_r, ki_r=cfg.ki_r, kd_r=cfg.kd_r
+            **common,
+            kp_u=cfg.kp_u,
+            ki_u=cfg.ki_u,
+            kd_u=cfg.kd_u,
+            kp_r=cfg.kp_r,
+            ki_r=cfg.ki_r,
+            kd_r=cfg.kd_r,
         )
     raise ValueError(f"unknown controller {cfg.name!r} (known: rbf, pid)")

@@ -65,7 +65,9 @@ class FleetCore:
         self.ctrl = self.controller.init_state(self.batch_shape, self.device, self.dtype)
         self.steps = torch.zeros(self.batch_shape, device=self.device, dtype=torch.int64)
         self.time_offset = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
-        self._fn = torch.compile(self._closed_loop, dynamic=False) if self.compile else self._closed_loop
+        self._fn = (
+            torch.compile(self._closed_loop, dynamic=False) if self.compile else self._closed_loop
+        )
 
     # -- pure step ---------------------------------------------------------------------
     @property
@@ -89,12 +91,16 @@ class FleetCore:
         self.commit(s, c, commands=(u_d, r_d))
         return info
 
-    def commit(self, s: VesselState, c, steps: Tensor | None = None, commands: tuple | None = None) -> None:
+    def commit(
+        self, s: VesselState, c, steps: Tensor | None = None, commands: tuple | None = None
+    ) -> None:
         """Install the result (state s, controller state c) of one closed-loop step computed
         outside ``step`` (e.g. by a caller that fuses ``_closed_loop`` into a larger compiled
         graph); ``steps`` is the new step counter (default: the current one + 1); ``commands``
         (u_d, r_d) of the step name the cause when the new state is not finite."""
-        if self.check_finite and not bool(torch.isfinite(s.x + s.y + s.psi + s.u + s.v + s.r).all()):
+        if self.check_finite and not bool(
+            torch.isfinite(s.x + s.y + s.psi + s.u + s.v + s.r).all()
+        ):
             self._raise_non_finite(s, commands)
         self.state, self.ctrl = s, c
         self.steps = self.steps + 1 if steps is None else steps
@@ -105,13 +111,19 @@ class FleetCore:
         one host sync per step find it; this slower search runs only when there is one.)"""
         bad = ~torch.stack([torch.isfinite(x) for x in s]).all(0)
         idx = tuple(i.item() for i in bad.nonzero()[0])
-        prev = ", ".join(f"{k}={float(x[idx]):.3g}" for k, x in zip(VesselState._fields, self.state))
-        bad_cmd = [n for n, x in zip(("u_d", "r_d"), commands or ()) if not bool(torch.isfinite(x[idx]))]
+        prev = ", ".join(
+            f"{k}={float(x[idx]):.3g}" for k, x in zip(VesselState._fields, self.state)
+        )
+        bad_cmd = [
+            n for n, x in zip(("u_d", "r_d"), commands or ()) if not bool(torch.isfinite(x[idx]))
+        ]
         if bad_cmd:
             cause = f"its command {' and '.join(bad_cmd)} was not finite (the guidance law or policy gave NaN or inf)"
         else:
-            cause = (f"sim.dt = {self.dt:g} s is too large for the low-level controller's gains (the closed loop with the "
-                     "letter's RBF gains is stable up to about 0.1 s, docs/model.md): lower sim.dt or the controller.* gains")  # fmt: skip
+            cause = (
+                f"sim.dt = {self.dt:g} s is too large for the low-level controller's gains (the closed loop with the "
+                "letter's RBF gains is stable up to about 0.1 s, docs/model.md): lower sim.dt or the controller.* gains"
+            )
         raise NonFiniteStateError(
             f"the state of vessel {idx[-1] if len(idx) == 1 else idx} became non-finite at t = "
             f"{float(self.t[idx]) + self.dt:.2f} s (from {prev}); most likely cause: {cause}"
@@ -131,7 +143,9 @@ class FleetCore:
     ) -> None:
         """Put vessels at pose (x, y, psi) with velocities (u, v, r), t = 0 and a fresh
         controller. With ``mask`` (bool, batch shape) only those vessels are reset."""
-        full = lambda a: torch.as_tensor(a, device=self.device, dtype=self.dtype).expand(self.batch_shape)  # noqa: E731
+        full = lambda a: torch.as_tensor(a, device=self.device, dtype=self.dtype).expand(
+            self.batch_shape
+        )
         new = VesselState(*(full(a).clone() for a in (x, y, psi, u, v, r)))
         fresh = self.controller.init_state(self.batch_shape, self.device, self.dtype)
         t0 = full(time_offset)
@@ -147,16 +161,21 @@ class FleetCore:
             self.time_offset = torch.where(mask, t0, self.time_offset)
 
 
-
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
-def make_core(vessel_cfg, controller_cfg, sim_cfg, batch_shape, disturbance=None, uncertainty=None) -> FleetCore:
+def make_core(
+    vessel_cfg, controller_cfg, sim_cfg, batch_shape, disturbance=None, uncertainty=None
+) -> FleetCore:
     """Build a ``FleetCore`` from the ``vessel``, ``controller`` and ``sim`` configs and a
     scenario's ``disturbance`` / ``uncertainty`` blocks (None: both off)."""
     from usv_marl.controller import make_controller
 
-    vessel = vessel_cfg.model if isinstance(vessel_cfg.model, CyberShip2) else CyberShip2(**vessel_cfg.model)
+    vessel = (
+        vessel_cfg.model
+        if isinstance(vessel_cfg.model, CyberShip2)
+        else CyberShip2(**vessel_cfg.model)
+    )
     forces = ExternalForces(
         disturbance=bool(disturbance is not None and disturbance.enabled),
         disturbance_scale=float(disturbance.scale) if disturbance is not None else 1.0,
@@ -165,7 +184,9 @@ def make_core(vessel_cfg, controller_cfg, sim_cfg, batch_shape, disturbance=None
     )
     return FleetCore(
         vessel=vessel,
-        controller=make_controller(controller_cfg, vessel, vessel_cfg.tau_u_max, vessel_cfg.tau_r_max),
+        controller=make_controller(
+            controller_cfg, vessel, vessel_cfg.tau_u_max, vessel_cfg.tau_r_max
+        ),
         forces=forces,
         tau_u_max=vessel_cfg.tau_u_max,
         tau_r_max=vessel_cfg.tau_r_max,

@@ -24,9 +24,25 @@ from pathlib import Path
 import numpy as np
 
 # command-line keys (and hydra.*) that never change what a stage learns, or are already in the run's name
-_NOT_IN_NAME = ("experiment", "algorithm", "seed", "runs_dir", "tensorboard_dir", "progress", "threads", "cache",
-                "resume", "export", "device", "live_eval.points", "live_eval.gif", "sim.compile",
-                "sim.check_finite", "sim.device", "algorithm.compile")  # fmt: skip
+_NOT_IN_NAME = (
+    "experiment",
+    "algorithm",
+    "seed",
+    "runs_dir",
+    "tensorboard_dir",
+    "progress",
+    "threads",
+    "cache",
+    "resume",
+    "export",
+    "device",
+    "live_eval.points",
+    "live_eval.gif",
+    "sim.compile",
+    "sim.check_finite",
+    "sim.device",
+    "algorithm.compile",
+)
 # the hparams that lead the HPARAMS table (TensorBoard sorts hparams by name, so they are numbered)
 LEAD = ("1_experiment", "2_algorithm", "3_seed", "4_stage")
 
@@ -42,11 +58,16 @@ def run_name(experiment: str, algorithm: str, seed: int, stage: str, overrides=(
     """``<experiment>/<algorithm>/seed<N>[/<overrides>]/<stage>``: the overrides that change the
     run (sorted, comma-joined, '/' replaced by '_') form one level of their own; past ``MAX_TAG``
     characters it keeps their start and a hash of all of them."""
-    kept = sorted(o for o in overrides if _override_key(o) not in _NOT_IN_NAME and not _override_key(o).startswith("hydra."))
+    kept = sorted(
+        o
+        for o in overrides
+        if _override_key(o) not in _NOT_IN_NAME and not _override_key(o).startswith("hydra.")
+    )
     parts = [str(experiment), str(algorithm), f"seed{int(seed)}"]
     if kept:
         tag = ",".join(kept).replace("/", "_").replace(" ", "")
-        if len(tag) > MAX_TAG:  # a folder name has at most 255 bytes: keep the start, and a hash of all
+        # a folder name has at most 255 bytes: keep the start, and a hash of all
+        if len(tag) > MAX_TAG:
             tag = f"{tag[: MAX_TAG - 12]}..{hashlib.sha1(tag.encode()).hexdigest()[:10]}"
         parts.append(tag)
     return "/".join([*parts, str(stage)])
@@ -79,7 +100,10 @@ class Stopwatch:
         """frames/s, updates/s and shares of wall-clock since the previous call."""
         now = time.perf_counter()
         wall = max(now - self._t_since, 1e-9)
-        out = {"frames_per_s": (frames - self._frames_since) / wall, "updates_per_s": (updates - self._updates_since) / wall}
+        out = {
+            "frames_per_s": (frames - self._frames_since) / wall,
+            "updates_per_s": (updates - self._updates_since) / wall,
+        }
         for k, v in self.total.items():
             out[f"share_{k}"] = (v - self._since[k]) / wall
         self._since, self._t_since = dict(self.total), now
@@ -99,7 +123,7 @@ class StageBoard:
         self.dir = (Path(root) / name).resolve()
         self.writer = None
 
-    def start(self, resumed_frames: int | None = None) -> "StageBoard":
+    def start(self, resumed_frames: int | None = None) -> StageBoard:
         """Open the run: a stage trained from the start (``resumed_frames`` None) replaces the
         events an earlier training left under its name; a resumed one appends, and drops the
         points at and after ``resumed_frames`` that the interrupted run wrote after its last
@@ -137,7 +161,9 @@ class StageBoard:
         ``SummaryWriter.add_hparams`` does): the metrics are also ``final/<name>`` scalars."""
         from torch.utils.tensorboard.summary import hparams as hparams_summary
 
-        hp = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in hparams.items()}
+        hp = {
+            k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in hparams.items()
+        }
         mt = {f"final/{k}": _number(v) for k, v in metrics.items()}
         # the session's start and end only: with no experiment summary of its own in any run,
         # TensorBoard builds the HPARAMS table from every run's hparams and scalars (it would

@@ -47,9 +47,13 @@ class ExternalForces:
     def active(self) -> bool:
         return self.disturbance or self.uncertainty
 
-    def with_offset(self, time_offset: Tensor | float) -> "ExternalForces":
+    def with_offset(self, time_offset: Tensor | float) -> ExternalForces:
         return ExternalForces(
-            self.disturbance, self.disturbance_scale, self.uncertainty, self.uncertainty_scale, time_offset
+            self.disturbance,
+            self.disturbance_scale,
+            self.uncertainty,
+            self.uncertainty_scale,
+            time_offset,
         )
 
     def earth(self, t: Tensor):

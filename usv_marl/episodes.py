@@ -24,31 +24,49 @@ def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None 
 
     e = cfg.env
     common = dict(
-        num_envs=int(num_envs or cfg.budget.num_envs), device=cfg.device, seed=seed, max_steps=e.max_steps,
-        path_start=(0.0, 0.0), path_end=(float(e.path_length), 0.0),
-        lambda_x=stage.reward.lambda_x, lambda_y=stage.reward.lambda_y, c=stage.reward.c,
-        sim=OmegaConf.to_object(cfg.sim), vessel=OmegaConf.to_object(cfg.vessel),
+        num_envs=int(num_envs or cfg.budget.num_envs),
+        device=cfg.device,
+        seed=seed,
+        max_steps=e.max_steps,
+        path_start=(0.0, 0.0),
+        path_end=(float(e.path_length), 0.0),
+        lambda_x=stage.reward.lambda_x,
+        lambda_y=stage.reward.lambda_y,
+        c=stage.reward.c,
+        sim=OmegaConf.to_object(cfg.sim),
+        vessel=OmegaConf.to_object(cfg.vessel),
         controller=OmegaConf.to_object(cfg.controller),
-        disturbance=bool(e.disturbance), uncertainty=bool(e.uncertainty),
+        disturbance=bool(e.disturbance),
+        uncertainty=bool(e.uncertainty),
         random_time_offset=tuple(e.random_time_offset),
-    )  # fmt: skip
+    )
     if stage.task == "path_following":
         return UsvFleetEnv(
-            task="path_following", num_followers=0, initial_y_e=0.0,
-            random_speed=tuple(e.random_speed), random_y_e=tuple(e.random_y_e),
-            random_psi_deg=tuple(e.random_psi_deg), random_path_angle_deg=tuple(e.random_path_angle_deg),
-            random_path_length=None if e.random_path_length is None else tuple(e.random_path_length),
+            task="path_following",
+            num_followers=0,
+            initial_y_e=0.0,
+            random_speed=tuple(e.random_speed),
+            random_y_e=tuple(e.random_y_e),
+            random_psi_deg=tuple(e.random_psi_deg),
+            random_path_angle_deg=tuple(e.random_path_angle_deg),
+            random_path_length=None
+            if e.random_path_length is None
+            else tuple(e.random_path_length),
             pf_integral=pf_integral(cfg),
             **common,
-        )  # fmt: skip
+        )
     if stage.task == "formation":
         return UsvFleetEnv(
-            task="formation", num_followers=len(e.formation_followers),
+            task="formation",
+            num_followers=len(e.formation_followers),
             followers=[dict(f) for f in e.formation_followers],
-            random_start_along=tuple(e.random_start_along), speed=float(e.formation_speed),
-            heading_policy=pf_heading, potential_field=False, corridor=1e9,
+            random_start_along=tuple(e.random_start_along),
+            speed=float(e.formation_speed),
+            heading_policy=pf_heading,
+            potential_field=False,
+            corridor=1e9,
             **common,
-        )  # fmt: skip
+        )
     raise ValueError(f"unknown task {stage.task!r}")
 
 
@@ -68,10 +86,19 @@ def draw_pf_episodes(cfg, n: int, seed: int, path_length: float | None = None) -
     if int(n) < 1:
         raise ValueError(f"draw_pf_episodes: n must be >= 1 episode, got {n}")
     if path_length is not None:
-        cfg = OmegaConf.merge(cfg, {"env": {"random_path_length": None, "path_length": float(path_length)}})
-    stage = OmegaConf.create({"task": "path_following", "reward": {"lambda_x": 1.0, "lambda_y": 1.0, "c": 0.0}})
+        cfg = OmegaConf.merge(
+            cfg, {"env": {"random_path_length": None, "path_length": float(path_length)}}
+        )
+    stage = OmegaConf.create(
+        {"task": "path_following", "reward": {"lambda_x": 1.0, "lambda_y": 1.0, "c": 0.0}}
+    )
     env = make_train_env(cfg, stage, seed, num_envs=n)
     env.reset()
     sc, st = env.task.scen, env.task.core.state
-    return {"start": sc.start[:, 0], "end": sc.end[:, 0], "pose": (st.x[:, 0], st.y[:, 0], st.psi[:, 0]),
-            "speed": sc.speed, "time_offset": env.task.core.time_offset[:, 0]}  # fmt: skip
+    return {
+        "start": sc.start[:, 0],
+        "end": sc.end[:, 0],
+        "pose": (st.x[:, 0], st.y[:, 0], st.psi[:, 0]),
+        "speed": sc.speed,
+        "time_offset": env.task.core.time_offset[:, 0],
+    }

@@ -52,8 +52,12 @@ def make_pf_guidance(cfg):
     if name == "ddpg":
         from usv_marl.agents.guidance import load_pf_guidance
 
-        return load_pf_guidance(cfg.guidance.checkpoint, cfg.guidance.ensemble, cfg.guidance.get("ensemble_reduce"))
-    raise ConfigError(f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})")
+        return load_pf_guidance(
+            cfg.guidance.checkpoint, cfg.guidance.ensemble, cfg.guidance.get("ensemble_reduce")
+        )
+    raise ConfigError(
+        f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})"
+    )
 
 
 def measurement_noise(sc) -> tuple[float, float, int] | None:
@@ -71,13 +75,23 @@ def validate(cfg) -> None:
     validate_closed_loop(cfg.sim, cfg.controller)
     validate_guidance(cfg.guidance)
     validate_pf_scenario(cfg.scenario)
-    check(cfg.scenario.duration >= cfg.sim.dt, "scenario.duration", f"{cfg.scenario.duration} s is shorter than one control period (sim.dt = {cfg.sim.dt} s)")
+    check(
+        cfg.scenario.duration >= cfg.sim.dt,
+        "scenario.duration",
+        f"{cfg.scenario.duration} s is shorter than one control period (sim.dt = {cfg.sim.dt} s)",
+    )
 
 
 def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     """The formation scenario: PFACN headings, FACN speeds (with or without eq. (5))."""
     from usv_marl.agents.checkpoint import load_actor
-    from usv_marl.agents.guidance import FACN_PATH, MAKE_FACN, ActorHeading, FACNSpeed, load_pf_guidance
+    from usv_marl.agents.guidance import (
+        FACN_PATH,
+        MAKE_FACN,
+        ActorHeading,
+        FACNSpeed,
+        load_pf_guidance,
+    )
     from usv_marl.config import validate_formation_scenario
     from usv_marl.formation import formation_metrics, plot_formation, simulate_formation
 
@@ -92,27 +106,42 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
         torch.set_num_threads(cfg.threads)
     f = cfg.formation
     if f.heading == "ddpg":
-        g = make_pf_guidance(cfg) if cfg.guidance.name == "ddpg" else load_pf_guidance()  # else the shipped PFACN
+        # else the shipped PFACN
+        g = make_pf_guidance(cfg) if cfg.guidance.name == "ddpg" else load_pf_guidance()
         heading = ActorHeading(g.actor, g.integral)
     elif f.heading in GUIDANCE_LAWS:
         heading = f.heading
     else:
-        raise ConfigError(f"formation.heading: unknown {f.heading!r} (known: ddpg, {', '.join(GUIDANCE_LAWS)})")
+        raise ConfigError(
+            f"formation.heading: unknown {f.heading!r} (known: ddpg, {', '.join(GUIDANCE_LAWS)})"
+        )
     facn_path = Path(f.facn_checkpoint) if f.facn_checkpoint else FACN_PATH
-    facn, _ = load_actor(facn_path, "formation", 2, MAKE_FACN if not f.facn_checkpoint else "python -m usv_marl.train +experiment=formation")
+    facn, _ = load_actor(
+        facn_path,
+        "formation",
+        2,
+        MAKE_FACN if not f.facn_checkpoint else "python -m usv_marl.train +experiment=formation",
+    )
     frames: list = []
-    every = 0 if not cfg.figures else (120 if cfg.scenario.get("route") is not None else 20)  # steps per GIF frame
+    # steps per GIF frame
+    every = 0 if not cfg.figures else (120 if cfg.scenario.get("route") is not None else 20)
     s = simulate_formation(cfg, FACNSpeed(facn), heading, bool(f.potential), every, frames=frames)
     metrics = formation_metrics(s, cfg)
     if cfg.scenario.get("route") is not None:
         from usv_marl.formation import survey_metrics
 
-        survey = survey_metrics(s, cfg, turn_angles(as_waypoints(cfg.scenario.route.waypoints)).numpy())
+        survey = survey_metrics(
+            s, cfg, turn_angles(as_waypoints(cfg.scenario.route.waypoints)).numpy()
+        )
         for mine, theirs in zip(metrics["followers"], survey.pop("followers")):
             mine.update(theirs)
         metrics.update(survey)
-    metrics.update(scenario=cfg.scenario.name, potential=bool(f.potential), heading=f.heading,
-                   config=OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
+    metrics.update(
+        scenario=cfg.scenario.name,
+        potential=bool(f.potential),
+        heading=f.heading,
+        config=OmegaConf.to_container(cfg, resolve=True),
+    )
     check_finite_metrics(metrics)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -146,16 +175,34 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         radius = float(route.acceptance_radius)
         last_leg = waypoints.shape[0] - 2
         series = simulate_route(
-            core, guidance, waypoints, last_leg, radius, route.switching, pose_from_config(sc.initial_pose), sc.speed,
-            sc.duration, tuple(sc.initial_velocity), noise=measurement_noise(sc), time_offset=float(sc.disturbance.time_offset),
+            core,
+            guidance,
+            waypoints,
+            last_leg,
+            radius,
+            route.switching,
+            pose_from_config(sc.initial_pose),
+            sc.speed,
+            sc.duration,
+            tuple(sc.initial_velocity),
+            noise=measurement_noise(sc),
+            time_offset=float(sc.disturbance.time_offset),
             stop_when_completed=True,
-        )  # fmt: skip
+        )
     else:
         waypoints = torch.tensor([list(sc.path.start), list(sc.path.end)])
         series = simulate_pf(
-            core, guidance, waypoints[0], waypoints[1], pose_from_config(sc.initial_pose), sc.speed, sc.duration,
-            tuple(sc.initial_velocity), noise=measurement_noise(sc), time_offset=float(sc.disturbance.time_offset),
-        )  # fmt: skip
+            core,
+            guidance,
+            waypoints[0],
+            waypoints[1],
+            pose_from_config(sc.initial_pose),
+            sc.speed,
+            sc.duration,
+            tuple(sc.initial_velocity),
+            noise=measurement_noise(sc),
+            time_offset=float(sc.disturbance.time_offset),
+        )
     s = take(series, 0)
     metrics = pf_metrics(s, cfg.sim.dt)
     if route is not None:
@@ -169,7 +216,13 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     np.savez_compressed(out_dir / "timeseries.npz", **s)
     cols = [k for k, v in s.items() if np.ndim(v) == 1]
-    np.savetxt(out_dir / "timeseries.csv", np.stack([s[k] for k in cols], 1), delimiter=",", header=",".join(cols), comments="")
+    np.savetxt(
+        out_dir / "timeseries.csv",
+        np.stack([s[k] for k in cols], 1),
+        delimiter=",",
+        header=",".join(cols),
+        comments="",
+    )
     if cfg.figures:
         from usv_marl.plotting import plot_route_run
 
@@ -180,7 +233,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             from usv_marl.envs.render import frames_of_series, save_gif
 
             plot_route_run(s, waypoints.tolist(), radius, out_dir / "route_run.png", title)
-            frames = frames_of_series(s, waypoints.double().numpy()[None], ["vessel"], every=40, title=sc.name)
+            frames = frames_of_series(
+                s, waypoints.double().numpy()[None], ["vessel"], every=40, title=sc.name
+            )
             save_gif(frames, out_dir / "fleet.gif", fps=10)
     return metrics
 

@@ -32,7 +32,9 @@ class PFGuidance(Protocol):
     def restart(self, mask: Tensor) -> None:
         """Restart the state of the vessels where ``mask`` is set (a leg switch of a route)."""
 
-    def __call__(self, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float) -> Tensor: ...
+    def __call__(
+        self, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float
+    ) -> Tensor: ...
 
 
 @dataclass
@@ -53,9 +55,28 @@ class BaselineGuidance:
 
 
 SERIES = (
-    "t", "x", "y", "psi", "u", "v", "r", "u_d", "r_d", "x_e", "y_e", "psi_e",
-    "tau_u", "tau_r", "tau_u_cmd", "tau_r_cmd", "W1_norm", "W3_norm", "reward_target", "leg", "completed",
-)  # fmt: skip
+    "t",
+    "x",
+    "y",
+    "psi",
+    "u",
+    "v",
+    "r",
+    "u_d",
+    "r_d",
+    "x_e",
+    "y_e",
+    "psi_e",
+    "tau_u",
+    "tau_r",
+    "tau_u_cmd",
+    "tau_r_cmd",
+    "W1_norm",
+    "W3_norm",
+    "reward_target",
+    "leg",
+    "completed",
+)
 
 
 def simulate_pf(
@@ -79,8 +100,21 @@ def simulate_pf(
     start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     end = torch.as_tensor(end, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
     waypoints = torch.stack((start, end), dim=-2)
-    return simulate_route(core, guidance, waypoints, 0, None, "circle", pose, speed, duration, velocity, reward, noise,
-                          time_offset)  # fmt: skip
+    return simulate_route(
+        core,
+        guidance,
+        waypoints,
+        0,
+        None,
+        "circle",
+        pose,
+        speed,
+        duration,
+        velocity,
+        reward,
+        noise,
+        time_offset,
+    )
 
 
 @torch.no_grad()
@@ -138,7 +172,8 @@ def simulate_route(
     for step in range(n):
         s = core.state
         e = path_errors(s, end, gamma_p)
-        if routed and step > 0:  # the leg switch on the state the last step reached (usv_marl/route.py)
+        # the leg switch on the state the last step reached (usv_marl/route.py)
+        if routed and step > 0:
             ended = leg_ended(s.x, s.y, e.x_e, end, radius, switching) & ~completed
             leg, switched, done = advance(leg, last_leg, ended)
             completed = completed | done
@@ -149,20 +184,47 @@ def simulate_route(
         if gen is None:
             r_d = guidance(e, s, gamma_p, end, core.dt)
         else:
-            ny, npsi = (float(sd) * torch.randn(core.batch_shape, generator=gen, dtype=torch.float64).to(dev, dt_)
-                        for sd in noise[:2])  # fmt: skip
-            sm = s._replace(x=s.x - ny * torch.sin(gamma_p), y=s.y + ny * torch.cos(gamma_p), psi=s.psi + npsi)
+            ny, npsi = (
+                float(sd)
+                * torch.randn(core.batch_shape, generator=gen, dtype=torch.float64).to(dev, dt_)
+                for sd in noise[:2]
+            )
+            sm = s._replace(
+                x=s.x - ny * torch.sin(gamma_p), y=s.y + ny * torch.cos(gamma_p), psi=s.psi + npsi
+            )
             r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, core.dt)
         r_d_dot = zeros if r_prev is None else (r_d - r_prev) / core.dt
         r_prev = r_d
         rew = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, reward).reward
         w1, w3 = RBFController.weight_norms(core.ctrl) if has_w else (zeros, zeros)
         info = core.step(u_d, r_d)
-        row = (core.t - core.dt, s.x, s.y, s.psi, s.u, s.v, s.r, u_d, r_d, e.x_e, e.y_e, e.psi_e,
-               info.tau_u, info.tau_r, info.tau_u_cmd, info.tau_r_cmd, w1, w3, rew, leg, completed)  # fmt: skip
+        row = (
+            core.t - core.dt,
+            s.x,
+            s.y,
+            s.psi,
+            s.u,
+            s.v,
+            s.r,
+            u_d,
+            r_d,
+            e.x_e,
+            e.y_e,
+            e.psi_e,
+            info.tau_u,
+            info.tau_r,
+            info.tau_u_cmd,
+            info.tau_r_cmd,
+            w1,
+            w3,
+            rew,
+            leg,
+            completed,
+        )
         for k, val in zip(SERIES, row):
             rec[k].append(val)
-        if stop_when_completed and bool(completed.all()):  # the first row at which every route is completed
+        # the first row at which every route is completed
+        if stop_when_completed and bool(completed.all()):
             break
     out = {k: torch.stack(v).cpu().numpy().astype(np.float64) for k, v in rec.items()}
     out["has_weights"] = np.array(has_w)
@@ -182,7 +244,8 @@ def _rms(a: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(a * a))) if a.size else None
 
 
-CONVERGED_BAND_M, CONVERGED_BY_S = 0.5, 40.0  # the generalisation tests' criterion: |y_e| < 0.5 m held by 40 s
+# the generalisation tests' criterion: |y_e| < 0.5 m held by 40 s
+CONVERGED_BAND_M, CONVERGED_BY_S = 0.5, 40.0
 
 
 def converged(settling_time_s: float | None, by: float = CONVERGED_BY_S) -> bool:
@@ -233,8 +296,13 @@ def pf_metrics(s: dict[str, np.ndarray], dt: float) -> dict:
     }
 
 
-def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CONVERGED_BY_S,
-                        band: float = CONVERGED_BAND_M, runaway: float = 5.0) -> dict:
+def pf_episodes_summary(
+    series: dict[str, np.ndarray],
+    dt: float,
+    by: float = CONVERGED_BY_S,
+    band: float = CONVERGED_BAND_M,
+    runaway: float = 5.0,
+) -> dict:
     """Per-episode metrics (``pf_metrics`` of every vessel of a batched ``simulate_pf``) and
     their summary: how many converge (|y_e| < ``band`` held from ``by`` seconds or earlier to
     the end, the generalisation tests' criterion), the median and 90th percentile of the y_e
@@ -244,7 +312,13 @@ def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CO
     settle = [settling_time(series["t"][:, i], series["y_e"][:, i], band) for i in range(n)]
     for m, t in zip(per, settle):
         m["settling_time_s"] = t
-    rmse = np.array([m["cross_track_rmse_after_25s"] for m in per if m["cross_track_rmse_after_25s"] is not None])
+    rmse = np.array(
+        [
+            m["cross_track_rmse_after_25s"]
+            for m in per
+            if m["cross_track_rmse_after_25s"] is not None
+        ]
+    )
     converged_ = [converged(t, by) for t in settle]
     times = [t for t, c in zip(settle, converged_) if c]
     return {
@@ -252,12 +326,19 @@ def pf_episodes_summary(series: dict[str, np.ndarray], dt: float, by: float = CO
         "converged": int(sum(converged_)),
         "converged_fraction": float(np.mean(converged_)),
         "settling_time_median_s": float(np.median(times)) if times else None,
-        "rmse_after_25s_median": float(np.median(rmse)) if rmse.size else None,  # None: runs of 25 s or less
+        "rmse_after_25s_median": float(np.median(rmse))
+        if rmse.size
+        else None,  # None: runs of 25 s or less
         "rmse_after_25s_p90": float(np.percentile(rmse, 90)) if rmse.size else None,
         "runaway": int(sum(abs(m["final_cross_track_m"]) > runaway for m in per)),
-        "per_episode": [{k: m[k] for k in ("cross_track_rmse_after_25s", "settling_time_s", "final_cross_track_m")}
-                        for m in per],
-    }  # fmt: skip
+        "per_episode": [
+            {
+                k: m[k]
+                for k in ("cross_track_rmse_after_25s", "settling_time_s", "final_cross_track_m")
+            }
+            for m in per
+        ],
+    }
 
 
 def pose_from_config(initial_pose) -> tuple[float, float, float]:
@@ -265,10 +346,14 @@ def pose_from_config(initial_pose) -> tuple[float, float, float]:
     return x, y, math.radians(psi_deg)
 
 
-ROUTE_LEG_SKIP_S = 15.0  # a leg's cross-track RMSE is taken after its first 15 s (the whole leg if shorter)
+ROUTE_LEG_SKIP_S = (
+    15.0  # a leg's cross-track RMSE is taken after its first 15 s (the whole leg if shorter)
+)
 
 
-def route_metrics(s: dict[str, np.ndarray], turns: np.ndarray, dt: float, skip_s: float = ROUTE_LEG_SKIP_S) -> dict:
+def route_metrics(
+    s: dict[str, np.ndarray], turns: np.ndarray, dt: float, skip_s: float = ROUTE_LEG_SKIP_S
+) -> dict:
     """Metrics of one vessel's run along a route (series of ``simulate_route`` or of the
     formation task, 1-D arrays ``t``, ``y_e``, ``leg``, ``completed``), with ``turns`` the
     route's signed turn at each inner waypoint (rad, ``route.turn_angles``).
@@ -284,16 +369,33 @@ def route_metrics(s: dict[str, np.ndarray], turns: np.ndarray, dt: float, skip_s
     for j in range(len(turns) + 1):
         rows = (leg == j) & ~done
         if not rows.any():
-            legs.append({"leg": j, "reached": False, "start_s": None, "duration_s": None, "cross_track_rmse": None,
-                         "max_cross_track_m": None, "turn_overshoot_m": None})  # fmt: skip
+            legs.append(
+                {
+                    "leg": j,
+                    "reached": False,
+                    "start_s": None,
+                    "duration_s": None,
+                    "cross_track_rmse": None,
+                    "max_cross_track_m": None,
+                    "turn_overshoot_m": None,
+                }
+            )
             continue
         t_in = float(t[rows][0])
         duration = float(t[rows][-1] - t_in + dt)
         window = rows & (t >= t_in + skip_s - 1e-9) if duration > skip_s else rows
         over = None if j == 0 else float(max(0.0, np.max(-np.sign(turns[j - 1]) * y_e[rows])))
-        legs.append({"leg": j, "reached": True, "start_s": t_in, "duration_s": duration,
-                     "cross_track_rmse": _rms(y_e[window]), "max_cross_track_m": float(np.max(np.abs(y_e[rows]))),
-                     "turn_overshoot_m": over})  # fmt: skip
+        legs.append(
+            {
+                "leg": j,
+                "reached": True,
+                "start_s": t_in,
+                "duration_s": duration,
+                "cross_track_rmse": _rms(y_e[window]),
+                "max_cross_track_m": float(np.max(np.abs(y_e[rows]))),
+                "turn_overshoot_m": over,
+            }
+        )
     rmse = [g["cross_track_rmse"] for g in legs if g["cross_track_rmse"] is not None]
     over = [g["turn_overshoot_m"] for g in legs if g["turn_overshoot_m"] is not None]
     return {

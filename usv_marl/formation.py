@@ -22,22 +22,40 @@ def fleet_config(cfg, heading, potential: bool):
     sc = cfg.scenario
     b = sc.leader_burst
     route = sc.get("route")
-    if route is not None:  # the survey: the leader's route, the followers on it moved by their offsets
+    # the survey: the leader's route, the followers on it moved by their offsets
+    if route is not None:
         ts = sc.get("turn_speed")
-        where = {"route": [[float(a) for a in p] for p in route.waypoints], "acceptance_radius": float(route.acceptance_radius),
-                 "switching": str(route.switching), "turn_speed": {k: float(ts[k]) for k in ("speed", "before", "after")} if ts is not None and ts.enabled else None}  # fmt: skip
+        where = {
+            "route": [[float(a) for a in p] for p in route.waypoints],
+            "acceptance_radius": float(route.acceptance_radius),
+            "switching": str(route.switching),
+            "turn_speed": {k: float(ts[k]) for k in ("speed", "before", "after")}
+            if ts is not None and ts.enabled
+            else None,
+        }
     else:
         where = {"path_start": tuple(sc.path.start), "path_end": tuple(sc.path.end)}
     return FleetConfig(
         task="formation",
         num_followers=len(sc.followers),
-        followers=[{"offset": float(f.offset), "alpha_d_deg": float(f.alpha_d_deg), "start_along": float(f.start_along)}
-                   for f in sc.followers],  # fmt: skip
+        followers=[
+            {
+                "offset": float(f.offset),
+                "alpha_d_deg": float(f.alpha_d_deg),
+                "start_along": float(f.start_along),
+            }
+            for f in sc.followers
+        ],
         max_steps=int(round(sc.duration / cfg.sim.dt)),
         **where,
         speed=float(sc.speed),
-        speed_burst=None if b is None else {"start": float(b.start), "end": float(b.end), "speed": float(b.speed)},
-        faults=[{"agent": f"follower_{int(lv.follower)}", "t": float(lv.t)} for lv in (sc.get("leaves") or [])],
+        speed_burst=None
+        if b is None
+        else {"start": float(b.start), "end": float(b.end), "speed": float(b.speed)},
+        faults=[
+            {"agent": f"follower_{int(lv.follower)}", "t": float(lv.t)}
+            for lv in (sc.get("leaves") or [])
+        ],
         corridor=1e9,
         heading_policy=heading,
         potential_field=potential,
@@ -50,7 +68,9 @@ def fleet_config(cfg, heading, potential: bool):
 
 
 @torch.no_grad()
-def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 0, frames: list | None = None):
+def simulate_formation(
+    cfg, facn, heading, potential: bool, frames_every: int = 0, frames: list | None = None
+):
     """Run the formation scenario; arrays (T, A) for vehicles, (T, N) for followers.
     With ``frames_every`` > 0, an RGB frame of the fleet is appended to ``frames`` every
     that many steps (for a GIF)."""
@@ -63,7 +83,23 @@ def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 
         from usv_marl.envs.render import FleetRenderer
 
         renderer = FleetRenderer(task)
-    rec = {k: [] for k in ("t", "x", "y", "psi", "u", "u_d", "u_drl", "alpha_e", "alpha_e_dot", "y_e", "leg", "completed")}
+    rec = {
+        k: []
+        for k in (
+            "t",
+            "x",
+            "y",
+            "psi",
+            "u",
+            "u_d",
+            "u_drl",
+            "alpha_e",
+            "alpha_e_dot",
+            "y_e",
+            "leg",
+            "completed",
+        )
+    }
     n = task.cfg.max_steps
     for _ in range(n):
         s = task.core.state
@@ -71,14 +107,26 @@ def simulate_formation(cfg, facn, heading, potential: bool, frames_every: int = 
         u_drl = facn(obs_f)  # (1, N)
         action = torch.cat([torch.zeros_like(u_drl[:, :1]), u_drl], 1).to(task.dtype)
         t = task.core.t[0, 0].clone()
-        leg, completed = task.carry.leg[0], task.carry.completed[0]  # in force at t (as simulate_route records them)
+        # in force at t (as simulate_route records them)
+        leg, completed = task.carry.leg[0], task.carry.completed[0]
         out = task.step(action)
         u_d = task.last_command
         if renderer is not None and len(rec["t"]) % frames_every == 0:
             frames.append(renderer.draw(0))
-        for k, v in (("t", t), ("x", s.x[0]), ("y", s.y[0]), ("psi", s.psi[0]), ("u", s.u[0]), ("u_d", u_d[0][1:]),
-                     ("u_drl", u_drl[0]), ("alpha_e", obs_f[0, :, 0]), ("alpha_e_dot", obs_f[0, :, 1]),
-                     ("y_e", out.info[0, :, 0]), ("leg", leg), ("completed", completed)):  # fmt: skip
+        for k, v in (
+            ("t", t),
+            ("x", s.x[0]),
+            ("y", s.y[0]),
+            ("psi", s.psi[0]),
+            ("u", s.u[0]),
+            ("u_d", u_d[0][1:]),
+            ("u_drl", u_drl[0]),
+            ("alpha_e", obs_f[0, :, 0]),
+            ("alpha_e_dot", obs_f[0, :, 1]),
+            ("y_e", out.info[0, :, 0]),
+            ("leg", leg),
+            ("completed", completed),
+        ):
             rec[k].append(v.detach().double().cpu())
     if renderer is not None:
         renderer.close()
@@ -128,16 +176,20 @@ def formation_metrics(s: dict, cfg) -> dict:
         a = np.abs(s["alpha_e"][:, i]) * DEG
         ok = a < 1.0
         ft = _hold_from(t, ok, 0.0, min(burst_start, end))
-        rt = _hold_from(t, ok, burst_end, end) if burst_end is not None and burst_end < end else None
+        rt = (
+            _hold_from(t, ok, burst_end, end) if burst_end is not None and burst_end < end else None
+        )
         after = (t >= (ft if ft is not None else T)) & (t < end)
-        per.append({
-            "formation_time_s": ft,
-            "recovery_time_s": rt,
-            "max_alpha_error_after_formed_deg": float(a[after].max()) if after.any() else None,
-            "speed_command_total_variation": float(np.abs(np.diff(s["u_d"][t < end, i])).sum()),
-            "communication_events": int(s["communication_events"][i]),
-            **({"left_at_s": left[i]} if i in left else {}),
-        })  # fmt: skip
+        per.append(
+            {
+                "formation_time_s": ft,
+                "recovery_time_s": rt,
+                "max_alpha_error_after_formed_deg": float(a[after].max()) if after.any() else None,
+                "speed_command_total_variation": float(np.abs(np.diff(s["u_d"][t < end, i])).sum()),
+                "communication_events": int(s["communication_events"][i]),
+                **({"left_at_s": left[i]} if i in left else {}),
+            }
+        )
 
     def worst(k, fn=max):  # over the followers still in the fleet at the end
         v = [p[k] for p in per if "left_at_s" not in p]
@@ -202,7 +254,11 @@ def survey_metrics(s: dict, cfg, turns: np.ndarray) -> dict:
     from usv_marl.evaluation import route_metrics
 
     dt, t = float(cfg.sim.dt), s["t"]
-    lead = route_metrics({"t": t, "y_e": s["y_e"][:, 0], "leg": s["leg"][:, 0], "completed": s["completed"][:, 0]}, turns, dt)
+    lead = route_metrics(
+        {"t": t, "y_e": s["y_e"][:, 0], "leg": s["leg"][:, 0], "completed": s["completed"][:, 0]},
+        turns,
+        dt,
+    )
     t_end = lead["route_time_s"] if lead["route_time_s"] is not None else float(t[-1] + dt)
     run = t < t_end - 1e-9
     leg0 = s["leg"][:, 0].astype(int)
@@ -224,19 +280,25 @@ def survey_metrics(s: dict, cfg, turns: np.ndarray) -> dict:
         for tau in switches:
             k = np.nonzero(held & (t >= tau - 1e-9))[0]
             recovery.append(float(t[k[0]] - tau) if k.size else None)
-        per.append({
-            "formed_at_s": formed,
-            "formation_kept_fraction": kept,
-            "max_alpha_error_in_turns_deg": float(a[in_turn & run].max()) if (in_turn & run).any() else None,
-            "turn_recovery_s": recovery,
-            "cross_track_rmse": float(np.sqrt(np.mean(s["y_e"][run, i + 1] ** 2))),
-        })  # fmt: skip
+        per.append(
+            {
+                "formed_at_s": formed,
+                "formation_kept_fraction": kept,
+                "max_alpha_error_in_turns_deg": float(a[in_turn & run].max())
+                if (in_turn & run).any()
+                else None,
+                "turn_recovery_s": recovery,
+                "cross_track_rmse": float(np.sqrt(np.mean(s["y_e"][run, i + 1] ** 2))),
+            }
+        )
     rec = [r for p in per for r in p["turn_recovery_s"]]
     return {
         **lead,
         "followers": per,
         "formation_kept_fraction_min": min(p["formation_kept_fraction"] for p in per),
-        "max_alpha_error_in_turns_deg": max((p["max_alpha_error_in_turns_deg"] or 0.0) for p in per),
+        "max_alpha_error_in_turns_deg": max(
+            (p["max_alpha_error_in_turns_deg"] or 0.0) for p in per
+        ),
         "turn_recovery_max_s": None if any(r is None for r in rec) or not rec else max(rec),
         "leader_switch_times_s": [float(x) for x in switches],
     }

@@ -7,7 +7,7 @@ The along- and cross-track errors are measured from the *end point* p_k+1:
     y_e = -(x - x_k+1) sin gamma_p + (y - y_k+1) cos gamma_p     (> 0 to starboard)
     psi_e = wrap(gamma_p - psi)
 
-Formation (MODEL-NOTES section 4): alpha_p = atan2(y_F - y_L, x_F - x_L),
+Formation (docs/model.md, "Geometry"): alpha_p = atan2(y_F - y_L, x_F - x_L),
 alpha_pd = alpha_d + gamma_p, alpha_e = alpha_pd - alpha_p for starboard followers
 (alpha_d > 0) and alpha_p - alpha_pd for port followers (alpha_d < 0), so that
 alpha_e > 0 always means "the follower is ahead of its slot".
@@ -70,7 +70,9 @@ class BearingErrors(NamedTuple):
     alpha_e_dot: Tensor
 
 
-def bearing_errors(leader: VesselState, follower: VesselState, alpha_d: Tensor, gamma_p: Tensor) -> BearingErrors:
+def bearing_errors(
+    leader: VesselState, follower: VesselState, alpha_d: Tensor, gamma_p: Tensor
+) -> BearingErrors:
     """alpha_p, alpha_e (sign rule above) and alpha_e_dot, all in radians."""
     dx = follower.x - leader.x
     dy = follower.y - leader.y

@@ -8,7 +8,7 @@ conversion (``HeadingToYawRate``) turns psi_d into r_d:
 with psi_d_dot the wrapped backward difference of psi_d over the guidance period
 (zero at the first step after a reset). See ``docs/model.md`` for why.
 
-Laws (NED, y_e > 0 to starboard, MODEL-NOTES section 3):
+Laws (NED, y_e > 0 to starboard, docs/model.md, "Guidance baselines"):
 
 - LOS   (Fossen 2011):              psi_d = gamma_p - atan(y_e / Delta)
 - ILOS  (Borhaug et al. 2008):      psi_d = gamma_p - atan((y_e + kappa y_int) / Delta),
@@ -68,7 +68,9 @@ class HeadingToYawRate:
 
     def __call__(self, psi_d: Tensor, psi: Tensor, st: GuidanceState, dt: float):
         k = self.k_psi
-        psi_d_dot = torch.where(st.started, wrap_angle(psi_d - st.psi_d_prev) / dt, torch.zeros_like(psi_d))
+        psi_d_dot = torch.where(
+            st.started, wrap_angle(psi_d - st.psi_d_prev) / dt, torch.zeros_like(psi_d)
+        )
         r_d = (psi_d_dot + k * wrap_angle(psi_d - psi)).clamp(-self.r_max, self.r_max)
         return r_d, st._replace(psi_d_prev=psi_d, started=torch.ones_like(st.started))
 
@@ -81,10 +83,26 @@ class GuidanceLaw:
 
     name = "base"
 
-    def desired_heading(self, st: GuidanceState, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float):
+    def desired_heading(
+        self,
+        st: GuidanceState,
+        e: PathErrors,
+        s: VesselState,
+        gamma_p: Tensor,
+        end: Tensor,
+        dt: float,
+    ):
         raise NotImplementedError
 
-    def step(self, st: GuidanceState, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float):
+    def step(
+        self,
+        st: GuidanceState,
+        e: PathErrors,
+        s: VesselState,
+        gamma_p: Tensor,
+        end: Tensor,
+        dt: float,
+    ):
         psi_d, integ = self.desired_heading(st, e, s, gamma_p, end, dt)
         r_d, st = self.heading(psi_d, s.psi, st, dt)
         return r_d, st._replace(integ=integ)
@@ -149,7 +167,9 @@ class CLOS(GuidanceLaw):
 
     def step(self, st, e, s, gamma_p, end, dt):
         chi_e = torch.atan2(e.y_e_dot, e.x_e_dot.abs())
-        r_d = (self.k_chi * (-torch.atan(e.y_e / self.delta) - chi_e)).clamp(-self.heading.r_max, self.heading.r_max)
+        r_d = (self.k_chi * (-torch.atan(e.y_e / self.delta) - chi_e)).clamp(
+            -self.heading.r_max, self.heading.r_max
+        )
         return r_d, st
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from usv_marl.rewards import DEG  # noqa: E402
+from usv_marl.rewards import DEG
 
 
 def _path_line(ax, start, end, **kw):
@@ -30,7 +30,9 @@ def plot_pf_run(s: dict, start, end, path: str | Path, title: str = "") -> Path:
     return plot_route_run(s, [list(start), list(end)], None, path, title)
 
 
-def plot_route_run(s: dict, waypoints, radius: float | None, path: str | Path, title: str = "") -> Path:
+def plot_route_run(
+    s: dict, waypoints, radius: float | None, path: str | Path, title: str = ""
+) -> Path:
     """``plot_pf_run`` for a run along a waypoint route: the route with its acceptance circles
     (radius R, m) and the track, and the errors of the leg in force, with the leg switches
     marked (dotted lines)."""
@@ -48,12 +50,17 @@ def plot_route_run(s: dict, waypoints, radius: float | None, path: str | Path, t
     a.plot(s["y"], s["x"], label="vessel")
     _ned_axes(a, "trajectory (NED)")
     ax[0, 1].plot(t, s["y_e"]), ax[0, 1].axhline(0, color="k", lw=0.5)
-    ax[0, 1].set_title("cross-track error y_e (m)" + (" of the leg in force" if len(wp) > 2 else ""))
+    ax[0, 1].set_title(
+        "cross-track error y_e (m)" + (" of the leg in force" if len(wp) > 2 else "")
+    )
     ax[0, 2].plot(t, s["psi_e"] * DEG), ax[0, 2].set_title("heading error psi_e (deg)")
     ax[1, 0].plot(t, s["u_d"], "--", label="u_d"), ax[1, 0].plot(t, s["u"], label="u")
     ax[1, 0].plot(t, s["r_d"], "--", label="r_d"), ax[1, 0].plot(t, s["r"], label="r")
     ax[1, 0].legend(), ax[1, 0].set_title("surge speed (m/s) and yaw rate (rad/s)")
-    ax[1, 1].plot(t, s["tau_u"], label="tau_u (N)"), ax[1, 1].plot(t, s["tau_r"], label="tau_r (N m)")
+    (
+        ax[1, 1].plot(t, s["tau_u"], label="tau_u (N)"),
+        ax[1, 1].plot(t, s["tau_r"], label="tau_r (N m)"),
+    )
     ax[1, 1].legend(), ax[1, 1].set_title("applied inputs delta(tau)")
     if bool(s.get("has_weights", False)):
         ax[1, 2].plot(t, s["W1_norm"], label="|W1|"), ax[1, 2].plot(t, s["W3_norm"], label="|W3|")
@@ -98,9 +105,17 @@ def pf_trajectory_figure(s: dict, start, end, title: str = ""):
     _path_line(ax, start, end, label="path")
     ax.plot(s["y"], s["x"], lw=1.8, label="vessel")
     ax.plot(s["y"][0], s["x"][0], "o", color="C0", label="start")
-    every = max(1, int(round(10.0 / max(float(s["t"][1] - s["t"][0]), 1e-9)))) if len(s["t"]) > 1 else 1
+    every = (
+        max(1, int(round(10.0 / max(float(s["t"][1] - s["t"][0]), 1e-9)))) if len(s["t"]) > 1 else 1
+    )
     for k in range(0, len(s["t"]), every):
-        ax.annotate(f"{s['t'][k]:.0f} s", (s["y"][k], s["x"][k]), textcoords="offset points", xytext=(5, -10), fontsize=8)
+        ax.annotate(
+            f"{s['t'][k]:.0f} s",
+            (s["y"][k], s["x"][k]),
+            textcoords="offset points",
+            xytext=(5, -10),
+            fontsize=8,
+        )
         ax.plot(s["y"][k], s["x"][k], ".", color="C0")
     ax.grid(alpha=0.3)
     _ned_axes(ax, title)

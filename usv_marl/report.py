@@ -42,7 +42,19 @@ DEFAULT_PLOT_METRIC = "cross_track_rmse_after_25s"
 #: top-level keys of metrics.json that are not metrics (evaluate stores the resolved config)
 NON_METRIC_KEYS = frozenset({"config"})
 CI_LEVEL = 0.95
-CSV_COLUMNS = ("metric", "n_runs", "n_valid", "n_missing", "mean", "std", "ci_low", "ci_high", "ci_method", "min", "max")
+CSV_COLUMNS = (
+    "metric",
+    "n_runs",
+    "n_valid",
+    "n_missing",
+    "mean",
+    "std",
+    "ci_low",
+    "ci_high",
+    "ci_method",
+    "min",
+    "max",
+)
 
 
 class ReportError(Exception):
@@ -214,10 +226,16 @@ def _summary_stage_dirs(summary: Path) -> set[Path]:
     """The stage folders a ``train_summary.json`` names (their metrics.json are not runs)."""
     try:
         stages = json.loads(summary.read_text(encoding="utf-8")).get("stages", [])
-        names = [Path(s["dir"]) for s in stages if isinstance(s, dict) and isinstance(s.get("dir"), str)]
+        names = [
+            Path(s["dir"]) for s in stages if isinstance(s, dict) and isinstance(s.get("dir"), str)
+        ]
     except (OSError, ValueError, AttributeError):
         return set()  # read_metrics reports the problem
-    return {(p if p.is_absolute() else base / p).resolve() for p in names for base in (Path.cwd(), summary.parent)}
+    return {
+        (p if p.is_absolute() else base / p).resolve()
+        for p in names
+        for base in (Path.cwd(), summary.parent)
+    }
 
 
 def find_run_files(root: Path) -> list[Path]:
@@ -225,8 +243,12 @@ def find_run_files(root: Path) -> list[Path]:
     folder without one; stage folders named by a found summary are left out."""
     metrics = sorted(root.rglob(METRICS_FILE), key=_natural_key)
     folders = {p.parent for p in metrics}
-    summaries = [p for p in sorted(root.rglob(SUMMARY_FILE), key=_natural_key) if p.parent not in folders]
-    stage_dirs: set[Path] = set().union(*(_summary_stage_dirs(s) for s in summaries)) if summaries else set()
+    summaries = [
+        p for p in sorted(root.rglob(SUMMARY_FILE), key=_natural_key) if p.parent not in folders
+    ]
+    stage_dirs: set[Path] = (
+        set().union(*(_summary_stage_dirs(s) for s in summaries)) if summaries else set()
+    )
     kept = [p for p in metrics if p.parent.resolve() not in stage_dirs]
     return sorted(kept + summaries, key=_natural_key)
 
@@ -242,7 +264,9 @@ def find_runs(root: str | Path) -> list[Run]:
     if not files:
         failed = find_failed(root)
         if failed:
-            raise ReportError(f"{root}: all {len(failed)} runs failed, none has a {METRICS_FILE} (first: {failed[0]['error']})")
+            raise ReportError(
+                f"{root}: all {len(failed)} runs failed, none has a {METRICS_FILE} (first: {failed[0]['error']})"
+            )
         raise ReportError(f"{root}: no {METRICS_FILE} under it")
     return [Run(f.parent, f, load_params(f.parent, root), read_metrics(f)) for f in files]
 
@@ -257,7 +281,13 @@ def find_failed(root: str | Path) -> list[dict[str, Any]]:
             continue  # a later rerun in the same folder gave a result
         data = _read_json(f)
         error = data.get("error", "?") if isinstance(data, dict) else "?"
-        out.append({"folder": _relative(f.parent, root), "params": load_params(f.parent, root), "error": str(error)})
+        out.append(
+            {
+                "folder": _relative(f.parent, root),
+                "params": load_params(f.parent, root),
+                "error": str(error),
+            }
+        )
     return out
 
 
@@ -274,7 +304,9 @@ def setting_keys(runs: Sequence[Run], by: Sequence[str] | None, ignore: Sequence
     if by is not None:
         for k in by:
             if k not in known:
-                raise ReportError(f"--by {k}: no run has this parameter (known: {', '.join(known) or 'none'})")
+                raise ReportError(
+                    f"--by {k}: no run has this parameter (known: {', '.join(known) or 'none'})"
+                )
         return list(dict.fromkeys(by))
     return [k for k in known if not _ignored(k, ignore)]
 
@@ -302,7 +334,9 @@ def setting_label(setting: Mapping[str, Param]) -> str:
     return ", ".join(f"{k}={format_param(v)}" for k, v in setting.items()) or "all"
 
 
-def group_runs(runs: Sequence[Run], keys: Sequence[str]) -> list[tuple[dict[str, Param], list[Run]]]:
+def group_runs(
+    runs: Sequence[Run], keys: Sequence[str]
+) -> list[tuple[dict[str, Param], list[Run]]]:
     """Runs grouped by their values of ``keys`` (a run lacking a key has no value for it),
     settings sorted by those values."""
     groups: dict[str, tuple[dict[str, Param], list[Run]]] = {}
@@ -322,19 +356,25 @@ def metric_names(runs: Sequence[Run], wanted: Sequence[str] | None) -> list[str]
     glob patterns such as ``followers.*.formation_time_s``), in its order."""
     names = list(dict.fromkeys(k for r in runs for k in r.metrics))
     if not names:
-        raise ReportError(f"no numeric metric in any of the {len(runs)} runs (first: {runs[0].source})")
+        raise ReportError(
+            f"no numeric metric in any of the {len(runs)} runs (first: {runs[0].source})"
+        )
     if wanted is None:
         return names
     out: list[str] = []
     for pat in wanted:
         hit = [n for n in names if fnmatch.fnmatchcase(n, pat)]
         if not hit:
-            raise ReportError(f"--metric {pat}: no such metric (known: {', '.join(names[:12])}{', ...' if len(names) > 12 else ''})")
+            raise ReportError(
+                f"--metric {pat}: no such metric (known: {', '.join(names[:12])}{', ...' if len(names) > 12 else ''})"
+            )
         out.extend(hit)
     return list(dict.fromkeys(out))
 
 
-def bootstrap_ci(values: np.ndarray, resamples: int, rng: np.random.Generator, level: float = CI_LEVEL) -> tuple[float, float]:
+def bootstrap_ci(
+    values: np.ndarray, resamples: int, rng: np.random.Generator, level: float = CI_LEVEL
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean: resample the values with replacement
     ``resamples`` times and take the (1 - level)/2 and (1 + level)/2 quantiles of the
     resampled means (clipped to [min, max], which only removes rounding)."""
@@ -350,13 +390,24 @@ def bootstrap_ci(values: np.ndarray, resamples: int, rng: np.random.Generator, l
     return float(min(max(lo, vmin), vmax)), float(min(max(hi, vmin), vmax))
 
 
-def summarize(values: Sequence[float], n_missing: int, resamples: int, rng: np.random.Generator) -> dict[str, Any]:
+def summarize(
+    values: Sequence[float], n_missing: int, resamples: int, rng: np.random.Generator
+) -> dict[str, Any]:
     """n, mean, std (ddof=1), min, max and the bootstrap CI of one setting's values."""
     x = np.asarray(values, dtype=float)
     n = int(x.size)
-    row: dict[str, Any] = {"n_runs": n + n_missing, "n_valid": n, "n_missing": n_missing,
-                           "mean": None, "std": None, "ci_low": None, "ci_high": None, "ci_method": "",
-                           "min": None, "max": None}  # fmt: skip
+    row: dict[str, Any] = {
+        "n_runs": n + n_missing,
+        "n_valid": n,
+        "n_missing": n_missing,
+        "mean": None,
+        "std": None,
+        "ci_low": None,
+        "ci_high": None,
+        "ci_method": "",
+        "min": None,
+        "max": None,
+    }
     if n == 0:
         return row
     mean = float(x.mean())
@@ -375,7 +426,7 @@ def _cell_rng(seed: int, label: str, metric: str) -> np.random.Generator:
 
 
 def aggregate(
-    dir: str | Path,  # noqa: A002 (the CLI's name)
+    dir: str | Path,
     by: Sequence[str] | None = None,
     ignore: Sequence[str] = DEFAULT_IGNORE,
     metrics: Sequence[str] | None = None,
@@ -410,7 +461,9 @@ def aggregate(
             vals = [r.metrics.get(metric) for r in members]
             valid = [v for v in vals if v is not None]
             row = {"setting": dict(setting), "label": label, "metric": metric}
-            row.update(summarize(valid, len(vals) - len(valid), resamples, _cell_rng(seed, label, metric)))
+            row.update(
+                summarize(valid, len(vals) - len(valid), resamples, _cell_rng(seed, label, metric))
+            )
             row["values"] = valid
             row["runs"] = [_relative(r.folder, root) for r in members]
             rows.append(row)
@@ -482,8 +535,12 @@ def _md_escape(s: str) -> str:
     return s.replace("|", "\\|")
 
 
-def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None = None, title: str = "Report",
-             failed: Sequence[Mapping[str, Any]] = ()) -> str:
+def markdown(
+    rows: Sequence[Mapping[str, Any]],
+    meta: Mapping[str, Any] | None = None,
+    title: str = "Report",
+    failed: Sequence[Mapping[str, Any]] = (),
+) -> str:
     """``report.md``: a header, one table per metric (the settings as rows) and the runs that
     failed (listed, never averaged)."""
     keys = param_keys(rows)
@@ -500,10 +557,17 @@ def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None =
         "",
     ]
     if failed:
-        lines[-1:-1] = [f"- **failed runs: {len(failed)}** (no result; listed at the end, not in the tables)"]
+        lines[-1:-1] = [
+            f"- **failed runs: {len(failed)}** (no result; listed at the end, not in the tables)"
+        ]
     for metric in _unique(r["metric"] for r in rows):
         header = keys or ["setting"]
-        lines += [f"## {metric}", "", "| " + " | ".join(header) + " | mean ± std [95% CI] (n) |", "|" + "---|" * (len(header) + 1)]
+        lines += [
+            f"## {metric}",
+            "",
+            "| " + " | ".join(header) + " | mean ± std [95% CI] (n) |",
+            "|" + "---|" * (len(header) + 1),
+        ]
         for r in (r for r in rows if r["metric"] == metric):
             s = r["setting"]
             cells = [format_param(s[k]) if k in s else "" for k in keys] if keys else [r["label"]]
@@ -513,7 +577,9 @@ def markdown(rows: Sequence[Mapping[str, Any]], meta: Mapping[str, Any] | None =
         lines += ["## Failed runs", "", "| run | parameters | reason |", "|---|---|---|"]
         for f in failed:
             params = ", ".join(f"{k}={format_param(v)}" for k, v in f["params"].items())
-            lines.append("| " + " | ".join(_md_escape(c) for c in (f["folder"], params, f["error"])) + " |")
+            lines.append(
+                "| " + " | ".join(_md_escape(c) for c in (f["folder"], params, f["error"])) + " |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -536,13 +602,25 @@ def plot_one_metric(rows: Sequence[Mapping[str, Any]], metric: str, path: Path) 
     for i, r in enumerate(sel):
         vals = r["values"]
         if vals:
-            ax.scatter(i + np.linspace(-0.12, 0.12, len(vals)) * (len(vals) > 1), vals, s=14, color="0.65", zorder=1)
+            ax.scatter(
+                i + np.linspace(-0.12, 0.12, len(vals)) * (len(vals) > 1),
+                vals,
+                s=14,
+                color="0.65",
+                zorder=1,
+            )
         if r["mean"] is None:
             continue
         err = [[r["mean"] - r["ci_low"]], [r["ci_high"] - r["mean"]]]
         ax.errorbar([i], [r["mean"]], yerr=err, fmt="o", color="C0", capsize=5, zorder=2)
-        ax.annotate(f"n={r['n_valid']}" + (f" (+{r['n_missing']} missing)" if r["n_missing"] else ""),
-                    (i, r["mean"]), xytext=(8, 0), textcoords="offset points", fontsize=8, va="center")  # fmt: skip
+        ax.annotate(
+            f"n={r['n_valid']}" + (f" (+{r['n_missing']} missing)" if r["n_missing"] else ""),
+            (i, r["mean"]),
+            xytext=(8, 0),
+            textcoords="offset points",
+            fontsize=8,
+            va="center",
+        )
     ax.set_xticks(range(len(sel)), [r["label"].replace(", ", "\n") for r in sel], fontsize=8)
     ax.set_xlim(-0.6, len(sel) - 0.4)
     ax.set_ylabel(metric)
@@ -574,7 +652,9 @@ def _clear_event_files(tb_dir: Path) -> None:
     """Remove the TensorBoard event files (and emptied folders) of an earlier report."""
     for f in sorted(tb_dir.rglob("events.out.tfevents.*")):
         f.unlink()
-    for d in sorted((p for p in tb_dir.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True):
+    for d in sorted(
+        (p for p in tb_dir.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True
+    ):
         if not any(d.iterdir()):
             d.rmdir()
 
@@ -595,7 +675,10 @@ def write_tensorboard(rows: Sequence[Mapping[str, Any]], tb_dir: Path) -> list[P
     with SummaryWriter(log_dir=str(tb_dir)) as w:
         for i, (label, _) in enumerate(settings):
             hp = {k: v[i] for k, v in cols.items()} or {"setting": label}
-            mv = {m: float("nan") if means.get((label, m)) is None else float(means[(label, m)]) for m in metrics}
+            mv = {
+                m: float("nan") if means.get((label, m)) is None else float(means[(label, m)])
+                for m in metrics
+            }
             name = f"{i:03d}-{safe_name(label)[:80]}"
             w.add_hparams(hp, mv, hparam_domain_discrete=discrete or None, run_name=name)
             out.append(tb_dir / name)
@@ -645,17 +728,41 @@ def write_report(
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The command line of ``python -m usv_marl.report``."""
-    ap = argparse.ArgumentParser(prog="python -m usv_marl.report", description=__doc__.splitlines()[0].split(": ", 1)[-1])
+    ap = argparse.ArgumentParser(
+        prog="python -m usv_marl.report", description=__doc__.splitlines()[0].split(": ", 1)[-1]
+    )
     ap.add_argument("dir", type=Path, help="folder searched (recursively) for metrics.json")
     ap.add_argument("--out", type=Path, help="output folder (default: DIR/report)")
-    ap.add_argument("--by", nargs="+", action="extend", metavar="KEY", help="group by these parameters only")
-    ap.add_argument("--ignore", nargs="+", action="extend", default=[], metavar="KEY",
-                    help=f"parameters (globs) left out of the default grouping, besides {', '.join(DEFAULT_IGNORE)}")  # fmt: skip
-    ap.add_argument("--metric", nargs="+", action="extend", metavar="NAME", help="report only these metrics (names or globs)")
-    ap.add_argument("--plot-metric", metavar="NAME", help=f"metric plotted (default: {DEFAULT_PLOT_METRIC} if present, else the first)")
-    ap.add_argument("--resamples", type=int, default=10000, help="bootstrap resamples (default: 10000)")
+    ap.add_argument(
+        "--by", nargs="+", action="extend", metavar="KEY", help="group by these parameters only"
+    )
+    ap.add_argument(
+        "--ignore",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY",
+        help=f"parameters (globs) left out of the default grouping, besides {', '.join(DEFAULT_IGNORE)}",
+    )
+    ap.add_argument(
+        "--metric",
+        nargs="+",
+        action="extend",
+        metavar="NAME",
+        help="report only these metrics (names or globs)",
+    )
+    ap.add_argument(
+        "--plot-metric",
+        metavar="NAME",
+        help=f"metric plotted (default: {DEFAULT_PLOT_METRIC} if present, else the first)",
+    )
+    ap.add_argument(
+        "--resamples", type=int, default=10000, help="bootstrap resamples (default: 10000)"
+    )
     ap.add_argument("--seed", type=int, default=0, help="bootstrap seed (default: 0)")
-    ap.add_argument("--no-tensorboard", action="store_true", help="skip the TensorBoard hparams summary")
+    ap.add_argument(
+        "--no-tensorboard", action="store_true", help="skip the TensorBoard hparams summary"
+    )
     return ap.parse_args(argv)
 
 
@@ -665,17 +772,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     ignore = (*DEFAULT_IGNORE, *a.ignore)
     out = a.out if a.out is not None else a.dir / "report"
     try:
-        rows = aggregate(a.dir, by=a.by, ignore=ignore, metrics=a.metric, resamples=a.resamples, seed=a.seed)
-        meta = {"source": f"`{a.dir}`", "grouped by": ", ".join(a.by) if a.by else f"every parameter except {', '.join(ignore)}",
-                "bootstrap": f"{a.resamples} resamples, seed {a.seed}"}  # fmt: skip
+        rows = aggregate(
+            a.dir, by=a.by, ignore=ignore, metrics=a.metric, resamples=a.resamples, seed=a.seed
+        )
+        meta = {
+            "source": f"`{a.dir}`",
+            "grouped by": ", ".join(a.by)
+            if a.by
+            else f"every parameter except {', '.join(ignore)}",
+            "bootstrap": f"{a.resamples} resamples, seed {a.seed}",
+        }
         failed = find_failed(a.dir)
-        files = write_report(rows, out, a.plot_metric, meta, tensorboard=not a.no_tensorboard,
-                             title=f"Report: {a.dir.name or a.dir}", failed=failed)  # fmt: skip
+        files = write_report(
+            rows,
+            out,
+            a.plot_metric,
+            meta,
+            tensorboard=not a.no_tensorboard,
+            title=f"Report: {a.dir.name or a.dir}",
+            failed=failed,
+        )
     except ReportError as e:
         print(f"usv_marl.report: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     if failed:
-        print(f"usv_marl.report: {len(failed)} failed run(s) listed in {files['md']}, not averaged", file=sys.stderr)
+        print(
+            f"usv_marl.report: {len(failed)} failed run(s) listed in {files['md']}, not averaged",
+            file=sys.stderr,
+        )
     for p in files.values():
         print(p)
     return 0

@@ -1,6 +1,6 @@
 """Rewards of the letter (PFACN and FACN) and the potential function of eq. (5).
 
-Units follow the letter's rewards (MODEL-NOTES section 1): psi_e and alpha_e in
+Units follow the letter's rewards (docs/model.md, "Frames and units"): psi_e and alpha_e in
 *degrees*, x_e and y_e in metres, r_d_dot in rad/s^2 (backward difference of the
 commanded yaw rate over one control period). Inputs to these functions are in SI
 (radians); conversion happens here and only here.
@@ -42,7 +42,9 @@ class PFRewardTerms(NamedTuple):
     rate_penalty: Tensor  # c r_d_dot^2, only where |psi_e| < 90 deg, else 0
 
 
-def pf_reward(x_e: Tensor, y_e: Tensor, psi_e: Tensor, r_d_dot: Tensor, p: PFRewardParams) -> PFRewardTerms:
+def pf_reward(
+    x_e: Tensor, y_e: Tensor, psi_e: Tensor, r_d_dot: Tensor, p: PFRewardParams
+) -> PFRewardTerms:
     """The PFACN reward of the letter, both branches, with its parts for logging."""
     psi_deg = psi_e.abs() * DEG
     r_xe = torch.exp(-0.001 * x_e * x_e)
@@ -52,7 +54,9 @@ def pf_reward(x_e: Tensor, y_e: Tensor, psi_e: Tensor, r_d_dot: Tensor, p: PFRew
     near = psi_deg < 90.0
     reward = torch.where(near, p.lambda_x * r_xe + p.lambda_y * r_ye - pen, r_psi)
     zero = torch.zeros_like(reward)
-    return PFRewardTerms(reward, r_xe, r_ye, torch.where(near, zero, r_psi), torch.where(near, pen, zero))
+    return PFRewardTerms(
+        reward, r_xe, r_ye, torch.where(near, zero, r_psi), torch.where(near, pen, zero)
+    )
 
 
 def formation_reward(alpha_e: Tensor, alpha_e_dot: Tensor) -> Tensor:

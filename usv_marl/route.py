@@ -23,6 +23,7 @@ the moved lines meet).
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import NamedTuple
 
@@ -52,7 +53,9 @@ def current_leg(waypoints: Tensor, leg: Tensor) -> Legs:
     return Legs(start, end, path_angle(start, end))
 
 
-def leg_ended(x: Tensor, y: Tensor, x_e: Tensor, end: Tensor, radius: float, switching: str) -> Tensor:
+def leg_ended(
+    x: Tensor, y: Tensor, x_e: Tensor, end: Tensor, radius: float, switching: str
+) -> Tensor:
     """Whether a vessel at (x, y), with along-track error x_e to its leg's end point ``end``,
     has finished the leg (the switching rule above)."""
     if switching == "circle":
@@ -74,20 +77,28 @@ def check_waypoints(points, radius: float, key: str = "route") -> None:
     pairs with no two consecutive ones equal, and 0 < radius <= half the shortest leg."""
     pts = [list(p) for p in points] if points is not None else []
     if len(pts) < 2:
-        raise ValueError(f"{key}.waypoints: a route needs at least 2 waypoints, got {len(pts)}: {pts}")
+        raise ValueError(
+            f"{key}.waypoints: a route needs at least 2 waypoints, got {len(pts)}: {pts}"
+        )
     for i, p in enumerate(pts):
         ok = len(p) == 2 and all(isinstance(a, (int, float)) and math.isfinite(float(a)) for a in p)
         if not ok:
-            raise ValueError(f"{key}.waypoints[{i}]: must be two finite numbers [x, y] (m), got {p}")
-    lengths = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:])]
+            raise ValueError(
+                f"{key}.waypoints[{i}]: must be two finite numbers [x, y] (m), got {p}"
+            )
+    lengths = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(pts)]
     for i, n in enumerate(lengths):
         if n < 1e-6:
-            raise ValueError(f"{key}.waypoints[{i + 1}]: equals waypoint {i} ({pts[i]}): consecutive waypoints must differ")
+            raise ValueError(
+                f"{key}.waypoints[{i + 1}]: equals waypoint {i} ({pts[i]}): consecutive waypoints must differ"
+            )
     if not (isinstance(radius, (int, float)) and math.isfinite(float(radius)) and radius > 0):
         raise ValueError(f"{key}.acceptance_radius: must be a finite number > 0 m, got {radius}")
     if radius > 0.5 * min(lengths):
-        raise ValueError(f"{key}.acceptance_radius: {radius} m is larger than half the shortest leg "
-                         f"({min(lengths):.3g} m, leg {lengths.index(min(lengths))})")  # fmt: skip
+        raise ValueError(
+            f"{key}.acceptance_radius: {radius} m is larger than half the shortest leg "
+            f"({min(lengths):.3g} m, leg {lengths.index(min(lengths))})"
+        )
 
 
 def check_offset_routes(points, radius: float, offsets: list, key: str = "followers") -> None:
@@ -103,8 +114,10 @@ def check_offset_routes(points, radius: float, offsets: list, key: str = "follow
         bad = torch.nonzero(along < 2 * radius)
         if bad.numel():
             k = int(bad[0])
-            raise ValueError(f"{key}[{i}].offset: {off:g} m leaves leg {k} of its route {float(along[k]):.3g} m long, less than "
-                             f"twice the acceptance radius ({radius:g} m): use a smaller offset or a wider route")  # fmt: skip
+            raise ValueError(
+                f"{key}[{i}].offset: {off:g} m leaves leg {k} of its route {float(along[k]):.3g} m long, less than "
+                f"twice the acceptance radius ({radius:g} m): use a smaller offset or a wider route"
+            )
 
 
 def as_waypoints(points, device=None, dtype=torch.float32) -> Tensor:
@@ -136,7 +149,9 @@ def offset_route(waypoints: Tensor, offset: Tensor | float) -> Tensor:
     return waypoints + off * torch.cat((first, inner, last), dim=-2)
 
 
-def lawnmower(legs: int, length: float, spacing: float, start=(0.0, 0.0), first_turn: float = 1.0) -> list[list[float]]:
+def lawnmower(
+    legs: int, length: float, spacing: float, start=(0.0, 0.0), first_turn: float = 1.0
+) -> list[list[float]]:
     """Waypoints of a survey: ``legs`` parallel legs of ``length`` m, the first one north from
     ``start``, ``spacing`` m apart, joined by crossing legs; the first turn is to starboard
     (east) for ``first_turn`` = 1, to port for -1."""
@@ -153,7 +168,7 @@ def lawnmower(legs: int, length: float, spacing: float, start=(0.0, 0.0), first_
 
 def route_length(points) -> float:
     """Length of the route through ``points`` ([[x, y], ...]), m."""
-    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(points, points[1:])))
+    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(points)))
 
 
 def route_duration(points, speed: float) -> float:
@@ -162,8 +177,13 @@ def route_duration(points, speed: float) -> float:
     return float(math.ceil(1.2 * route_length(points) / float(speed) + 30.0))
 
 
-def random_routes(generator: torch.Generator, n: int, legs=(2, 6), max_turn_deg: float = 150.0,
-                  leg_length=(30.0, 150.0)) -> tuple[Tensor, Tensor]:  # fmt: skip
+def random_routes(
+    generator: torch.Generator,
+    n: int,
+    legs=(2, 6),
+    max_turn_deg: float = 150.0,
+    leg_length=(30.0, 150.0),
+) -> tuple[Tensor, Tensor]:
     """``n`` random routes from the origin (float64, on the CPU): the number of legs uniform
     in [legs[0], legs[1]], the first leg's direction uniform in [-180, 180) deg, each turn
     uniform in [-max_turn_deg, max_turn_deg] deg and each leg's length uniform in
@@ -172,12 +192,18 @@ def random_routes(generator: torch.Generator, n: int, legs=(2, 6), max_turn_deg:
     lo, hi = int(legs[0]), int(legs[1])
     count = torch.randint(lo, hi + 1, (n,), generator=generator)
     heading0 = (2 * torch.rand(n, generator=generator, dtype=torch.float64) - 1) * math.pi
-    turns = (2 * torch.rand(n, hi - 1, generator=generator, dtype=torch.float64) - 1) * math.radians(max_turn_deg)
-    lengths = leg_length[0] + (leg_length[1] - leg_length[0]) * torch.rand(n, hi, generator=generator, dtype=torch.float64)
+    turns = (
+        2 * torch.rand(n, hi - 1, generator=generator, dtype=torch.float64) - 1
+    ) * math.radians(max_turn_deg)
+    lengths = leg_length[0] + (leg_length[1] - leg_length[0]) * torch.rand(
+        n, hi, generator=generator, dtype=torch.float64
+    )
     k = torch.arange(hi)
     beyond = k[None, :] >= count[:, None]  # padded legs continue straight on
     turns = torch.where(beyond[:, 1:], torch.zeros_like(turns), turns)
-    heading = heading0[:, None] + torch.cat((torch.zeros(n, 1, dtype=torch.float64), turns.cumsum(1)), dim=1)
+    heading = heading0[:, None] + torch.cat(
+        (torch.zeros(n, 1, dtype=torch.float64), turns.cumsum(1)), dim=1
+    )
     steps = lengths[..., None] * torch.stack((torch.cos(heading), torch.sin(heading)), -1)
     wp = torch.cat((torch.zeros(n, 1, 2, dtype=torch.float64), steps.cumsum(1)), dim=1)
     return wp, count - 1

@@ -24,7 +24,13 @@ from omegaconf import OmegaConf
 
 from usv_marl.agents.guidance import ActorGuidance
 from usv_marl.core import make_core
-from usv_marl.episodes import GROUP, draw_pf_episodes, make_train_env, pf_integral, zero_other_groups
+from usv_marl.episodes import (
+    GROUP,
+    draw_pf_episodes,
+    make_train_env,
+    pf_integral,
+    zero_other_groups,
+)
 from usv_marl.evaluation import pf_episodes_summary, pf_metrics, pose_from_config, simulate_pf, take
 from usv_marl.rewards import DEG
 
@@ -39,37 +45,67 @@ class PFLiveEval:
 
     def __init__(self, cfg):
         sc, le = cfg.scenario, cfg.live_eval
-        self.dt, self.duration, self.integral = float(cfg.sim.dt), float(sc.duration), pf_integral(cfg)
+        self.dt, self.duration, self.integral = (
+            float(cfg.sim.dt),
+            float(sc.duration),
+            pf_integral(cfg),
+        )
         n = int(le.episodes)
         # long enough that the fastest training speed stays short of the end for the whole run
         length = max(LIVE_PATH_LENGTH, 1.1 * float(cfg.env.random_speed[1]) * float(sc.duration))
         ep = draw_pf_episodes(cfg, n, int(le.seed), length) if n else None
 
         def rows(first, drawn):  # the scenario's value, then the episodes'
-            first = torch.as_tensor(first, dtype=torch.float64).reshape(1, *torch.as_tensor(first).shape)
-            return first if drawn is None else torch.cat([first, drawn.double().cpu().reshape(n, *first.shape[1:])])
+            first = torch.as_tensor(first, dtype=torch.float64).reshape(
+                1, *torch.as_tensor(first).shape
+            )
+            return (
+                first
+                if drawn is None
+                else torch.cat([first, drawn.double().cpu().reshape(n, *first.shape[1:])])
+            )
 
         self.start = rows(list(sc.path.start), None if ep is None else ep["start"])
         self.end = rows(list(sc.path.end), None if ep is None else ep["end"])
         pose = pose_from_config(sc.initial_pose)
-        self.pose = tuple(rows(p, None if ep is None else q) for p, q in zip(pose, ep["pose"] if ep else (None,) * 3))
+        self.pose = tuple(
+            rows(p, None if ep is None else q)
+            for p, q in zip(pose, ep["pose"] if ep else (None,) * 3)
+        )
         self.speed = rows(float(sc.speed), None if ep is None else ep["speed"])
-        self.time_offset = rows(float(sc.disturbance.time_offset), None if ep is None else ep["time_offset"])
+        self.time_offset = rows(
+            float(sc.disturbance.time_offset), None if ep is None else ep["time_offset"]
+        )
         zeros = torch.zeros(n, dtype=torch.float64)
-        self.velocity = tuple(rows(float(v), None if ep is None else zeros) for v in sc.initial_velocity)
-        self.core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1 + n,), sc.disturbance, sc.uncertainty)
+        self.velocity = tuple(
+            rows(float(v), None if ep is None else zeros) for v in sc.initial_velocity
+        )
+        self.core = make_core(
+            cfg.vessel, cfg.controller, cfg.sim, (1 + n,), sc.disturbance, sc.uncertainty
+        )
         self.episodes = n
 
     def __call__(self, actor) -> dict:
-        s = simulate_pf(self.core, ActorGuidance(actor, self.integral), self.start, self.end, self.pose, self.speed,
-                        self.duration, self.velocity, time_offset=self.time_offset)  # fmt: skip
+        s = simulate_pf(
+            self.core,
+            ActorGuidance(actor, self.integral),
+            self.start,
+            self.end,
+            self.pose,
+            self.speed,
+            self.duration,
+            self.velocity,
+            time_offset=self.time_offset,
+        )
         one = take(s, 0)
         out = {**pf_metrics(one, self.dt), "_series": one}
         if self.episodes:
             rest = {k: (v[:, 1:] if v.ndim > 1 else v) for k, v in s.items()}
             d = pf_episodes_summary(rest, self.dt)
-            out.update(episodes_converged_fraction=d["converged_fraction"],
-                       episodes_rmse_after_25s_median=d["rmse_after_25s_median"])  # fmt: skip
+            out.update(
+                episodes_converged_fraction=d["converged_fraction"],
+                episodes_rmse_after_25s_median=d["rmse_after_25s_median"],
+            )
         return out
 
 
@@ -78,8 +114,14 @@ class FormationLiveEval:
     renders the fleet every that many steps into ``"_frames"`` (the stage's GIF)."""
 
     def __init__(self, cfg, pf_heading):
-        self.cfg = OmegaConf.create({"scenario": OmegaConf.to_container(cfg.eval_formation), "sim": cfg.sim,
-                                     "vessel": cfg.vessel, "controller": cfg.controller})  # fmt: skip
+        self.cfg = OmegaConf.create(
+            {
+                "scenario": OmegaConf.to_container(cfg.eval_formation),
+                "sim": cfg.sim,
+                "vessel": cfg.vessel,
+                "controller": cfg.controller,
+            }
+        )
         self.pf_heading = pf_heading
 
     def __call__(self, actor, frames_every: int = 0) -> dict:
@@ -87,10 +129,16 @@ class FormationLiveEval:
         from usv_marl.formation import formation_metrics, simulate_formation
 
         frames = [] if frames_every > 0 else None
-        s = simulate_formation(self.cfg, FACNSpeed(actor), self.pf_heading, False, frames_every, frames)
+        s = simulate_formation(
+            self.cfg, FACNSpeed(actor), self.pf_heading, False, frames_every, frames
+        )
         m = formation_metrics(s, self.cfg)
         a = np.abs(s["alpha_e"][s["t"] >= 15.0]) * DEG
-        out = {**m, "alpha_error_mean_after_15s_deg": float(a.mean()) if a.size else None, "_series": s}
+        out = {
+            **m,
+            "alpha_error_mean_after_15s_deg": float(a.mean()) if a.size else None,
+            "_series": s,
+        }
         if frames is not None:
             out["_frames"] = frames
         return out
@@ -117,7 +165,8 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
         for k in range(int(cfg.env.max_steps)):
             td[g] = actor(td[g].exclude("action"))
             zero_other_groups(env, td, g)
-            td, td_next = env.step_and_maybe_reset(td)  # finished episodes restart: masked out by alive
+            # finished episodes restart: masked out by alive
+            td, td_next = env.step_and_maybe_reset(td)
             ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
             if stage.task == "path_following" and k + 1 >= t_late:
                 y_e = td["next", g, "observation"][:, 0, 2]

@@ -36,25 +36,41 @@ TB_RUN_FILE = "tensorboard_run.txt"  # in a stage folder: the TensorBoard run th
 
 
 # Keys that change how fast a stage runs or what it checks, never its result
-_NEVER = {"algorithm": ("compile",), "sim": ("compile", "check_finite"), "live_eval": ("points", "gif")}
+_NEVER = {
+    "algorithm": ("compile",),
+    "sim": ("compile", "check_finite"),
+    "live_eval": ("points", "gif"),
+}
 # Config keys that cannot change a stage of the given task (so changing them keeps its cache)
 _NOT_FOR = {
-    "path_following": {"budget": ("formation_frames", "formation_updates_per_step"),
-                       "env": ("formation_followers", "random_start_along", "formation_speed")},
-    "formation": {"budget": ("pf_frames", "pf_transfer_frames"),
-                  "env": ("random_speed", "random_y_e", "random_psi_deg", "random_path_angle_deg", "random_path_length",
-                          "pf_integral"),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
-                  "algorithm": ("pf_int_scale",),
-                  # followers leaving only changes whom the periodic evaluation judges
-                  "eval_formation": ("leaves",),
-                  "live_eval": ("episodes", "seed")},
-}  # fmt: skip
+    "path_following": {
+        "budget": ("formation_frames", "formation_updates_per_step"),
+        "env": ("formation_followers", "random_start_along", "formation_speed"),
+    },
+    "formation": {
+        "budget": ("pf_frames", "pf_transfer_frames"),
+        "env": (
+            "random_speed",
+            "random_y_e",
+            "random_psi_deg",
+            "random_path_angle_deg",
+            "random_path_length",
+            "pf_integral",
+        ),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
+        "algorithm": ("pf_int_scale",),
+        # followers leaving only changes whom the periodic evaluation judges
+        "eval_formation": ("leaves",),
+        "live_eval": ("episodes", "seed"),
+    },
+}
 
 
 # Switches added after stages were cached: while a switch is off (as every earlier stage was
 # trained), neither it nor the keys that only matter with it enter the hash
-_ONLY_WHEN_ON = {("algorithm", "fused_adam"): {"algorithm": ("fused_adam",)},
-                 ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)}}  # fmt: skip
+_ONLY_WHEN_ON = {
+    ("algorithm", "fused_adam"): {"algorithm": ("fused_adam",)},
+    ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
+}
 
 # budget keys that only matter to a stage with select: best
 _VALIDATION = ("validation_every_frames", "validation_episodes", "validation_seed")
@@ -64,24 +80,39 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     """A hash of everything that determines a stage's result (and nothing else)."""
     drop = dict(_NOT_FOR.get(stage.task, {}))
     st = OmegaConf.to_container(stage, resolve=True)
-    if st.get("select", "last") == "last":  # no validation runs: neither its keys nor select can change the stage
+    # no validation runs: neither its keys nor select can change the stage
+    if st.get("select", "last") == "last":
         st.pop("select", None)
         drop["budget"] = drop.get("budget", ()) + _VALIDATION
     for (group, switch), keys in _ONLY_WHEN_ON.items():
         if not cfg[group].get(switch, False):
             for k, v in keys.items():
                 drop[k] = drop.get(k, ()) + v
-    groups = ["algorithm", "budget", "env", "vessel", "controller", "scenario" if stage.task == "path_following" else "eval_formation", "sim",
-              "live_eval"]  # fmt: skip
+    groups = [
+        "algorithm",
+        "budget",
+        "env",
+        "vessel",
+        "controller",
+        "scenario" if stage.task == "path_following" else "eval_formation",
+        "sim",
+        "live_eval",
+    ]
     parts = {
         "stage": st,
         "parent": parent_key,
-        **{k: {kk: v for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items()
-               if kk not in drop.get(k, ()) + _NEVER.get(k, ())}
-           for k in groups},
+        **{
+            k: {
+                kk: v
+                for kk, v in OmegaConf.to_container(cfg[k], resolve=True).items()
+                if kk not in drop.get(k, ()) + _NEVER.get(k, ())
+            }
+            for k in groups
+        },
         "seed": cfg.seed,
-    }  # fmt: skip
-    if stage.init_from is not None:  # transferred stages learn after a warm-up with the given policy
+    }
+    # transferred stages learn after a warm-up with the given policy
+    if stage.init_from is not None:
         parts["transfer_warmup"] = True
     return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
 
@@ -117,14 +148,27 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
         done = d / "stage.pt"
         d.mkdir(parents=True, exist_ok=True)
         name = run_name(cfg.experiment, cfg.algorithm.name, cfg.seed, stage.name, _overrides())
-        with _stage_lock(d):  # two jobs of one sweep with the same stage config: one trains, one waits
+        # two jobs of one sweep with the same stage config: one trains, one waits
+        with _stage_lock(d):
             if cfg.cache and done.is_file():
                 ck = safe_load(done)
-                res = StageResult(stage.name, d, done, d / "actor.pt", json.loads(ck.get("metrics", "{}")), skipped=True)
-                print(f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr)
-                trained_in = d / TB_RUN_FILE  # the stage's run shows under this experiment's name too
+                res = StageResult(
+                    stage.name,
+                    d,
+                    done,
+                    d / "actor.pt",
+                    json.loads(ck.get("metrics", "{}")),
+                    skipped=True,
+                )
+                print(
+                    f"[{stage.name}] found {done}: skipped (cache=false retrains)", file=sys.stderr
+                )
+                # the stage's run shows under this experiment's name too
+                trained_in = d / TB_RUN_FILE
                 if trained_in.is_file():
-                    copy_run(Path(trained_in.read_text().strip()), Path(cfg.tensorboard_dir) / name, key)
+                    copy_run(
+                        Path(trained_in.read_text().strip()), Path(cfg.tensorboard_dir) / name, key
+                    )
             else:
                 board = StageBoard(cfg.tensorboard_dir, name, key, stage_hparams(cfg, stage, key))
                 (d / TB_RUN_FILE).write_text(str(board.dir))
@@ -139,11 +183,17 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
     summary = {
         "experiment": cfg.experiment,
         "stages": [
-            {"name": r.name, "dir": str(r.directory), "checkpoint": str(r.checkpoint), "actor": str(r.actor_checkpoint),
-             "skipped": r.skipped, "metrics": r.metrics}
+            {
+                "name": r.name,
+                "dir": str(r.directory),
+                "checkpoint": str(r.checkpoint),
+                "actor": str(r.actor_checkpoint),
+                "skipped": r.skipped,
+                "metrics": r.metrics,
+            }
             for r in results.values()
         ],
-    }  # fmt: skip
+    }
     if cfg.export:
         card = {
             "command": " ".join(["python -m usv_marl.train", *_overrides()]),
@@ -206,7 +256,9 @@ def _git_commit() -> str:
     import subprocess
 
     try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent)
+        r = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+        )
         return r.stdout.strip() or "unknown"
     except OSError:
         return "unknown"
@@ -224,7 +276,10 @@ def main(cfg: DictConfig) -> float:
             h(e.signum, None)  # e.g. submitit's handler, which requeues the job on SLURM
         sys.exit(128 + e.signum)
     except KeyboardInterrupt:  # a second Ctrl-C: stop at once
-        print("usv_marl.train: stopped by a second Ctrl-C; the last periodic checkpoint is kept", file=sys.stderr)
+        print(
+            "usv_marl.train: stopped by a second Ctrl-C; the last periodic checkpoint is kept",
+            file=sys.stderr,
+        )
         sys.exit(130)
     if summary is None:  # a failed job of a multirun (failed.json says why)
         return float("nan")

@@ -32,8 +32,8 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
-from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
 from usv_marl.agents.actor_critic import ActorCriticAgent
+from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
 from usv_marl.cli import check_finite_metrics
 from usv_marl.dashboard import Stopwatch
 from usv_marl.episodes import GROUP, make_train_env, pf_integral, zero_other_groups
@@ -82,7 +82,9 @@ class Interrupted(RuntimeError):
         self.signum, self.checkpoint, self.frames = signum, checkpoint, frames
         self.previous_handler = None
         name = signal.Signals(signum).name
-        super().__init__(f"{name} at {frames} frames: wrote {checkpoint}; run the same command again to continue")
+        super().__init__(
+            f"{name} at {frames} frames: wrote {checkpoint}; run the same command again to continue"
+        )
 
 
 class StopSignals:
@@ -123,7 +125,8 @@ def _transitions(td: TensorDict, g: str) -> TensorDict:
             "observation": td[g, "observation"],
             "action": td[g, "action"],
             "next": TensorDict(
-                {k: nxt[k] for k in ("observation", "reward", "done", "terminated")}, batch_size=nxt.batch_size
+                {k: nxt[k] for k in ("observation", "reward", "done", "terminated")},
+                batch_size=nxt.batch_size,
             ),
         },
         batch_size=td[g].batch_size,
@@ -195,13 +198,22 @@ class StageSetup:
 
 def _setup(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
     task, b = stage.task, cfg.budget
-    frames_total = int(stage.frames or (b.pf_frames if task == "path_following" else b.formation_frames))
-    algo = OmegaConf.merge(cfg.algorithm, {"annealing_frames": cfg.algorithm.annealing_frames or frames_total,
-                                           "tau": b.tau if b.tau is not None else cfg.algorithm.tau})  # fmt: skip
+    frames_total = int(
+        stage.frames or (b.pf_frames if task == "path_following" else b.formation_frames)
+    )
+    algo = OmegaConf.merge(
+        cfg.algorithm,
+        {
+            "annealing_frames": cfg.algorithm.annealing_frames or frames_total,
+            "tau": b.tau if b.tau is not None else cfg.algorithm.tau,
+        },
+    )
     # the first update waits for init_random_frames of experience, in a transferred stage too
     random_frames = learn_after = b.init_random_frames
     fu = b.get("formation_updates_per_step")
-    updates_per_step = int(fu) if task == "formation" and fu is not None else int(b.updates_per_step)
+    updates_per_step = (
+        int(fu) if task == "formation" and fu is not None else int(b.updates_per_step)
+    )
     if init is not None:
         # a transferred stage continues where its source ended: no random warm-up, and
         # exploration at the source's final scale (a fresh, large noise would undo the
@@ -231,20 +243,38 @@ def _setup(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSe
     agent.loss.make_value_estimator(gamma=algo.gamma ** int(b.n_step))
     if init is not None:  # transfer: every network parameter (actor, critic(s) and their targets)
         ck = safe_load(init)
-        src = ck.get("algorithm", "ddpg")  # stage checkpoints before the algorithm group were DDPG's
+        # stage checkpoints before the algorithm group were DDPG's
+        src = ck.get("algorithm", "ddpg")
         if src != algo.name:
-            raise CheckpointError(f"{init} is a {src} stage and this stage runs {algo.name}: its critic does not "
-                                  f"transfer to {algo.name}'s ({src} and {algo.name} have different critics); train the "
-                                  f"source stage with algorithm={algo.name}")  # fmt: skip
+            raise CheckpointError(
+                f"{init} is a {src} stage and this stage runs {algo.name}: its critic does not "
+                f"transfer to {algo.name}'s ({src} and {algo.name} have different critics); train the "
+                f"source stage with algorithm={algo.name}"
+            )
         agent.loss.load_state_dict(ck["agent"]["loss"])
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(min(algo.buffer_size, frames_total), device=cfg.device), batch_size=algo.batch_size
+        storage=LazyTensorStorage(min(algo.buffer_size, frames_total), device=cfg.device),
+        batch_size=algo.batch_size,
     )
-    return StageSetup(env, agent, rb, nstep, algo, frames_total, random_frames, learn_after, updates_per_step, obs_dim,
-                      obs_scale, pf_heading)  # fmt: skip
+    return StageSetup(
+        env,
+        agent,
+        rb,
+        nstep,
+        algo,
+        frames_total,
+        random_frames,
+        learn_after,
+        updates_per_step,
+        obs_dim,
+        obs_scale,
+        pf_heading,
+    )
 
 
-def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_checkpoint: Path | None = None) -> StageResult:
+def train_stage(
+    cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_checkpoint: Path | None = None
+) -> StageResult:
     """Train one stage; returns where its checkpoints are and its final evaluation. ``board``
     (a ``usv_marl.dashboard.StageBoard``) receives its TensorBoard scalars, figures and hparams."""
     task, g, b = stage.task, GROUP[stage.task], cfg.budget
@@ -252,27 +282,43 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
     env, agent, rb, nstep, frames_total = su.env, su.agent, su.rb, su.nstep, su.frames_total
     spec = env.full_action_spec[g, "action"]
     live = PFLiveEval(cfg) if task == "path_following" else FormationLiveEval(cfg, su.pf_heading)
-    eval_every = -(-frames_total // int(cfg.live_eval.points))  # ceil: the last evaluation is at the end
+    # ceil: the last evaluation is at the end
+    eval_every = -(-frames_total // int(cfg.live_eval.points))
     rp = PFRewardParams(stage.reward.lambda_x, stage.reward.lambda_y, stage.reward.c)
 
     td = env.reset()
     E, dev = b.num_envs, env.device
-    loop = LoopState(next_eval=eval_every, next_ckpt=b.checkpoint_every_frames, ep_ret=torch.zeros(E, device=dev),
-                     ep_parts=torch.zeros(E, 4, device=dev), a_prev=torch.zeros(E, device=dev),
-                     next_val=b.validation_every_frames)  # fmt: skip
+    loop = LoopState(
+        next_eval=eval_every,
+        next_ckpt=b.checkpoint_every_frames,
+        ep_ret=torch.zeros(E, device=dev),
+        ep_parts=torch.zeros(E, 4, device=dev),
+        a_prev=torch.zeros(E, device=dev),
+        next_val=b.validation_every_frames,
+    )
     select_best = stage.select == "best"
     resume_ck = stage_dir / "stage_last.pt"
     resumed = cfg.resume and resume_ck.is_file()
     if resumed:
         td = _restore(resume_ck, agent, env, rb, nstep, loop)
-        print(f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)", file=sys.stderr)
+        print(
+            f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)",
+            file=sys.stderr,
+        )
     frames, updates = loop.frames, loop.updates
     if board is not None:
         board.start(frames if resumed else None)
     t0 = time.perf_counter() - loop.wall_s
     watch = Stopwatch(frames, updates)
-    bar = tqdm(total=frames_total, initial=frames, desc=stage.name, unit="fr", disable=not cfg.progress,
-               dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 15.0)  # fmt: skip
+    bar = tqdm(
+        total=frames_total,
+        initial=frames,
+        desc=stage.name,
+        unit="fr",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+        mininterval=0.5 if sys.stderr.isatty() else 15.0,
+    )
     steps = 0
     with StopSignals() as stop:
         while frames < frames_total:
@@ -304,9 +350,15 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
                     updates += 1
                 watch.add("update", time.perf_counter() - tic)
                 if board is not None and steps % LOG_EVERY_STEPS == 0:
-                    board.scalars("loss", {"actor": float(losses["loss_actor"].detach()),
-                                           "critic": float(losses["loss_critic"].detach()),
-                                           "q_value": float(losses["q_value"].detach().mean())}, frames)  # fmt: skip
+                    board.scalars(
+                        "loss",
+                        {
+                            "actor": float(losses["loss_actor"].detach()),
+                            "critic": float(losses["loss_critic"].detach()),
+                            "q_value": float(losses["q_value"].detach().mean()),
+                        },
+                        frames,
+                    )
                     board.scalar("train/exploration_sigma", agent.exploration_scale(), frames)
             td = td_next
             # 4. the live evaluation
@@ -316,8 +368,14 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
                 loop.last_eval = live(agent.actor)
                 watch.add("eval", time.perf_counter() - tic)
                 _convenience(_log_eval, board, task, loop.last_eval, frames, stage.name, cfg)
-                key = "cross_track_rmse_after_25s" if task == "path_following" else "alpha_error_mean_after_15s_deg"
-                bar.set_postfix({key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])})
+                key = (
+                    "cross_track_rmse_after_25s"
+                    if task == "path_following"
+                    else "alpha_error_mean_after_15s_deg"
+                )
+                bar.set_postfix(
+                    {key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])}
+                )
             # 4b. select: best: score the actor on the held-out validation episodes, keep the best
             if select_best and (frames >= loop.next_val or frames >= frames_total):
                 loop.next_val += b.validation_every_frames
@@ -328,7 +386,9 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
                 if loop.best_validation() is v:
                     loop.best_state = copy.deepcopy(agent.state_dict())
                 if board is not None:
-                    board.scalars("validation", {k: x for k, x in v.items() if k != "frames"}, frames)
+                    board.scalars(
+                        "validation", {k: x for k, x in v.items() if k != "frames"}, frames
+                    )
             if board is not None and (steps % LOG_EVERY_STEPS == 0 or frames >= frames_total):
                 board.scalars("throughput", watch.interval(frames, updates), frames)
             # 5. periodic checkpoint, and the one a signal asks for: everything to continue exactly
@@ -336,10 +396,26 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
             if (frames >= loop.next_ckpt or interrupted) and frames < frames_total:
                 if frames >= loop.next_ckpt:
                     loop.next_ckpt += b.checkpoint_every_frames
-                state = replace(loop, frames=frames, updates=updates, last_eval=_public(loop.last_eval),
-                                wall_s=time.perf_counter() - t0)  # fmt: skip
-                _save_stage(stage_dir, agent, task, su.obs_dim, su.obs_scale, cfg, stage, frames, updates, final=False,
-                            resume=_resume_payload(state, td, env, rb, nstep))  # fmt: skip
+                state = replace(
+                    loop,
+                    frames=frames,
+                    updates=updates,
+                    last_eval=_public(loop.last_eval),
+                    wall_s=time.perf_counter() - t0,
+                )
+                _save_stage(
+                    stage_dir,
+                    agent,
+                    task,
+                    su.obs_dim,
+                    su.obs_scale,
+                    cfg,
+                    stage,
+                    frames,
+                    updates,
+                    final=False,
+                    resume=_resume_payload(state, td, env, rb, nstep),
+                )
                 if interrupted:
                     raise Interrupted(stop.received, resume_ck, frames)
     bar.close()
@@ -348,27 +424,59 @@ def train_stage(cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_c
     if select_best:
         # hand on the best-validated policy (all of the agent: the next stage transfers its networks)
         best = loop.best_validation()
-        selection = {"selected_frames": best["frames"], "validation_selected": best, "validations": loop.validations}
+        selection = {
+            "selected_frames": best["frames"],
+            "validation_selected": best,
+            "validations": loop.validations,
+        }
         if best["frames"] != frames:
             agent.load_state_dict(loop.best_state)
             last_eval = live(agent.actor)
-        print(f"[{stage.name}] selected the policy of {best['frames']} frames "
-              f"(validation return {best['return']:.2f})", file=sys.stderr)  # fmt: skip
+        print(
+            f"[{stage.name}] selected the policy of {best['frames']} frames "
+            f"(validation return {best['return']:.2f})",
+            file=sys.stderr,
+        )
     metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
     metrics.update(selection)
     if task == "formation":
         metrics["pf_checkpoint"] = str(pf_checkpoint)
     shares = watch.shares()  # of the wall-clock since this run (re)started the stage
-    metrics.update(frames=frames, updates=updates, wall_s=wall, mean_return_last_20=_mean(loop.history[-20:]),
-                   time_share=shares)  # fmt: skip
+    metrics.update(
+        frames=frames,
+        updates=updates,
+        wall_s=wall,
+        mean_return_last_20=_mean(loop.history[-20:]),
+        time_share=shares,
+    )
     check_finite_metrics(metrics)
-    ck, actor_ck = _save_stage(stage_dir, agent, task, su.obs_dim, su.obs_scale, cfg, stage, frames, updates, final=True,
-                               metrics=metrics, actor_frames=selection.get("selected_frames"))  # fmt: skip
+    ck, actor_ck = _save_stage(
+        stage_dir,
+        agent,
+        task,
+        su.obs_dim,
+        su.obs_scale,
+        cfg,
+        stage,
+        frames,
+        updates,
+        final=True,
+        metrics=metrics,
+        actor_frames=selection.get("selected_frames"),
+    )
     (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
-    gif = _convenience(_stage_gif, stage_dir, task, last_eval, cfg) if cfg.live_eval.gif and last_eval else None
+    gif = (
+        _convenience(_stage_gif, stage_dir, task, last_eval, cfg)
+        if cfg.live_eval.gif and last_eval
+        else None
+    )
     if board is not None:
-        final = {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        final = {
+            k: v
+            for k, v in metrics.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool)
+        }
         final.update({f"time_share_{k}": v for k, v in shares.items()})
         board.finish(final, frames, {"gif": str(gif) if gif else "", "stage_dir": str(stage_dir)})
     return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
@@ -379,21 +487,29 @@ def _convenience(fn, *args):
     end of a stage."""
     try:
         return fn(*args)
-    except Exception as e:  # noqa: BLE001 (figures are a convenience)
-        print(f"usv_marl.train: warning: {fn.__name__.strip('_')} failed ({type(e).__name__}: {e}); "
-              "the stage's results are unaffected", file=sys.stderr)  # fmt: skip
+    except Exception as e:
+        print(
+            f"usv_marl.train: warning: {fn.__name__.strip('_')} failed ({type(e).__name__}: {e}); "
+            "the stage's results are unaffected",
+            file=sys.stderr,
+        )
         return None
 
 
-def _episode_bookkeeping(loop: LoopState, td, g: str, task: str, rp, dt: float, board, frames: int) -> None:
+def _episode_bookkeeping(
+    loop: LoopState, td, g: str, task: str, rp, dt: float, board, frames: int
+) -> None:
     """Episode returns (and, for path following, the reward's parts), logged as episodes end."""
     E = loop.ep_ret.shape[0]
     if task == "path_following":
         obs1 = td["next", g, "observation"][:, 0]
         act = td[g, "action"][:, 0, 0]
         terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - loop.a_prev) / dt, rp)
-        loop.ep_parts += torch.stack([terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1)
-        loop.a_prev = act.clone()  # not a view: a_prev[done] = 0 below must not write into the stored transition
+        loop.ep_parts += torch.stack(
+            [terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1
+        )
+        # not a view: a_prev[done] = 0 below must not write into the stored transition
+        loop.a_prev = act.clone()
     loop.ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
     done = td["next", "done"].reshape(E)
     if done.any():
@@ -409,10 +525,19 @@ def _episode_bookkeeping(loop: LoopState, td, g: str, task: str, rp, dt: float, 
         loop.a_prev[done] = 0.0
 
 
-PF_EVAL_SCALARS = ("cross_track_rmse_after_25s", "command_total_variation", "mean_reward_target",
-                   "episodes_converged_fraction", "episodes_rmse_after_25s_median")  # fmt: skip
-FORMATION_EVAL_SCALARS = ("alpha_error_mean_after_15s_deg", "formation_time_s", "recovery_time_s",
-                          "max_alpha_error_after_formed_deg")  # fmt: skip
+PF_EVAL_SCALARS = (
+    "cross_track_rmse_after_25s",
+    "command_total_variation",
+    "mean_reward_target",
+    "episodes_converged_fraction",
+    "episodes_rmse_after_25s_median",
+)
+FORMATION_EVAL_SCALARS = (
+    "alpha_error_mean_after_15s_deg",
+    "formation_time_s",
+    "recovery_time_s",
+    "max_alpha_error_after_formed_deg",
+)
 
 
 def _log_eval(board, task: str, ev: dict, frames: int, name: str, cfg) -> None:
@@ -426,10 +551,19 @@ def _log_eval(board, task: str, ev: dict, frames: int, name: str, cfg) -> None:
     s = ev["_series"]
     if task == "path_following":
         sc = cfg.scenario.path
-        board.figure("eval/trajectory", plotting.pf_trajectory_figure(s, list(sc.start), list(sc.end),
-                                                                       f"{name}: {cfg.scenario.name} at {frames} frames"), frames)  # fmt: skip
+        board.figure(
+            "eval/trajectory",
+            plotting.pf_trajectory_figure(
+                s, list(sc.start), list(sc.end), f"{name}: {cfg.scenario.name} at {frames} frames"
+            ),
+            frames,
+        )
     else:
-        board.figure("eval/formation", plotting.formation_figure(s, f"{name}: {cfg.eval_formation.name} at {frames} frames"), frames)
+        board.figure(
+            "eval/formation",
+            plotting.formation_figure(s, f"{name}: {cfg.eval_formation.name} at {frames} frames"),
+            frames,
+        )
 
 
 def _stage_gif(stage_dir: Path, task: str, ev: dict, cfg) -> Path:
@@ -446,8 +580,14 @@ def _stage_gif(stage_dir: Path, task: str, ev: dict, cfg) -> Path:
         frames = frames_of_series(s, paths, ["vessel"], every, title=cfg.scenario.name)
     else:
         N = s["alpha_e"].shape[1]
-        frames = frames_of_series(s, s["paths"], ["leader"] + [f"follower_{i}" for i in range(N)], every,
-                                  alpha_d=s["alpha_d"], title=cfg.eval_formation.name)  # fmt: skip
+        frames = frames_of_series(
+            s,
+            s["paths"],
+            ["leader"] + [f"follower_{i}" for i in range(N)],
+            every,
+            alpha_d=s["alpha_d"],
+            title=cfg.eval_formation.name,
+        )
     return Path(save_gif(frames, stage_dir / "fleet.gif", fps=10))
 
 
@@ -460,18 +600,27 @@ def _resume_payload(st: LoopState, td: TensorDict, env, rb, nstep: NStep) -> dic
     tensordict, the n-step window, the whole replay buffer, the torch RNG and the loop's
     counters. The same seed then continues bit for bit (tests/test_resume.py)."""
     return {
-        "loop": {"frames": st.frames, "updates": st.updates, "next_eval": st.next_eval, "next_ckpt": st.next_ckpt,
-                 "ep_ret": st.ep_ret, "ep_parts": st.ep_parts, "a_prev": st.a_prev,
-                 "history": torch.tensor(st.history, dtype=torch.float64), "last_eval": json.dumps(st.last_eval),
-                 "wall_s": st.wall_s, "next_val": st.next_val,
-                 "validations": json.dumps(st.validations)},
+        "loop": {
+            "frames": st.frames,
+            "updates": st.updates,
+            "next_eval": st.next_eval,
+            "next_ckpt": st.next_ckpt,
+            "ep_ret": st.ep_ret,
+            "ep_parts": st.ep_parts,
+            "a_prev": st.a_prev,
+            "history": torch.tensor(st.history, dtype=torch.float64),
+            "last_eval": json.dumps(st.last_eval),
+            "wall_s": st.wall_s,
+            "next_val": st.next_val,
+            "validations": json.dumps(st.validations),
+        },
         "best_state": st.best_state,
         "td": td.state_dict(),
         "nstep_window": [w.state_dict() for w in nstep.window],
         "replay_buffer": rb.state_dict(),
         "env": env.task.state_dict(),
         "rng_torch": torch.get_rng_state(),
-    }  # fmt: skip
+    }
 
 
 def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorDict:
@@ -481,13 +630,17 @@ def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorD
     ck = safe_load(path)
     r = ck.get("resume")
     if r is None:
-        raise CheckpointError(f"checkpoint {path} has no resume state (written by an older version); delete it or pass resume=false")
+        raise CheckpointError(
+            f"checkpoint {path} has no resume state (written by an older version); delete it or pass resume=false"
+        )
     try:
         agent.load_state_dict(ck["agent"])
         rb.load_state_dict(r["replay_buffer"])
         env.task.load_state_dict(r["env"])
     except (KeyError, RuntimeError, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path} does not match this stage's config ({str(e).splitlines()[0][:160]})") from None
+        raise CheckpointError(
+            f"checkpoint {path} does not match this stage's config ({str(e).splitlines()[0][:160]})"
+        ) from None
 
     def td_of(sd):
         t = TensorDict()
@@ -496,10 +649,19 @@ def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorD
 
     nstep.window = [td_of(w) for w in r["nstep_window"]]
     lp = r["loop"]
-    st.frames, st.updates, st.next_eval, st.next_ckpt = (int(lp[k]) for k in ("frames", "updates", "next_eval", "next_ckpt"))
+    st.frames, st.updates, st.next_eval, st.next_ckpt = (
+        int(lp[k]) for k in ("frames", "updates", "next_eval", "next_ckpt")
+    )
     st.ep_ret, st.ep_parts, st.a_prev = lp["ep_ret"], lp["ep_parts"], lp["a_prev"]
-    st.history, st.last_eval, st.wall_s = lp["history"].tolist(), json.loads(lp["last_eval"]), float(lp["wall_s"])
-    st.next_val, st.validations = int(lp.get("next_val", st.next_val)), json.loads(lp.get("validations", "[]"))
+    st.history, st.last_eval, st.wall_s = (
+        lp["history"].tolist(),
+        json.loads(lp["last_eval"]),
+        float(lp["wall_s"]),
+    )
+    st.next_val, st.validations = (
+        int(lp.get("next_val", st.next_val)),
+        json.loads(lp.get("validations", "[]")),
+    )
     st.best_state = r.get("best_state")
     torch.set_rng_state(r["rng_torch"])
     return td_of(r["td"])
@@ -509,11 +671,26 @@ def _mean(x) -> float | None:
     return float(sum(x) / len(x)) if x else None  # None: no episode has ended yet
 
 
-def _save_stage(d: Path, agent, task, obs_dim, obs_scale, cfg, stage, frames, updates, final: bool, metrics=None,
-                resume=None, actor_frames=None):
+def _save_stage(
+    d: Path,
+    agent,
+    task,
+    obs_dim,
+    obs_scale,
+    cfg,
+    stage,
+    frames,
+    updates,
+    final: bool,
+    metrics=None,
+    resume=None,
+    actor_frames=None,
+):
     """stage.pt (or stage_last.pt) and, when final, actor.pt; ``actor_frames``: the frames of the
     policy handed on when it is not the last (select: best), recorded in the actor checkpoint."""
-    actor = actor_payload(agent, task, obs_dim, obs_scale, {"stage": stage.name, "frames": actor_frames or frames})
+    actor = actor_payload(
+        agent, task, obs_dim, obs_scale, {"stage": stage.name, "frames": actor_frames or frames}
+    )
     payload = {
         "format": 1,
         "kind": "stage",

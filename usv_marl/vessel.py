@@ -5,7 +5,7 @@
 
 with eta = [x, y, psi] (NED: x north, y east, psi clockwise from north), nu = [u, v, r]
 in the body frame, tau = [tau_u, 0, tau_r] and delta(.) the hard input saturation.
-Parameters are Skjetne, Smogeli and Fossen (2004), see MODEL-NOTES section 2 and
+Parameters are Skjetne, Smogeli and Fossen (2004), see docs/model.md, "Vessel", and
 ``docs/model.md``.
 
 Everything here works on *structure-of-arrays* tensors: each state component is a
@@ -22,7 +22,6 @@ from typing import NamedTuple, Protocol
 
 import torch
 from torch import Tensor
-
 
 # Main dimensions of CyberShip II (Skjetne, Smogeli and Fossen 2004), m: drawn, never simulated
 LENGTH = 1.255
@@ -112,11 +111,11 @@ class VesselState(NamedTuple):
     r: Tensor
 
     @staticmethod
-    def zeros(batch_shape, device=None, dtype=torch.float32) -> "VesselState":
+    def zeros(batch_shape, device=None, dtype=torch.float32) -> VesselState:
         z = torch.zeros(batch_shape, device=device, dtype=dtype)
         return VesselState(z, z.clone(), z.clone(), z.clone(), z.clone(), z.clone())
 
-    def where(self, mask: Tensor, other: "VesselState") -> "VesselState":
+    def where(self, mask: Tensor, other: VesselState) -> VesselState:
         """Component-wise ``torch.where(mask, other, self)``."""
         return VesselState(*(torch.where(mask, o, s) for s, o in zip(self, other)))
 
@@ -145,7 +144,12 @@ def saturate(tau: Tensor, limit: float) -> Tensor:
 
 
 def rigid_body_rates(
-    p: CyberShip2, s: VesselState, tau_u: Tensor, tau_r: Tensor, ext: ExternalForce | None = None, w=None
+    p: CyberShip2,
+    s: VesselState,
+    tau_u: Tensor,
+    tau_r: Tensor,
+    ext: ExternalForce | None = None,
+    w=None,
 ) -> VesselState:
     """Right-hand side of eq. (1): (eta_dot, nu_dot) for applied (already saturated) tau.
 
@@ -154,7 +158,7 @@ def rigid_body_rates(
     u, v, r = s.u, s.v, s.r
     c, sn = torch.cos(s.psi), torch.sin(s.psi)
     au, av, ar = u.abs(), v.abs(), r.abs()
-    # D(nu) entries (MODEL-NOTES section 2).
+    # D(nu) entries (docs/model.md, "Vessel").
     d11 = -p.X_u - p.X_uu * au - p.X_uuu * u * u
     d22 = -p.Y_v - p.Y_vv * av - p.Y_rv * ar
     d23 = -p.Y_r - p.Y_vr * av - p.Y_rr * ar
@@ -200,8 +204,8 @@ def integrate(
     """
     h = dt / substeps
     ext = external
-    earth = (lambda tt: ext.earth(tt)) if ext is not None else (lambda tt: None)
-    f = lambda ss, w: rigid_body_rates(p, ss, tau_u, tau_r, ext, w)  # noqa: E731
+    earth = (ext.earth) if ext is not None else (lambda tt: None)
+    f = lambda ss, w: rigid_body_rates(p, ss, tau_u, tau_r, ext, w)
     for i in range(substeps):
         t0 = t + i * h
         if method == "rk4":
@@ -211,7 +215,10 @@ def integrate(
             k3 = f(_axpy(s, 0.5 * h, k2), w_mid)
             k4 = f(_axpy(s, h, k3), earth(t0 + h))
             s = VesselState(
-                *(a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4))
+                *(
+                    a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                    for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)
+                )
             )
         elif method == "euler":
             s = _axpy(s, h, f(s, earth(t0)))

@@ -28,18 +28,25 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from torch import Tensor
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torch import nn
+from torch import Tensor, nn
 from torchrl.data import Bounded
-from torchrl.modules import MLP, AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule, TanhModule, ValueOperator
+from torchrl.modules import (
+    MLP,
+    AdditiveGaussianModule,
+    OrnsteinUhlenbeckProcessModule,
+    TanhModule,
+    ValueOperator,
+)
 from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
 from usv_marl.config import AlgorithmConfig, check_ensemble_rule
 
 
-def make_adam(params, lr: float, cfg: AlgorithmConfig, device, weight_decay: float = 0.0) -> torch.optim.Adam:
+def make_adam(
+    params, lr: float, cfg: AlgorithmConfig, device, weight_decay: float = 0.0
+) -> torch.optim.Adam:
     """Adam for one network, with PyTorch's multi-tensor (``foreach``) implementation: on CPU
     PyTorch defaults to a loop over the parameter tensors, and ``foreach`` takes bit for bit the
     same steps in fewer, larger ops (tests/test_train.py; 0.58 against 0.73 ms per critic step
@@ -47,7 +54,13 @@ def make_adam(params, lr: float, cfg: AlgorithmConfig, device, weight_decay: flo
     the same update rule in one kernel (0.25 ms), rounded differently, so a run with it is not
     bit-identical to one without (docs/training.md)."""
     fused = bool(cfg.fused_adam) and torch.device(device).type in ("cpu", "cuda")
-    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=fused or None, foreach=None if fused else True)
+    return torch.optim.Adam(
+        params,
+        lr=lr,
+        weight_decay=weight_decay,
+        fused=fused or None,
+        foreach=None if fused else True,
+    )
 
 
 class ForeachSoftUpdate(SoftUpdate):
@@ -86,16 +99,22 @@ class ObsScale(nn.Module):
 
 
 def _mlp(in_dim: int, out_dim: int, hidden, scale=None) -> nn.Module:
-    net = MLP(in_features=in_dim, out_features=out_dim, num_cells=list(hidden), activation_class=nn.ReLU)
+    net = MLP(
+        in_features=in_dim, out_features=out_dim, num_cells=list(hidden), activation_class=nn.ReLU
+    )
     return net if scale is None else nn.Sequential(ObsScale(scale), net)
 
 
-def make_actor(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", key="observation") -> TensorDictSequential:
+def make_actor(
+    obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", key="observation"
+) -> TensorDictSequential:
     """Deterministic actor: observation -> tanh-scaled action in [low, high]."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     act_dim = low.numel()
-    body = TensorDictModule(_mlp(obs_dim, act_dim, hidden, obs_scale), in_keys=[key], out_keys=["param"])
+    body = TensorDictModule(
+        _mlp(obs_dim, act_dim, hidden, obs_scale), in_keys=[key], out_keys=["param"]
+    )
     squash = TanhModule(in_keys=["param"], out_keys=["action"], low=low, high=high)
     return TensorDictSequential(body, squash).to(device)
 
@@ -125,20 +144,34 @@ class _Critic(nn.Module):
         super().__init__()
         self.obs = ObsScale(obs_scale if obs_scale is not None else torch.ones(obs_dim))
         self.act = ObsScale(act_scale)
-        norm = dict(norm_class=nn.LayerNorm, norm_kwargs=[{"normalized_shape": h} for h in hidden]) if layer_norm else {}
-        self.net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU, **norm)
+        norm = (
+            dict(norm_class=nn.LayerNorm, norm_kwargs=[{"normalized_shape": h} for h in hidden])
+            if layer_norm
+            else {}
+        )
+        self.net = MLP(
+            in_features=obs_dim + act_dim,
+            out_features=1,
+            num_cells=list(hidden),
+            activation_class=nn.ReLU,
+            **norm,
+        )
 
     def forward(self, obs, action):
         return self.net(torch.cat([self.obs(obs), self.act(action)], -1))
 
 
-def make_critic(obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", layer_norm=False) -> ValueOperator:
+def make_critic(
+    obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", layer_norm=False
+) -> ValueOperator:
     """Q(observation, action) with a linear output (LayerNorm after each hidden layer with ``layer_norm``)."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     act_scale = torch.maximum(high.abs(), low.abs())
     net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale, layer_norm)
-    return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"]).to(device)
+    return ValueOperator(
+        net, in_keys=["observation", "action"], out_keys=["state_action_value"]
+    ).to(device)
 
 
 @dataclass(frozen=True)
@@ -156,11 +189,19 @@ def _ddpg_loss(actor, critic, cfg, spec) -> LossModule:
 
 
 def _td3_loss(actor, critic, cfg, spec) -> LossModule:
-    half = float((spec.high - spec.low).max() / 2)  # target smoothing noise in the units of the action
+    # target smoothing noise in the units of the action
+    half = float((spec.high - spec.low).max() / 2)
     return TD3Loss(
-        actor, critic, action_spec=spec, num_qvalue_nets=2, policy_noise=cfg.target_noise * half,
-        noise_clip=cfg.target_noise_clip * half, loss_function="l2", delay_actor=True, delay_qvalue=True,
-    )  # fmt: skip
+        actor,
+        critic,
+        action_spec=spec,
+        num_qvalue_nets=2,
+        policy_noise=cfg.target_noise * half,
+        noise_clip=cfg.target_noise_clip * half,
+        loss_function="l2",
+        delay_actor=True,
+        delay_qvalue=True,
+    )
 
 
 ALGORITHMS = {
@@ -182,25 +223,38 @@ class ActorCriticAgent:
         self.high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
         spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
         self.actor = make_actor(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
-        self.critic = make_critic(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device, cfg.critic_layer_norm)
+        self.critic = make_critic(
+            obs_dim, self.low, self.high, cfg.hidden, obs_scale, device, cfg.critic_layer_norm
+        )
         self.loss = self.algorithm.build_loss(self.actor, self.critic, cfg, spec)
         self.loss.make_value_estimator(gamma=cfg.gamma)
         self.target = ForeachSoftUpdate(self.loss, tau=cfg.tau)
-        self.opt_actor = make_adam(self.loss.actor_network_params.flatten_keys().values(), cfg.actor_lr, cfg, device)
+        self.opt_actor = make_adam(
+            self.loss.actor_network_params.flatten_keys().values(), cfg.actor_lr, cfg, device
+        )
         critic_params = getattr(self.loss, self.algorithm.critic_params)
-        self.opt_critic = make_adam(critic_params.flatten_keys().values(), cfg.critic_lr, cfg, device, cfg.weight_decay)
+        self.opt_critic = make_adam(
+            critic_params.flatten_keys().values(), cfg.critic_lr, cfg, device, cfg.weight_decay
+        )
         self.critic_steps = 0
         half = float((self.high - self.low).max() / 2)
         if cfg.noise == "gaussian":
             self.noise = AdditiveGaussianModule(
-                spec, sigma_init=cfg.sigma_init * half, sigma_end=cfg.sigma_end * half,
-                annealing_num_steps=max(1, cfg.annealing_frames), device=self.device,
-            )  # fmt: skip
+                spec,
+                sigma_init=cfg.sigma_init * half,
+                sigma_end=cfg.sigma_end * half,
+                annealing_num_steps=max(1, cfg.annealing_frames),
+                device=self.device,
+            )
         elif cfg.noise == "ou":
             self.noise = OrnsteinUhlenbeckProcessModule(
-                spec, theta=cfg.ou_theta, sigma=cfg.sigma_init * half, sigma_min=cfg.sigma_end * half,
-                annealing_num_steps=max(1, cfg.annealing_frames), device=self.device,
-            )  # fmt: skip
+                spec,
+                theta=cfg.ou_theta,
+                sigma=cfg.sigma_init * half,
+                sigma_min=cfg.sigma_end * half,
+                annealing_num_steps=max(1, cfg.annealing_frames),
+                device=self.device,
+            )
         else:
             raise ValueError(f"algorithm.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
         self.explore = TensorDictSequential(self.actor, self.noise)
@@ -230,7 +284,11 @@ class ActorCriticAgent:
         if actor_step:
             self.opt_actor.step()
             self.target.step()
-        return {"loss_actor": losses["loss_actor"], "loss_critic": loss_critic, "q_value": losses["pred_value"]}
+        return {
+            "loss_actor": losses["loss_actor"],
+            "loss_critic": loss_critic,
+            "q_value": losses["pred_value"],
+        }
 
     def state_dict(self) -> dict:
         return {
@@ -246,7 +304,8 @@ class ActorCriticAgent:
         for opt, key in ((self.opt_actor, "opt_actor"), (self.opt_critic, "opt_critic")):
             kernel = {k: opt.defaults[k] for k in ("fused", "foreach")}
             opt.load_state_dict(sd[key])
-            for group in opt.param_groups:  # the saved groups carry their run's kernel flags: keep this config's
+            # the saved groups carry their run's kernel flags: keep this config's
+            for group in opt.param_groups:
                 group.update(kernel)
         self.noise.load_state_dict(sd["noise"])
         self.critic_steps = int(sd.get("critic_steps", 0))

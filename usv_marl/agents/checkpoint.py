@@ -59,7 +59,9 @@ def safe_load(path: str | Path, make_hint: str = "") -> dict:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated, corrupted, or not a weights-only file
-        raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]}){hint}") from None
+        raise CheckpointError(
+            f"checkpoint {path} is unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120]}){hint}"
+        ) from None
     if not isinstance(obj, dict) or "format" not in obj:
         raise CheckpointError(f"checkpoint {path} is not a usv_marl checkpoint{hint}")
     return obj
@@ -91,7 +93,9 @@ def actor_of(path: str | Path, make_hint: str = "") -> dict:
     return ck["actor_checkpoint"] if ck.get("kind") == "stage" else ck
 
 
-def ensemble_payload(members: list[dict], names: list[str], extra: dict | None = None, reduce: str = "mean") -> dict:
+def ensemble_payload(
+    members: list[dict], names: list[str], extra: dict | None = None, reduce: str = "mean"
+) -> dict:
     """The ensemble checkpoint of actor checkpoints ``members`` (read from files ``names``),
     which must share task, input size and action bounds; ``reduce`` is how their actions combine."""
     from usv_marl.config import check_ensemble_rule
@@ -99,12 +103,22 @@ def ensemble_payload(members: list[dict], names: list[str], extra: dict | None =
     check_ensemble_rule(reduce)
     for name, m in zip(names, members):
         if m.get("kind") != "actor":
-            raise CheckpointError(f"checkpoint {name} is of kind {m.get('kind')!r}: ensemble members must be actor checkpoints")
+            raise CheckpointError(
+                f"checkpoint {name} is of kind {m.get('kind')!r}: ensemble members must be actor checkpoints"
+            )
         for k in MATCH:
             if m[k] != members[0][k]:
-                raise CheckpointError(f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match")
-    return {"format": FORMAT, "kind": "ensemble", **{k: members[0][k] for k in MATCH}, "reduce": reduce,
-            "members": [{k: v for k, v in m.items() if k != "card"} for m in members], **(extra or {})}  # fmt: skip
+                raise CheckpointError(
+                    f"ensemble: {name} has {k} = {m[k]}, {names[0]} has {members[0][k]}: members must match"
+                )
+    return {
+        "format": FORMAT,
+        "kind": "ensemble",
+        **{k: members[0][k] for k in MATCH},
+        "reduce": reduce,
+        "members": [{k: v for k, v in m.items() if k != "card"} for m in members],
+        **(extra or {}),
+    }
 
 
 def rebuild_actor(ck: dict, path, device="cpu"):
@@ -115,18 +129,33 @@ def rebuild_actor(ck: dict, path, device="cpu"):
     try:
         actor.load_state_dict(ck["actor"])
     except RuntimeError as e:
-        raise CheckpointError(f"checkpoint {path} does not match the actor it describes: {str(e).splitlines()[0][:200]}") from None
+        raise CheckpointError(
+            f"checkpoint {path} does not match the actor it describes: {str(e).splitlines()[0][:200]}"
+        ) from None
     return actor
 
 
-def load_actor(path: str | Path, task: str, obs_dim: int | tuple[int, ...], make_hint: str = "", device="cpu",
-               reduce: str | None = None):
+def load_actor(
+    path: str | Path,
+    task: str,
+    obs_dim: int | tuple[int, ...],
+    make_hint: str = "",
+    device="cpu",
+    reduce: str | None = None,
+):
     """Rebuild the deterministic actor of an actor, stage or ensemble checkpoint; checks the
     task and that its input size is ``obs_dim`` (or one of them); ``reduce`` as in ``actor_from``."""
     return actor_from(actor_of(path, make_hint), path, task, obs_dim, device, reduce)
 
 
-def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device="cpu", reduce: str | None = None):
+def actor_from(
+    ck: dict,
+    path,
+    task: str,
+    obs_dim: int | tuple[int, ...],
+    device="cpu",
+    reduce: str | None = None,
+):
     """(actor, ck) of an actor or ensemble checkpoint ``ck`` read from ``path``, checked as in
     ``load_actor``; ``reduce`` replaces an ensemble's own rule (``guidance.ensemble_reduce``; a
     single actor has none to replace)."""
@@ -136,18 +165,24 @@ def actor_from(ck: dict, path, task: str, obs_dim: int | tuple[int, ...], device
     if reduce is not None:
         check_ensemble_rule(reduce)
         if ck.get("kind") != "ensemble":
-            raise CheckpointError(f"checkpoint {path} is a single actor, not an ensemble: guidance.ensemble_reduce needs "
-                                  "an ensemble checkpoint or guidance.ensemble=[A.pt,B.pt,...]")  # fmt: skip
+            raise CheckpointError(
+                f"checkpoint {path} is a single actor, not an ensemble: guidance.ensemble_reduce needs "
+                "an ensemble checkpoint or guidance.ensemble=[A.pt,B.pt,...]"
+            )
     if ck.get("task") != task:
         raise CheckpointError(f"checkpoint {path} is for task {ck.get('task')!r}, not {task!r}")
     dims = (obs_dim,) if isinstance(obs_dim, int) else tuple(obs_dim)
     if int(ck["obs_dim"]) not in dims:
         gives = " or ".join(str(d) for d in dims)
-        raise CheckpointError(f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {gives}")
+        raise CheckpointError(
+            f"checkpoint {path} expects observations of size {ck['obs_dim']}, this task gives {gives}"
+        )
     if ck.get("kind") == "ensemble":
         rule = reduce or ck.get("reduce", "mean")
         if rule not in ENSEMBLE_RULES:
-            raise CheckpointError(f"checkpoint {path} combines its members by {rule!r}, not one of {', '.join(ENSEMBLE_RULES)}")
+            raise CheckpointError(
+                f"checkpoint {path} combines its members by {rule!r}, not one of {', '.join(ENSEMBLE_RULES)}"
+            )
         actor = EnsembleActor([rebuild_actor(m, path, device) for m in ck["members"]], rule)
     else:
         actor = rebuild_actor(ck, path, device)

@@ -8,7 +8,12 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from usv_marl.geometry import PF_OBSERVATION, PF_OBSERVATION_INTEGRAL, pf_integral_step, pf_observation
+from usv_marl.geometry import (
+    PF_OBSERVATION,
+    PF_OBSERVATION_INTEGRAL,
+    pf_integral_step,
+    pf_observation,
+)
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 PFACN_PATH = PRETRAINED / "pfacn.pt"
@@ -48,7 +53,9 @@ class ActorGuidance:
         y_int = None
         if self.integral:
             prev = self.y_int
-            self.y_int = y_int = torch.zeros_like(e.y_e) if prev is None else pf_integral_step(prev, e.y_e, dt)
+            self.y_int = y_int = (
+                torch.zeros_like(e.y_e) if prev is None else pf_integral_step(prev, e.y_e, dt)
+            )
         obs = pf_observation(e, y_int).float()
         td = self.actor(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))
         return td["action"][..., 0].to(self.dtype)
@@ -69,17 +76,30 @@ def pf_ensemble_payload(checkpoints, extra: dict | None = None, reduce: str = "m
     from usv_marl.agents.checkpoint import actor_of, ensemble_payload
 
     names = [str(p) for p in checkpoints]
-    return ensemble_payload([actor_of(p, "python -m usv_marl.train +experiment=pf_target") for p in names], names, extra, reduce)
+    return ensemble_payload(
+        [actor_of(p, "python -m usv_marl.train +experiment=pf_target") for p in names],
+        names,
+        extra,
+        reduce,
+    )
 
 
 def load_pf_ensemble(checkpoints, device="cpu", reduce: str = "mean"):
     """(EnsembleActor, its checkpoint) of several PFACN checkpoint files (``guidance.ensemble``)."""
     from usv_marl.agents.checkpoint import actor_from
 
-    return actor_from(pf_ensemble_payload(checkpoints, reduce=reduce), checkpoints[0], "path_following", PF_OBS_DIMS, device)
+    return actor_from(
+        pf_ensemble_payload(checkpoints, reduce=reduce),
+        checkpoints[0],
+        "path_following",
+        PF_OBS_DIMS,
+        device,
+    )
 
 
-def load_pf_guidance(checkpoint: str | Path | None = None, ensemble=(), reduce: str | None = None) -> ActorGuidance:
+def load_pf_guidance(
+    checkpoint: str | Path | None = None, ensemble=(), reduce: str | None = None
+) -> ActorGuidance:
     """The PFACN guidance law: the shipped policy, ``checkpoint``, or ``ensemble`` (their mean
     unless ``reduce``, which also replaces an ensemble checkpoint's own rule)."""
     if ensemble:
@@ -101,7 +121,9 @@ class ActorHeading:
     @torch.no_grad()
     def __call__(self, e, y_int=None):
         obs = pf_observation(e, y_int if self.integral else None).float()
-        return self.actor(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["action"][..., 0]
+        return self.actor(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))["action"][
+            ..., 0
+        ]
 
 
 FACN_PATH = PRETRAINED / "facn.pt"
@@ -116,4 +138,6 @@ class FACNSpeed:
 
     @torch.no_grad()
     def __call__(self, obs_f):
-        return self.actor(TensorDict({"observation": obs_f.float()}, batch_size=obs_f.shape[:-1]))["action"][..., 0]
+        return self.actor(TensorDict({"observation": obs_f.float()}, batch_size=obs_f.shape[:-1]))[
+            "action"
+        ][..., 0]

@@ -14,4 +14,12 @@ def __getattr__(name):  # torchrl is imported lazily: the PettingZoo env does no
     raise AttributeError(name)
 
 
-__all__ = ["usv_fleet_v0", "UsvFleetEnv", "FleetConfig", "FleetTask", "TASKS", "default_followers", "save_gif"]
+__all__ = [
+    "TASKS",
+    "FleetConfig",
+    "FleetTask",
+    "UsvFleetEnv",
+    "default_followers",
+    "save_gif",
+    "usv_fleet_v0",
+]

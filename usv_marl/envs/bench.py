@@ -20,8 +20,12 @@ import torch
 def _pettingzoo(steps: int, compile_: bool, check_finite: bool = True) -> dict:
     from usv_marl.envs import usv_fleet_v0
 
-    env = usv_fleet_v0.parallel_env(task="formation", num_followers=2, max_steps=10**9,
-                                    sim={"compile": compile_, "check_finite": check_finite})  # fmt: skip
+    env = usv_fleet_v0.parallel_env(
+        task="formation",
+        num_followers=2,
+        max_steps=10**9,
+        sim={"compile": compile_, "check_finite": check_finite},
+    )
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     acts = rng.uniform(0.0, 2.0, size=(steps + 50, 3, 1)).astype(np.float32)
@@ -37,17 +41,30 @@ def _pettingzoo(steps: int, compile_: bool, check_finite: bool = True) -> dict:
         env.step({a: acts[k, i] for i, a in enumerate(env.agents)})
         n += 1
     dt = time.perf_counter() - t0
-    return {"name": "pettingzoo_env_steps_per_s", "value": n / dt, "unit": "env-steps/s", "agents": 3, "compile": compile_}
+    return {
+        "name": "pettingzoo_env_steps_per_s",
+        "value": n / dt,
+        "unit": "env-steps/s",
+        "agents": 3,
+        "compile": compile_,
+    }
 
 
-def _torchrl(num_envs: int, steps: int, compile_: bool, device: str = "cpu", check_finite: bool = True) -> dict:
+def _torchrl(
+    num_envs: int, steps: int, compile_: bool, device: str = "cpu", check_finite: bool = True
+) -> dict:
     from torchrl.envs.utils import step_mdp
 
     from usv_marl.envs.torchrl_env import UsvFleetEnv
 
     env = UsvFleetEnv(
-        num_envs=num_envs, task="formation", num_followers=2, device=device, max_steps=600,
-        sim={"compile": compile_, "check_finite": check_finite}, action_out_of_bounds="clip",
+        num_envs=num_envs,
+        task="formation",
+        num_followers=2,
+        device=device,
+        max_steps=600,
+        sim={"compile": compile_, "check_finite": check_finite},
+        action_out_of_bounds="clip",
     )
     env.set_seed(0)
     td = env.reset()
@@ -76,7 +93,11 @@ def _torchrl(num_envs: int, steps: int, compile_: bool, device: str = "cpu", che
 
 
 def bench_envs(
-    sizes=(1, 256, 4096), pz_steps: int = 3000, device: str = "cpu", compile_modes=(False, True), quick: bool = False
+    sizes=(1, 256, 4096),
+    pz_steps: int = 3000,
+    device: str = "cpu",
+    compile_modes=(False, True),
+    quick: bool = False,
 ) -> list[dict]:
     """``quick``: a fifth of the steps (for a smoke run; the figures are noisier)."""
     div = 5 if quick else 1

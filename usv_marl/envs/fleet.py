@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
@@ -57,9 +58,30 @@ from usv_marl.geometry import (
     pf_integral_step,
     pf_observation,
 )
-from usv_marl.guidance import GUIDANCE_LAWS, init_guidance_state, make_guidance, reset_guidance_state
-from usv_marl.rewards import DEG, PFRewardParams, formation_reward, formation_speed_command, pf_reward
-from usv_marl.route import SWITCHING, Legs, advance, check_offset_routes, check_waypoints, current_leg, leg_ended, offset_route, random_routes
+from usv_marl.guidance import (
+    GUIDANCE_LAWS,
+    init_guidance_state,
+    make_guidance,
+    reset_guidance_state,
+)
+from usv_marl.rewards import (
+    DEG,
+    PFRewardParams,
+    formation_reward,
+    formation_speed_command,
+    pf_reward,
+)
+from usv_marl.route import (
+    SWITCHING,
+    Legs,
+    advance,
+    check_offset_routes,
+    check_waypoints,
+    current_leg,
+    leg_ended,
+    offset_route,
+    random_routes,
+)
 from usv_marl.vessel import VesselState
 
 TASKS = ("path_following", "formation")
@@ -100,11 +122,13 @@ class FleetConfig:
     path_start: tuple = (0.0, 0.0)  # leader path, m (NED)
     path_end: tuple = (100.0, 0.0)
     speed: float = 1.0  # PF: u_d of every vehicle; formation: leader's u_c, m/s
-    speed_burst: Optional[dict] = None  # formation leader: {"start": s, "end": s, "speed": m/s}
-    followers: Optional[list] = None  # [{"offset", "alpha_d_deg", "start_along"}], None: default_followers
-    initial_y_e: Optional[float] = None  # initial cross-track offset, m; None: -10 (PF), 0 (formation)
+    speed_burst: dict | None = None  # formation leader: {"start": s, "end": s, "speed": m/s}
+    followers: list | None = (
+        None  # [{"offset", "alpha_d_deg", "start_along"}], None: default_followers
+    )
+    initial_y_e: float | None = None  # initial cross-track offset, m; None: -10 (PF), 0 (formation)
     initial_psi_deg: float = 0.0  # initial heading relative to the path angle, deg
-    initial_u: Optional[float] = None  # initial surge speed, m/s; None: 0
+    initial_u: float | None = None  # initial surge speed, m/s; None: 0
     corridor: float = 50.0  # |y_e| beyond which the episode terminates, m
     r_max: float = 0.5  # PF action bound |r_d|, rad/s
     u_max: float = 2.0  # formation action bound, u_d in [0, u_max] m/s
@@ -112,31 +136,40 @@ class FleetConfig:
     lambda_y: float = 1.0
     c: float = 0.0
     pf_integral: bool = False  # X_PF gets a seventh input, y_int, a banded leaky integral of y_e (not in the letter)
-    heading_policy: Any = "los"  # formation headings: a guidance law name, or callable(PathErrors[, y_int]) -> r_d
+    heading_policy: Any = (
+        "los"  # formation headings: a guidance law name, or callable(PathErrors[, y_int]) -> r_d
+    )
     guidance: Any = None  # GuidanceConfig (or dict) of the named heading law
     leader_controlled: bool = False  # formation: the leader's action sets its u_d
     potential_field: bool = False  # formation: u_d = u_c + zeta_u(alpha_e) where |alpha_e| < 1 deg
     faults: list = field(default_factory=list)  # [{"agent": "follower_1", "t": 10.0}]
     action_out_of_bounds: str = "raise"  # raise | clip
     # per-episode randomisation (None = off); draws are seeded by reset(seed=...)
-    random_speed: Optional[tuple] = None  # (lo, hi) m/s
-    random_y_e: Optional[tuple] = None  # (lo, hi) m, added to initial_y_e
-    random_psi_deg: Optional[tuple] = None  # (lo, hi) deg, added to initial_psi_deg
-    random_path_angle_deg: Optional[tuple] = None  # (lo, hi) deg, rotates the whole scenario
-    random_time_offset: Optional[tuple] = None  # (lo, hi) s, phase of omega(t)
-    random_start_along: Optional[tuple] = None  # (lo, hi) m, added to each follower's start_along (formation)
-    random_path_length: Optional[tuple] = None  # (lo, hi) m, length of the path: x_e starts at -L (path following)
+    random_speed: tuple | None = None  # (lo, hi) m/s
+    random_y_e: tuple | None = None  # (lo, hi) m, added to initial_y_e
+    random_psi_deg: tuple | None = None  # (lo, hi) deg, added to initial_psi_deg
+    random_path_angle_deg: tuple | None = None  # (lo, hi) deg, rotates the whole scenario
+    random_time_offset: tuple | None = None  # (lo, hi) s, phase of omega(t)
+    random_start_along: tuple | None = (
+        None  # (lo, hi) m, added to each follower's start_along (formation)
+    )
+    random_path_length: tuple | None = (
+        None  # (lo, hi) m, length of the path: x_e starts at -L (path following)
+    )
     # waypoint routes (usv_marl/route.py, docs/envs.md): the leader's route replaces path_start -> path_end, and
     # every other vehicle follows it moved by its slot's offset
-    route: Optional[list] = None  # [[x, y], ...] (NED, m), at least 2 waypoints
-    acceptance_radius: float = 5.0  # R, m: a leg ends inside the circle of radius R around its end (or x_e >= -R)
+    route: list | None = None  # [[x, y], ...] (NED, m), at least 2 waypoints
+    acceptance_radius: float = (
+        5.0  # R, m: a leg ends inside the circle of radius R around its end (or x_e >= -R)
+    )
     switching: str = "circle"  # circle | along_track
     # a random route per episode: {"legs": [lo, hi], "max_turn_deg": deg, "leg_length": [lo, hi] m}
     # (path following: every vehicle draws its own; formation: the leader's, the followers offset from it)
-    random_route: Optional[dict] = None
-    # formation on a route: the leader's speed u_c near each turn, {"speed": m/s, "before": m, "after": m}
-    # (within `before` m of the end of a leg that is not the last, and `after` m of the start of one that is not the first)
-    turn_speed: Optional[dict] = None
+    random_route: dict | None = None
+    # formation on a route: the leader's speed u_c near each turn,
+    # {"speed": m/s, "before": m, "after": m} (within `before` m of the end of a leg that is not
+    # the last, and `after` m of the start of one that is not the first)
+    turn_speed: dict | None = None
     sim: Any = None  # SimConfig or dict
     vessel: Any = None  # VesselConfig or dict
     controller: Any = None  # ControllerConfig or dict
@@ -152,13 +185,19 @@ class FleetConfig:
         if self.followers is None:
             self.followers = default_followers(self.num_followers)
         if len(self.followers) != self.num_followers:
-            raise ValueError(f"followers lists {len(self.followers)} slots for num_followers={self.num_followers}")
+            raise ValueError(
+                f"followers lists {len(self.followers)} slots for num_followers={self.num_followers}"
+            )
         for i, f in enumerate(self.followers):
             unknown = set(f) - {"offset", "alpha_d_deg", "start_along"}
             if unknown:
-                raise ValueError(f"followers[{i}]: unknown keys {sorted(unknown)} (known: offset, alpha_d_deg, start_along)")
+                raise ValueError(
+                    f"followers[{i}]: unknown keys {sorted(unknown)} (known: offset, alpha_d_deg, start_along)"
+                )
             if "alpha_d_deg" in f and not (0 < abs(float(f["alpha_d_deg"])) < 180):
-                raise ValueError(f"followers[{i}].alpha_d_deg must be in (-180, 0) or (0, 180), got {f['alpha_d_deg']}")
+                raise ValueError(
+                    f"followers[{i}].alpha_d_deg must be in (-180, 0) or (0, 180), got {f['alpha_d_deg']}"
+                )
         self.sim = _as(self.sim, SimConfig)
         self.vessel = _as(self.vessel, VesselConfig)
         self.controller = _as(self.controller, ControllerConfig)
@@ -166,26 +205,44 @@ class FleetConfig:
         self.disturbance = _flag(self.disturbance, DisturbanceConfig)
         self.uncertainty = _flag(self.uncertainty, UncertaintyConfig)
         if self.action_out_of_bounds not in ("raise", "clip"):
-            raise ValueError(f"action_out_of_bounds must be 'raise' or 'clip', got {self.action_out_of_bounds!r}")
+            raise ValueError(
+                f"action_out_of_bounds must be 'raise' or 'clip', got {self.action_out_of_bounds!r}"
+            )
         if isinstance(self.heading_policy, str) and self.heading_policy not in GUIDANCE_LAWS:
-            raise ValueError(f"unknown heading_policy {self.heading_policy!r} (known: {', '.join(GUIDANCE_LAWS)} or a callable)")
+            raise ValueError(
+                f"unknown heading_policy {self.heading_policy!r} (known: {', '.join(GUIDANCE_LAWS)} or a callable)"
+            )
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.switching not in SWITCHING:
-            raise ValueError(f"switching must be one of {', '.join(SWITCHING)}, got {self.switching!r}")
+            raise ValueError(
+                f"switching must be one of {', '.join(SWITCHING)}, got {self.switching!r}"
+            )
         if self.route is not None:
             check_waypoints(self.route, float(self.acceptance_radius), "route")
-            check_offset_routes(self.route, float(self.acceptance_radius), [float(f.get("offset", 0.0)) for f in self.followers])
+            check_offset_routes(
+                self.route,
+                float(self.acceptance_radius),
+                [float(f.get("offset", 0.0)) for f in self.followers],
+            )
             if self.random_route is not None:
                 raise ValueError("route and random_route: set one of them, not both")
         if self.turn_speed is not None:
             ts = dict(self.turn_speed)
-            if set(ts) != {"speed", "before", "after"} or any(not float(v) >= 0 for v in ts.values()):
-                raise ValueError(f"turn_speed must be {{speed, before, after}}, each >= 0, got {ts}")
+            if set(ts) != {"speed", "before", "after"} or any(
+                not float(v) >= 0 for v in ts.values()
+            ):
+                raise ValueError(
+                    f"turn_speed must be {{speed, before, after}}, each >= 0, got {ts}"
+                )
             self.turn_speed = {k: float(v) for k, v in ts.items()}
         if self.random_route is not None:
-            self.random_route = _check_random_route(self.random_route, float(self.acceptance_radius), self.task,
-                                                    [float(f.get("offset", 0.0)) for f in self.followers])  # fmt: skip
+            self.random_route = _check_random_route(
+                self.random_route,
+                float(self.acceptance_radius),
+                self.task,
+                [float(f.get("offset", 0.0)) for f in self.followers],
+            )
 
     @property
     def routed(self) -> bool:
@@ -218,25 +275,35 @@ def _check_random_route(rr: dict, radius: float, task: str, offsets: list) -> di
     """``random_route`` with its defaults filled in, or one line naming what is wrong."""
     unknown = set(rr) - set(RANDOM_ROUTE_KEYS)
     if unknown:
-        raise ValueError(f"random_route: unknown keys {sorted(unknown)} (known: {', '.join(RANDOM_ROUTE_KEYS)})")
+        raise ValueError(
+            f"random_route: unknown keys {sorted(unknown)} (known: {', '.join(RANDOM_ROUTE_KEYS)})"
+        )
     out = {**RANDOM_ROUTE_KEYS, **rr}
     lo, hi = (int(v) for v in out["legs"])
     if not 1 <= lo <= hi:
-        raise ValueError(f"random_route.legs must be [lo, hi] with 1 <= lo <= hi, got {list(out['legs'])}")
+        raise ValueError(
+            f"random_route.legs must be [lo, hi] with 1 <= lo <= hi, got {list(out['legs'])}"
+        )
     turn = float(out["max_turn_deg"])
     if not 0 <= turn < 180:
         raise ValueError(f"random_route.max_turn_deg must be in [0, 180) deg, got {turn}")
     l0, l1 = (float(v) for v in out["leg_length"])
     if not 0 < l0 <= l1:
-        raise ValueError(f"random_route.leg_length must be [lo, hi] m with 0 < lo <= hi, got {list(out['leg_length'])}")
+        raise ValueError(
+            f"random_route.leg_length must be [lo, hi] m with 0 < lo <= hi, got {list(out['leg_length'])}"
+        )
     if radius > 0.5 * l0:
-        raise ValueError(f"acceptance_radius: {radius} m is larger than half the shortest random leg ({l0} m)")
+        raise ValueError(
+            f"acceptance_radius: {radius} m is larger than half the shortest random leg ({l0} m)"
+        )
     if task == "formation" and offsets:
         # an inner follower's leg is shortened by |offset| tan(turn / 2) at each end; keep half of it
         shrink = 2 * max(abs(o) for o in offsets) * math.tan(math.radians(turn) / 2)
         if l0 - shrink < 0.5 * l0:
-            raise ValueError(f"random_route: with followers {max(abs(o) for o in offsets):g} m off the route, turns up to "
-                             f"{turn:g} deg need legs of at least {2 * shrink:.3g} m (leg_length starts at {l0:g} m)")  # fmt: skip
+            raise ValueError(
+                f"random_route: with followers {max(abs(o) for o in offsets):g} m off the route, turns up to "
+                f"{turn:g} deg need legs of at least {2 * shrink:.3g} m (leg_length starts at {l0:g} m)"
+            )
     out["legs"], out["leg_length"] = (lo, hi), (l0, l1)
     return out
 
@@ -297,7 +364,9 @@ class Out(NamedTuple):
 class FleetTask:
     """E episodes of 1 leader + N followers over one FleetCore of batch (E, 1 + N)."""
 
-    def __init__(self, cfg: FleetConfig, num_envs: int = 1, device: torch.device | str | None = None):
+    def __init__(
+        self, cfg: FleetConfig, num_envs: int = 1, device: torch.device | str | None = None
+    ):
         self.cfg = cfg
         self.E = int(num_envs)
         self.N = cfg.num_followers
@@ -305,31 +374,45 @@ class FleetTask:
         sim = cfg.sim
         if device is not None:
             sim = dataclasses.replace(sim, device=str(device))
-        compile_ = bool(sim.compile)  # one graph per step: action check, task logic and the core's closed loop
-        self.core = make_core(cfg.vessel, cfg.controller, sim, (self.E, self.A), cfg.disturbance, cfg.uncertainty)
+        # one graph per step: action check, task logic and the core's closed loop
+        compile_ = bool(sim.compile)
+        self.core = make_core(
+            cfg.vessel, cfg.controller, sim, (self.E, self.A), cfg.disturbance, cfg.uncertainty
+        )
         self.device = self.core.device
         self.dtype = self.core.dtype
         self.dt = float(self.core.dt)
         self.formation = cfg.task == "formation"
-        self.law = make_guidance(dataclasses.replace(cfg.guidance, name=cfg.heading_policy)) if isinstance(cfg.heading_policy, str) else None
-        self.heading_fn: Callable | None = None if isinstance(cfg.heading_policy, str) else cfg.heading_policy
+        self.law = (
+            make_guidance(dataclasses.replace(cfg.guidance, name=cfg.heading_policy))
+            if isinstance(cfg.heading_policy, str)
+            else None
+        )
+        self.heading_fn: Callable | None = (
+            None if isinstance(cfg.heading_policy, str) else cfg.heading_policy
+        )
         # a heading policy that reads y_int (a PFACN trained with it) says so
         self.heading_integral = bool(getattr(self.heading_fn, "integral", False))
-        self.integral = bool(cfg.pf_integral) or self.heading_integral  # y_int is advanced each step
+        # y_int is advanced each step
+        self.integral = bool(cfg.pf_integral) or self.heading_integral
         self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c)
         (ll, lh), (fl, fh) = cfg.action_bounds
         self.act_low = self._t([ll] + [fl] * self.N)
         self.act_high = self._t([lh] + [fh] * self.N)
         f = cfg.followers
         self.offsets = self._t([0.0] + [float(x.get("offset", 0.0)) for x in f])
-        self.alpha_d0 = self._t([0.0] + [math.radians(float(x.get("alpha_d_deg", 90.0))) for x in f])
+        self.alpha_d0 = self._t(
+            [0.0] + [math.radians(float(x.get("alpha_d_deg", 90.0))) for x in f]
+        )
         along = [0.0] + [float(x.get("start_along", 0.0)) for x in f]
         self.start_along = self._t(along if self.formation else [0.0] * self.A)
         fault_t = [INF] * self.A
         for fl_ in cfg.faults:
             i = cfg.agent_index(fl_["agent"])
             if self.formation and i == 0:
-                raise ValueError("faults: the leader cannot leave in the formation task (only followers)")
+                raise ValueError(
+                    "faults: the leader cannot leave in the formation task (only followers)"
+                )
             fault_t[i] = min(fault_t[i], float(fl_["t"]))
         self.fault_t0 = self._t(fault_t)
         # (A,) bool: whose action is used (the formation leader's only with leader_controlled)
@@ -342,7 +425,11 @@ class FleetTask:
         self.carry: Carry | None = None
         self.out: Out | None = None
         # size_asserts off: dynamo's guards already check every input's shape and strides
-        self._step_fn = torch.compile(self._step_pure, dynamic=False, options={"size_asserts": False}) if compile_ else self._step_pure
+        self._step_fn = (
+            torch.compile(self._step_pure, dynamic=False, options={"size_asserts": False})
+            if compile_
+            else self._step_pure
+        )
 
     def _t(self, x) -> Tensor:
         return torch.as_tensor(x, device=self.device, dtype=self.dtype)
@@ -373,14 +460,20 @@ class FleetTask:
         dy = self._uniform(cfg.random_y_e, 0.0, E)
         dpsi = self._uniform(cfg.random_psi_deg, 0.0, E)
         rot = self._uniform(cfg.random_path_angle_deg, 0.0, E)
-        toff = self._uniform(cfg.random_time_offset, 0.0, E) + float(cfg.disturbance.time_offset if hasattr(cfg.disturbance, "time_offset") else 0.0)
-        cast = lambda a: a.to(device=self.device, dtype=self.dtype)  # noqa: E731
+        toff = self._uniform(cfg.random_time_offset, 0.0, E) + float(
+            cfg.disturbance.time_offset if hasattr(cfg.disturbance, "time_offset") else 0.0
+        )
+        cast = lambda a: a.to(device=self.device, dtype=self.dtype)
         speed, dy, dpsi, rot, toff = map(cast, (speed, dy, dpsi, rot, toff))
         # leader path, rotated about its start point by the random path angle
         s0 = self._t(list(cfg.path_start)).expand(E, 2)
         d = (self._t(list(cfg.path_end)) - self._t(list(cfg.path_start))).expand(E, 2)
         if cfg.random_path_length is not None:  # the end point slides along the path: x_e(0) = -L
-            d = d / d.norm(dim=-1, keepdim=True) * cast(self._uniform(cfg.random_path_length, 0.0, E))[:, None]
+            d = (
+                d
+                / d.norm(dim=-1, keepdim=True)
+                * cast(self._uniform(cfg.random_path_length, 0.0, E))[:, None]
+            )
         th = torch.deg2rad(rot)
         c, s = torch.cos(th), torch.sin(th)
         e0 = s0 + torch.stack((c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]), dim=-1)
@@ -388,7 +481,11 @@ class FleetTask:
             waypoints, last_leg = self._routes(th, cast)
             start, end = waypoints[:, :, 0], waypoints[:, :, 1]
         else:
-            start, end = offset_path(s0[:, None, :].expand(E, A, 2), e0[:, None, :].expand(E, A, 2), self.offsets.expand(E, A))
+            start, end = offset_path(
+                s0[:, None, :].expand(E, A, 2),
+                e0[:, None, :].expand(E, A, 2),
+                self.offsets.expand(E, A),
+            )
             waypoints = torch.stack((start, end), dim=2)
             last_leg = torch.zeros((E, A), device=self.device, dtype=torch.long)
         gamma = path_angle(start, end)
@@ -396,7 +493,9 @@ class FleetTask:
         along = self.start_along.expand(E, A)
         if cfg.random_start_along is not None and self.formation:
             lo, hi = (float(v) for v in cfg.random_start_along)
-            d_al = lo + (hi - lo) * torch.rand((E, A), generator=self.generator, dtype=torch.float64)
+            d_al = lo + (hi - lo) * torch.rand(
+                (E, A), generator=self.generator, dtype=torch.float64
+            )
             d_al[:, 0] = 0.0  # the leader starts at its path's start
             along = along + cast(d_al)
         y_e0 = y0 + dy[:, None]
@@ -405,15 +504,26 @@ class FleetTask:
         psi = gamma + torch.deg2rad(cfg.initial_psi_deg + dpsi)[:, None]
         u = float(cfg.initial_u) if cfg.initial_u is not None else 0.0
         # u_c reaches every follower once, at t = 0 (Wi-Fi or acoustic link): the only exchange
-        scen = Scenario(start, end, gamma, self.alpha_d0.expand(E, A).clone(), speed, self.fault_t0.expand(E, A).clone(),
-                        speed[:, None].expand(E, A).clone(), waypoints, last_leg)  # fmt: skip
+        scen = Scenario(
+            start,
+            end,
+            gamma,
+            self.alpha_d0.expand(E, A).clone(),
+            speed,
+            self.fault_t0.expand(E, A).clone(),
+            speed[:, None].expand(E, A).clone(),
+            waypoints,
+            last_leg,
+        )
         exchanged = torch.zeros((E, A), dtype=torch.long, device=self.device)
         if self.formation:
             exchanged[:, 1:] = 1
         if not hasattr(self, "communication_events") or mask is None:
             self.communication_events = exchanged
         else:
-            self.communication_events = self.communication_events + exchanged * mask.to(self.device).reshape(E, 1)
+            self.communication_events = self.communication_events + exchanged * mask.to(
+                self.device
+            ).reshape(E, 1)
         gs0 = init_guidance_state((E, A), self.device, self.dtype)
         carry0 = Carry(
             gs0,
@@ -444,10 +554,14 @@ class FleetTask:
                 self.carry.completed & ~ma,
             )
         legs = self._legs(self.scen, self.carry.leg)
-        out, _, _ = self._observe(self.core.state, self.scen, legs, self.carry.active, None, self.core.t, self.carry.y_int)
+        out, _, _ = self._observe(
+            self.core.state, self.scen, legs, self.carry.active, None, self.core.t, self.carry.y_int
+        )
         zero_b = torch.zeros((E, A), device=self.device, dtype=torch.bool)
         out = out._replace(
-            reward=torch.zeros((E, A), device=self.device, dtype=self.dtype), terminated=zero_b, truncated=zero_b
+            reward=torch.zeros((E, A), device=self.device, dtype=self.dtype),
+            terminated=zero_b,
+            truncated=zero_b,
         )
         if mask is None or self.out is None:
             self.out = out
@@ -469,20 +583,27 @@ class FleetTask:
         else:
             rr = cfg.random_route
             n = E * (A if not self.formation else 1)
-            wp, last = random_routes(self.generator, n, rr["legs"], rr["max_turn_deg"], rr["leg_length"])
+            wp, last = random_routes(
+                self.generator, n, rr["legs"], rr["max_turn_deg"], rr["leg_length"]
+            )
             rel = cast(wp)
             p0 = self._t(list(cfg.path_start)).expand(n, 2)
             last = last.to(self.device).reshape(E, -1).expand(E, A)
             th = th.repeat_interleave(n // E)
         c, s = torch.cos(th)[:, None], torch.sin(th)[:, None]
-        rot = torch.stack((c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]), dim=-1)
+        rot = torch.stack(
+            (c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]), dim=-1
+        )
         lead = p0[:, None, :] + rot  # (n, W, 2)
-        if cfg.route is None and not self.formation:  # own routes, moved off each other like parallel paths
+        # own routes, moved off each other like parallel paths
+        if cfg.route is None and not self.formation:
             lead = lead.reshape(E, A, *lead.shape[1:])
             g = path_angle(lead[:, :, 0], lead[:, :, 1])
             n_ = torch.stack((-torch.sin(g), torch.cos(g)), dim=-1)
             return lead + (self.offsets[None, :, None] * n_)[:, :, None, :], last
-        return offset_route(lead[:, None].expand(E, A, *lead.shape[1:]), self.offsets.expand(E, A)), last
+        return offset_route(
+            lead[:, None].expand(E, A, *lead.shape[1:]), self.offsets.expand(E, A)
+        ), last
 
     def _legs(self, scen: Scenario, leg: Tensor) -> Legs:
         """Every vehicle's leg in force (its one segment when the task has no routes)."""
@@ -507,7 +628,9 @@ class FleetTask:
         """Raise (or clip, per ``action_out_of_bounds``) for non-finite or out-of-range actions.
         Returns the (E, A) action. Raising costs one host sync per step."""
         if action.shape != (self.E, self.A):
-            raise ValueError(f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}")
+            raise ValueError(
+                f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}"
+            )
         action = action.to(device=self.device, dtype=self.dtype)
         if self.cfg.action_out_of_bounds == "clip":
             action = torch.nan_to_num(action, nan=0.0)
@@ -530,11 +653,20 @@ class FleetTask:
         closed loop, observations, rewards, dones) does the whole step; with ``sim.compile``
         it is one compiled graph. Nothing is committed when the action check fails."""
         if action.shape != (self.E, self.A):
-            raise ValueError(f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}")
+            raise ValueError(
+                f"action must have shape ({self.E}, {self.A}), got {tuple(action.shape)}"
+            )
         action = action.to(device=self.device, dtype=self.dtype)
         core = self.core
         s, c, steps, carry, out, bad, u_d = self._step_fn(
-            core.state, core.ctrl, core.steps, core.time_offset, self.carry, self.scen, action, not checked
+            core.state,
+            core.ctrl,
+            core.steps,
+            core.time_offset,
+            self.carry,
+            self.scen,
+            action,
+            not checked,
         )
         if bad is not None and bool(bad):  # the one host sync of "raise" mode
             self.check_action(action)  # raises with the offending agent's name
@@ -544,7 +676,17 @@ class FleetTask:
         self.last_command = u_d  # (E, A) the u_d applied this step (after the potential switch)
         return out
 
-    def _step_pure(self, st: VesselState, ctrl, steps: Tensor, t0: Tensor, carry: Carry, scen: Scenario, action: Tensor, check: bool):
+    def _step_pure(
+        self,
+        st: VesselState,
+        ctrl,
+        steps: Tensor,
+        t0: Tensor,
+        carry: Carry,
+        scen: Scenario,
+        action: Tensor,
+        check: bool,
+    ):
         """One whole step as a pure function of the state; returns (state, controller state,
         core steps, carry, out, bad) with bad the 0-d "some action is out of bounds" flag
         (None when not checked or when clipping)."""
@@ -561,7 +703,9 @@ class FleetTask:
         u_d, r_d, gs, leaving, still = self._pre(st, t, carry, scen, action)
         s, c, info = core._closed_loop(st, ctrl, t, t0, u_d, r_d)
         steps = steps + 1
-        new_carry, out = self._post(s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still)
+        new_carry, out = self._post(
+            s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still
+        )
         return s, c, steps, new_carry, out, bad, u_d
 
     # the task halves of _step_pure, around the core's closed loop
@@ -575,21 +719,29 @@ class FleetTask:
             if self.law is not None:
                 r_d, gs = self.law.step(gs, errs, st, legs.gamma_p, legs.end, self.dt)
             else:
-                r_d = (self.heading_fn(errs, carry.y_int) if self.heading_integral else self.heading_fn(errs)).to(action.dtype)
+                r_d = (
+                    self.heading_fn(errs, carry.y_int)
+                    if self.heading_integral
+                    else self.heading_fn(errs)
+                ).to(action.dtype)
             tl = t[:, 0]
             u_c = scen.speed
             if cfg.speed_burst:
                 b = cfg.speed_burst
                 burst = (tl >= float(b["start"])) & (tl < float(b["end"]))
                 u_c = torch.where(burst, torch.full_like(u_c, float(b["speed"])), u_c)
-            if cfg.turn_speed is not None and cfg.routed:  # the leader slows near each turn of its route
+            # the leader slows near each turn of its route
+            if cfg.turn_speed is not None and cfg.routed:
                 ts, x_e = cfg.turn_speed, errs.x_e[:, 0]
                 length = (legs.end - legs.start)[:, 0].norm(dim=-1)
                 leg0 = carry.leg[:, 0]
-                near = ((-x_e < ts["before"]) & (leg0 < scen.last_leg[:, 0])) | ((length + x_e < ts["after"]) & (leg0 > 0))
+                near = ((-x_e < ts["before"]) & (leg0 < scen.last_leg[:, 0])) | (
+                    (length + x_e < ts["after"]) & (leg0 > 0)
+                )
                 u_c = torch.where(near, torch.full_like(u_c, ts["speed"]), u_c)
             u_d = action
-            if cfg.potential_field:  # followers use the u_c they received at t = 0, not the leader's speed now
+            # followers use the u_c they received at t = 0, not the leader's speed now
+            if cfg.potential_field:
                 be = bearing_errors(_agent(st, 0), st, scen.alpha_d, legs.gamma_p[:, :1])
                 u_d = formation_speed_command(be.alpha_e, u_d, scen.u_c_known)
             if not cfg.leader_controlled:
@@ -605,15 +757,31 @@ class FleetTask:
         r_d = torch.where(active, r_d, zero)
         return u_d, r_d, gs, leaving, still
 
-    def _post(self, st: VesselState, t: Tensor, info, carry: Carry, scen: Scenario, r_d, gs, leaving, still):
+    def _post(
+        self,
+        st: VesselState,
+        t: Tensor,
+        info,
+        carry: Carry,
+        scen: Scenario,
+        r_d,
+        gs,
+        leaving,
+        still,
+    ):
         cfg = self.cfg
         steps = carry.steps + 1
         r_d_dot = (r_d - carry.r_d_prev) / self.dt
         leg, completed, y_int0 = carry.leg, carry.completed, carry.y_int
         legs = self._legs(scen, leg)
-        if cfg.routed:  # the leg switch (usv_marl/route.py); a switched vehicle's law restarts on the new leg
+        # the leg switch (usv_marl/route.py); a switched vehicle's law restarts on the new leg
+        if cfg.routed:
             x_e = path_errors(st, legs.end, legs.gamma_p).x_e
-            ended = leg_ended(st.x, st.y, x_e, legs.end, float(cfg.acceptance_radius), cfg.switching) & still & ~completed
+            ended = (
+                leg_ended(st.x, st.y, x_e, legs.end, float(cfg.acceptance_radius), cfg.switching)
+                & still
+                & ~completed
+            )
             leg, switched, done = advance(leg, scen.last_leg, ended)
             completed = completed | done
             gs = reset_guidance_state(gs, switched)
@@ -627,7 +795,16 @@ class FleetTask:
         new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving, y_int, leg, completed)
         return new_carry, out._replace(terminated=terminated, truncated=truncated)
 
-    def _observe(self, st: VesselState, scen: Scenario, legs: Legs, active: Tensor, stepped, t: Tensor, y_int: Tensor):
+    def _observe(
+        self,
+        st: VesselState,
+        scen: Scenario,
+        legs: Legs,
+        active: Tensor,
+        stepped,
+        t: Tensor,
+        y_int: Tensor,
+    ):
         """Observations, rewards and info of state ``st``; after a step (``stepped`` is
         (info, r_d_dot)) y_int also advances: y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k).
         Returns (out, path errors, y_int)."""
@@ -666,10 +843,14 @@ class FleetTask:
         lists only, so it loads with ``torch.load(weights_only=True)``."""
         core = self.core
         d = {
-            "core": {"state": _pack(core.state), "ctrl": _pack(core.ctrl), "steps": core.steps,
-                     "time_offset": core.time_offset},
+            "core": {
+                "state": _pack(core.state),
+                "ctrl": _pack(core.ctrl),
+                "steps": core.steps,
+                "time_offset": core.time_offset,
+            },
             "generator": self.generator.get_state(),
-        }  # fmt: skip
+        }
         for k in ("scen", "carry", "out", "communication_events", "last_command"):
             if getattr(self, k, None) is not None:
                 d[k] = _pack(getattr(self, k))
@@ -708,7 +889,9 @@ class FleetTask:
 
     @property
     def pf_obs_bounds(self) -> tuple[tuple, tuple]:
-        return (PF_INT_OBS_LOW, PF_INT_OBS_HIGH) if self.cfg.pf_integral else (PF_OBS_LOW, PF_OBS_HIGH)
+        return (
+            (PF_INT_OBS_LOW, PF_INT_OBS_HIGH) if self.cfg.pf_integral else (PF_OBS_LOW, PF_OBS_HIGH)
+        )
 
     @property
     def time(self) -> Tensor:
@@ -748,6 +931,8 @@ def _unpack(d, like):
         return type(like)(**{f: _unpack(d[f], getattr(like, f)) for f in like._fields})
     if isinstance(like, Tensor):
         if tuple(d.shape) != tuple(like.shape):
-            raise ValueError(f"saved env state has shape {tuple(d.shape)}, this env {tuple(like.shape)}")
+            raise ValueError(
+                f"saved env state has shape {tuple(d.shape)}, this env {tuple(like.shape)}"
+            )
         return d.to(device=like.device, dtype=like.dtype)
     return d

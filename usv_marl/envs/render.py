@@ -26,7 +26,17 @@ import numpy as np
 
 from usv_marl.vessel import BEAM, LENGTH
 
-COLORS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
+COLORS = [
+    "tab:red",
+    "tab:blue",
+    "tab:green",
+    "tab:orange",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+]
 # hull outline in the body frame (x forward, y starboard), in units of (LENGTH, BEAM)
 HULL = np.array([[0.5, 0.0], [0.3, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.3, -0.5]])
 
@@ -46,7 +56,9 @@ class FleetFrame:
     title: str = ""
 
 
-def slot_points(pose: np.ndarray, paths: np.ndarray, alpha_d: np.ndarray, gamma_p: float) -> np.ndarray:
+def slot_points(
+    pose: np.ndarray, paths: np.ndarray, alpha_d: np.ndarray, gamma_p: float
+) -> np.ndarray:
     """Each follower's slot: where the ray from the leader at bearing alpha_d + gamma_p meets
     the follower's path (NaN for the leader and for rays parallel to the path)."""
     out = np.full((pose.shape[0], 2), np.nan)
@@ -63,8 +75,16 @@ def slot_points(pose: np.ndarray, paths: np.ndarray, alpha_d: np.ndarray, gamma_
 
 
 class FleetRenderer:
-    def __init__(self, task=None, human: bool = False, size=(8.0, 6.0), dpi: int = 80, window: float = 50.0,
-                 trail_s: float = 20.0, inset: bool = True):  # fmt: skip
+    def __init__(
+        self,
+        task=None,
+        human: bool = False,
+        size=(8.0, 6.0),
+        dpi: int = 80,
+        window: float = 50.0,
+        trail_s: float = 20.0,
+        inset: bool = True,
+    ):
         if not human:
             from matplotlib.backends.backend_agg import FigureCanvasAgg
             from matplotlib.figure import Figure
@@ -85,18 +105,37 @@ class FleetRenderer:
         from usv_marl.formation import route_points
 
         task = self.task
-        pose = np.stack([a[env_index].detach().cpu().double().numpy() for a in task.core.state[:3]], axis=-1)
+        pose = np.stack(
+            [a[env_index].detach().cpu().double().numpy() for a in task.core.state[:3]], axis=-1
+        )
         sc = task.scen
         legs = task._legs(sc, task.carry.leg)
         slots = None
-        if task.formation:  # the slots on the legs in force, at bearings relative to the leader's leg
-            seg = np.stack([legs.start[env_index].detach().cpu().double().numpy(),
-                            legs.end[env_index].detach().cpu().double().numpy()], axis=1)  # fmt: skip
-            slots = slot_points(pose, seg, sc.alpha_d[env_index].detach().cpu().double().numpy(),
-                                float(legs.gamma_p[env_index, 0]))  # fmt: skip
+        # the slots on the legs in force, at bearings relative to the leader's leg
+        if task.formation:
+            seg = np.stack(
+                [
+                    legs.start[env_index].detach().cpu().double().numpy(),
+                    legs.end[env_index].detach().cpu().double().numpy(),
+                ],
+                axis=1,
+            )
+            slots = slot_points(
+                pose,
+                seg,
+                sc.alpha_d[env_index].detach().cpu().double().numpy(),
+                float(legs.gamma_p[env_index, 0]),
+            )
         t = float(task.core.t[env_index, 0])
-        return FleetFrame(t, pose, route_points(task, env_index), list(task.cfg.agents),
-                          task.carry.active[env_index].cpu().numpy(), slots, f"{task.cfg.task}  t = {t:.1f} s")  # fmt: skip
+        return FleetFrame(
+            t,
+            pose,
+            route_points(task, env_index),
+            list(task.cfg.agents),
+            task.carry.active[env_index].cpu().numpy(),
+            slots,
+            f"{task.cfg.task}  t = {t:.1f} s",
+        )
 
     def draw(self, env_index: int = 0):
         """Draw the task's env ``env_index``; an (H, W, 3) uint8 array (None in human mode)."""
@@ -110,23 +149,46 @@ class FleetRenderer:
         fig, A = self.fig, f.pose.shape[0]
         fig.clf()
         # the camera's view on the left, the whole route beside it (never over a vessel)
-        ax = fig.add_axes([0.09, 0.08, 0.62, 0.85]) if self.inset else fig.add_axes([0.1, 0.08, 0.85, 0.85])
+        ax = (
+            fig.add_axes([0.09, 0.08, 0.62, 0.85])
+            if self.inset
+            else fig.add_axes([0.1, 0.08, 0.85, 0.85])
+        )
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("y east (m)")
         ax.set_ylabel("x north (m)")
         ax.grid(alpha=0.3)
         self.ax, self.A = ax, A
-        self.a_path, self.a_trail, self.a_hull, self.a_tick, self.a_ray, self.a_slot, self.a_label = ([] for _ in range(7))
+        (
+            self.a_path,
+            self.a_trail,
+            self.a_hull,
+            self.a_tick,
+            self.a_ray,
+            self.a_slot,
+            self.a_label,
+        ) = ([] for _ in range(7))
         for i in range(A):
             col = COLORS[i % len(COLORS)]
             self.a_path.append(ax.plot([], [], "--", color=col, lw=0.8, alpha=0.5)[0])
             self.a_trail.append(ax.plot([], [], "-", color=col, lw=1.2)[0])
-            self.a_hull.append(ax.add_patch(Polygon(np.zeros((5, 2)), closed=True, fc=col, ec=col, lw=1.0)))
+            self.a_hull.append(
+                ax.add_patch(Polygon(np.zeros((5, 2)), closed=True, fc=col, ec=col, lw=1.0))
+            )
             self.a_tick.append(ax.plot([], [], "-", color=col, lw=1.0)[0])
             self.a_ray.append(ax.plot([], [], ":", color=col, lw=0.8)[0])
             self.a_slot.append(ax.plot([], [], "o", mfc="none", mec=col, ms=9, mew=1.2)[0])
-            self.a_label.append(ax.annotate(f.names[i], (0, 0), textcoords="offset points", xytext=(8, 6), fontsize=8,
-                                            color=col, annotation_clip=False))  # fmt: skip
+            self.a_label.append(
+                ax.annotate(
+                    f.names[i],
+                    (0, 0),
+                    textcoords="offset points",
+                    xytext=(8, 6),
+                    fontsize=8,
+                    color=col,
+                    annotation_clip=False,
+                )
+            )
         self.title = ax.set_title("", fontsize=10)
         self.ins = None
         if self.inset:
@@ -143,7 +205,9 @@ class FleetRenderer:
             self.ins = ins
 
     def draw_frame(self, f: FleetFrame):
-        if self.history and (f.t < self.history[-1][0] or self.history[-1][1].shape != f.pose[:, :2].shape):
+        if self.history and (
+            f.t < self.history[-1][0] or self.history[-1][1].shape != f.pose[:, :2].shape
+        ):
             self.history = []  # a new episode (or another fleet)
         self.history.append((f.t, f.pose[:, :2].copy()))
         ts = np.array([h[0] for h in self.history])
@@ -168,8 +232,15 @@ class FleetRenderer:
             self.a_hull[i].set_xy(np.stack((y + bx * s + by * c, x + bx * c - by * s), -1))
             self.a_hull[i].set_facecolor(col if on[i] else "none")
             tick = 1.5 * LENGTH
-            self.a_tick[i].set_data([y + 0.5 * LENGTH * s, y + tick * s], [x + 0.5 * LENGTH * c, x + tick * c])
-            show_slot = f.slots is not None and i > 0 and bool(np.isfinite(f.slots[i]).all()) and bool(on[i])
+            self.a_tick[i].set_data(
+                [y + 0.5 * LENGTH * s, y + tick * s], [x + 0.5 * LENGTH * c, x + tick * c]
+            )
+            show_slot = (
+                f.slots is not None
+                and i > 0
+                and bool(np.isfinite(f.slots[i]).all())
+                and bool(on[i])
+            )
             if show_slot:
                 sx, sy = f.slots[i]
                 self.a_ray[i].set_data([f.pose[0, 1], sy], [f.pose[0, 0], sx])
@@ -206,22 +277,38 @@ class FleetRenderer:
         (ax0, ay0), (ax1, ay1) = ax.get_window_extent().get_points() * scale
         placed = []
         w_char, h = 0.62 * fontsize, 1.3 * fontsize
-        candidates = [(8, 6), (8, -6 - h), (-8, 6), (-8, -6 - h), (8, 8 + h), (8, -8 - 2 * h), (-8, 8 + h), (-8, -8 - 2 * h),
-                      (14, 10 + 2 * h), (14, -10 - 3 * h)]  # fmt: skip
+        candidates = [
+            (8, 6),
+            (8, -6 - h),
+            (-8, 6),
+            (-8, -6 - h),
+            (8, 8 + h),
+            (8, -8 - 2 * h),
+            (-8, 8 + h),
+            (-8, -8 - 2 * h),
+            (14, 10 + 2 * h),
+            (14, -10 - 3 * h),
+        ]
         for i in range(f.pose.shape[0]):
             px, py = ax.transData.transform((f.pose[i, 1], f.pose[i, 0])) * scale  # points
-            if not (ax0 <= px <= ax1 and ay0 <= py <= ay1):  # the vessel is out of view: so is its name
+            # the vessel is out of view: so is its name
+            if not (ax0 <= px <= ax1 and ay0 <= py <= ay1):
                 artists[i].set_visible(False)
                 continue
             artists[i].set_visible(True)
             w = w_char * len(f.names[i])
             first = None
-            for dx, dy in candidates + [(s * 8, d * (6 + k * h)) for k in range(2, 40) for s in (1, -1) for d in (1, -1)]:
+            for dx, dy in candidates + [
+                (s * 8, d * (6 + k * h)) for k in range(2, 40) for s in (1, -1) for d in (1, -1)
+            ]:
                 x0 = px + dx if dx > 0 else px + dx - w
                 box = (x0, py + dy, x0 + w, py + dy + h)
                 inside = ax0 <= box[0] and box[2] <= ax1 and ay0 <= box[1] and box[3] <= ay1
                 first = first or box
-                if inside and all(box[2] <= b[0] or box[0] >= b[2] or box[3] <= b[1] or box[1] >= b[3] for b in placed):
+                if inside and all(
+                    box[2] <= b[0] or box[0] >= b[2] or box[3] <= b[1] or box[1] >= b[3]
+                    for b in placed
+                ):
                     break
             else:  # no free place: the nearest one
                 box = first
@@ -237,14 +324,25 @@ class FleetRenderer:
             plt.close(self.fig)
 
 
-def frames_of_series(s: dict, paths: np.ndarray, names: list, every: int = 20, alpha_d=None, title: str = "",
-                     **renderer_kw) -> list:  # fmt: skip
+def frames_of_series(
+    s: dict,
+    paths: np.ndarray,
+    names: list,
+    every: int = 20,
+    alpha_d=None,
+    title: str = "",
+    **renderer_kw,
+) -> list:
     """RGB frames of a recorded run: ``s["t"]`` (T,), ``s["x"]``, ``s["y"]``, ``s["psi"]`` (T,) or
     (T, A), every ``every``-th step; ``paths`` (A, W, 2) routes (W = 2: segments); ``alpha_d``
     (A,) marks the slots, on the legs ``s["leg"]`` (T,) or (T, A) in force (the first without it)."""
     T = len(s["t"])
     x, y, psi = (np.asarray(s[k]).reshape(T, -1) for k in ("x", "y", "psi"))
-    leg = np.asarray(s["leg"]).reshape(T, -1).astype(int) if "leg" in s else np.zeros((T, paths.shape[0]), int)
+    leg = (
+        np.asarray(s["leg"]).reshape(T, -1).astype(int)
+        if "leg" in s
+        else np.zeros((T, paths.shape[0]), int)
+    )
     r = FleetRenderer(**renderer_kw)
     rows = np.arange(paths.shape[0])
     out = []
@@ -255,8 +353,15 @@ def frames_of_series(s: dict, paths: np.ndarray, names: list, every: int = 20, a
             seg = np.stack([paths[rows, leg[k]], paths[rows, leg[k] + 1]], axis=1)
             gamma = math.atan2(*(seg[0, 1] - seg[0, 0])[::-1])
             slots = slot_points(pose, seg, np.asarray(alpha_d), gamma)
-        frame = FleetFrame(float(s["t"][k]), pose, paths, names, np.ones(pose.shape[0], bool), slots,
-                           f"{title}  t = {float(s['t'][k]):.1f} s")  # fmt: skip
+        frame = FleetFrame(
+            float(s["t"][k]),
+            pose,
+            paths,
+            names,
+            np.ones(pose.shape[0], bool),
+            slots,
+            f"{title}  t = {float(s['t'][k]):.1f} s",
+        )
         out.append(r.draw_frame(frame))
     return out
 

@@ -25,8 +25,14 @@ from torchrl.envs import EnvBase
 
 from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, FleetConfig, FleetTask
 
-
-_INTEGER_DTYPES = (torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64)  # converted to float
+_INTEGER_DTYPES = (
+    torch.bool,
+    torch.uint8,
+    torch.int8,
+    torch.int16,
+    torch.int32,
+    torch.int64,
+)  # converted to float
 
 
 class UsvFleetEnv(EnvBase):
@@ -45,19 +51,26 @@ class UsvFleetEnv(EnvBase):
     ):
         unknown = set(overrides) - set(FleetConfig.__dataclass_fields__)
         if unknown:
-            raise TypeError(f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})")
+            raise TypeError(
+                f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})"
+            )
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
         self.cfg = FleetConfig(task=task, num_followers=num_followers, **overrides)
         self.task = FleetTask(self.cfg, num_envs=int(num_envs), device=self.device)
         self.num_envs = int(num_envs)
-        self.groups = {"leader": 1} | ({"follower": self.cfg.num_followers} if self.cfg.num_followers else {})
+        self.groups = {"leader": 1} | (
+            {"follower": self.cfg.num_followers} if self.cfg.num_followers else {}
+        )
         self.group_map = {"leader": ["leader_0"]} | (
-            {"follower": [f"follower_{i}" for i in range(self.cfg.num_followers)]} if self.cfg.num_followers else {}
+            {"follower": [f"follower_{i}" for i in range(self.cfg.num_followers)]}
+            if self.cfg.num_followers
+            else {}
         )
         self._make_specs()
         self._group_sizes = [1] + ([self.cfg.num_followers] if self.cfg.num_followers else [])
         self._group_bs = [(g, torch.Size([self.num_envs, n])) for g, n in self.groups.items()]
-        self._action_shapes = {g: self.full_action_spec[g, "action"].shape for g in self.groups}  # checked in _step
+        # checked in _step
+        self._action_shapes = {g: self.full_action_spec[g, "action"].shape for g in self.groups}
         self._batch_size_E = torch.Size([self.num_envs])
         if seed is not None:
             self.set_seed(seed)
@@ -69,24 +82,45 @@ class UsvFleetEnv(EnvBase):
         (ll, lh), (fl, fh) = self.cfg.action_bounds
         obs, act, rew, done = {}, {}, {}, {}
         for g, n in self.groups.items():
-            lo, hi = (F_OBS_LOW, F_OBS_HIGH) if (formation and g == "follower") else self.task.pf_obs_bounds
+            lo, hi = (
+                (F_OBS_LOW, F_OBS_HIGH)
+                if (formation and g == "follower")
+                else self.task.pf_obs_bounds
+            )
             d = len(lo)
             low = torch.tensor(lo, dtype=torch.float32, device=dev).expand(E, n, d).clone()
             high = torch.tensor(hi, dtype=torch.float32, device=dev).expand(E, n, d).clone()
-            info = Composite({k: Unbounded(shape=(E, n), device=dev) for k in INFO_KEYS}, shape=(E, n), device=dev)
+            info = Composite(
+                {k: Unbounded(shape=(E, n), device=dev) for k in INFO_KEYS},
+                shape=(E, n),
+                device=dev,
+            )
             obs[g] = Composite(
-                observation=Bounded(low=low, high=high, shape=(E, n, d), dtype=torch.float32, device=dev),
+                observation=Bounded(
+                    low=low, high=high, shape=(E, n, d), dtype=torch.float32, device=dev
+                ),
                 info=info,
                 shape=(E, n),
                 device=dev,
             )
             a_lo, a_hi = (ll, lh) if g == "leader" else (fl, fh)
             act[g] = Composite(
-                action=Bounded(low=a_lo, high=a_hi, shape=(E, n, 1), dtype=torch.float32, device=dev), shape=(E, n), device=dev
+                action=Bounded(
+                    low=a_lo, high=a_hi, shape=(E, n, 1), dtype=torch.float32, device=dev
+                ),
+                shape=(E, n),
+                device=dev,
             )
-            rew[g] = Composite(reward=Unbounded(shape=(E, n, 1), dtype=torch.float32, device=dev), shape=(E, n), device=dev)
+            rew[g] = Composite(
+                reward=Unbounded(shape=(E, n, 1), dtype=torch.float32, device=dev),
+                shape=(E, n),
+                device=dev,
+            )
             done[g] = Composite(
-                {k: Categorical(n=2, shape=(E, n, 1), dtype=torch.bool, device=dev) for k in ("done", "terminated", "truncated")},
+                {
+                    k: Categorical(n=2, shape=(E, n, 1), dtype=torch.bool, device=dev)
+                    for k in ("done", "terminated", "truncated")
+                },
                 shape=(E, n),
                 device=dev,
             )
@@ -111,7 +145,12 @@ class UsvFleetEnv(EnvBase):
         trunc = out.truncated.unsqueeze(-1)
         done = term | trunc
         sizes = self._group_sizes
-        parts = [info.split(sizes, 1), done.split(sizes, 1), term.split(sizes, 1), trunc.split(sizes, 1)]
+        parts = [
+            info.split(sizes, 1),
+            done.split(sizes, 1),
+            term.split(sizes, 1),
+            trunc.split(sizes, 1),
+        ]
         if with_reward:
             rew = out.reward if out.reward.dtype == f32 else out.reward.float()
             parts.append(rew.unsqueeze(-1).split(sizes, 1))
@@ -119,7 +158,12 @@ class UsvFleetEnv(EnvBase):
         for j, (g, bs) in enumerate(self._group_bs):
             d = {
                 "observation": obs[j],
-                "info": new(dict(zip(INFO_KEYS, parts[0][j].unbind(-1))), batch_size=bs, device=dev, nested=False),
+                "info": new(
+                    dict(zip(INFO_KEYS, parts[0][j].unbind(-1))),
+                    batch_size=bs,
+                    device=dev,
+                    nested=False,
+                ),
                 "done": parts[1][j],
                 "terminated": parts[2][j],
                 "truncated": parts[3][j],
@@ -160,12 +204,20 @@ class UsvFleetEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         parts = []
-        for g, want in self._action_shapes.items():  # shape and dtype of each group's action, before anything runs
+        for (
+            g,
+            want,
+            # shape and dtype of each group's action, before anything runs
+        ) in self._action_shapes.items():
             a = tensordict.get((g, "action"), None)
             if not isinstance(a, torch.Tensor):
-                raise ValueError(f"({g!r}, 'action') is missing or not a tensor: expected shape {tuple(want)}")
+                raise ValueError(
+                    f"({g!r}, 'action') is missing or not a tensor: expected shape {tuple(want)}"
+                )
             if a.shape != want:
-                raise ValueError(f"({g!r}, 'action') must have shape {tuple(want)}, got {tuple(a.shape)}")
+                raise ValueError(
+                    f"({g!r}, 'action') must have shape {tuple(want)}, got {tuple(a.shape)}"
+                )
             if a.is_complex() or not (a.is_floating_point() or a.dtype in _INTEGER_DTYPES):
                 raise ValueError(f"({g!r}, 'action') must be a real tensor, got dtype {a.dtype}")
             parts.append(a)

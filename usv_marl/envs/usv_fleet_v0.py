@@ -10,6 +10,8 @@ See docs/envs.md for spaces, bounds, termination and every config key.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from gymnasium import spaces
@@ -18,9 +20,16 @@ from pettingzoo import ParallelEnv
 from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, FleetConfig, FleetTask
 
 
-def parallel_env(task: str = "path_following", num_followers: int = 2, render_mode: str | None = None, **overrides):
+def parallel_env(
+    task: str = "path_following",
+    num_followers: int = 2,
+    render_mode: str | None = None,
+    **overrides,
+):
     """Build the env; ``overrides`` are ``FleetConfig`` fields (see docs/envs.md)."""
-    return UsvFleetParallelEnv(task=task, num_followers=num_followers, render_mode=render_mode, **overrides)
+    return UsvFleetParallelEnv(
+        task=task, num_followers=num_followers, render_mode=render_mode, **overrides
+    )
 
 
 def env(**kwargs):  # PettingZoo convention: AEC version
@@ -30,14 +39,29 @@ def env(**kwargs):  # PettingZoo convention: AEC version
 
 
 class UsvFleetParallelEnv(ParallelEnv):
-    metadata = {"name": "usv_fleet_v0", "render_modes": ["rgb_array", "human"], "render_fps": 20, "is_parallelizable": True}
+    metadata = {  # noqa: RUF012 (PettingZoo reads it from the class)
+        "name": "usv_fleet_v0",
+        "render_modes": ["rgb_array", "human"],
+        "render_fps": 20,
+        "is_parallelizable": True,
+    }
 
-    def __init__(self, task: str = "path_following", num_followers: int = 2, render_mode: str | None = None, **overrides):
+    def __init__(
+        self,
+        task: str = "path_following",
+        num_followers: int = 2,
+        render_mode: str | None = None,
+        **overrides,
+    ):
         unknown = set(overrides) - set(FleetConfig.__dataclass_fields__)
         if unknown:
-            raise TypeError(f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})")
+            raise TypeError(
+                f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})"
+            )
         if render_mode not in (None, "rgb_array", "human"):
-            raise ValueError(f"unknown render_mode {render_mode!r} (known: None, 'rgb_array', 'human')")
+            raise ValueError(
+                f"unknown render_mode {render_mode!r} (known: None, 'rgb_array', 'human')"
+            )
         self.cfg = FleetConfig(task=task, num_followers=num_followers, **overrides)
         self.render_mode = render_mode
         self.task = FleetTask(self.cfg, num_envs=1)
@@ -45,14 +69,23 @@ class UsvFleetParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         (ll, lh), (fl, fh) = self.cfg.action_bounds
         pf_lo, pf_hi = self.task.pf_obs_bounds
-        pf_box = spaces.Box(np.array(pf_lo, np.float32), np.array(pf_hi, np.float32), dtype=np.float32)
-        f_box = spaces.Box(np.array(F_OBS_LOW, np.float32), np.array(F_OBS_HIGH, np.float32), dtype=np.float32)
+        pf_box = spaces.Box(
+            np.array(pf_lo, np.float32), np.array(pf_hi, np.float32), dtype=np.float32
+        )
+        f_box = spaces.Box(
+            np.array(F_OBS_LOW, np.float32), np.array(F_OBS_HIGH, np.float32), dtype=np.float32
+        )
         formation = self.cfg.task == "formation"
         self.observation_spaces = {
             a: (f_box if (formation and a != "leader_0") else pf_box) for a in self.possible_agents
         }
         self.action_spaces = {
-            a: spaces.Box(np.float32(ll if a == "leader_0" else fl), np.float32(lh if a == "leader_0" else fh), shape=(1,), dtype=np.float32)
+            a: spaces.Box(
+                np.float32(ll if a == "leader_0" else fl),
+                np.float32(lh if a == "leader_0" else fh),
+                shape=(1,),
+                dtype=np.float32,
+            )
             for a in self.possible_agents
         }
         self._low = np.array([ll] + [fl] * self.cfg.num_followers, np.float64)
@@ -100,13 +133,17 @@ class UsvFleetParallelEnv(ParallelEnv):
         index = self._index
         unknown = [a for a in actions if a not in index]
         if unknown:
-            raise ValueError(f"unknown agent(s) {unknown} in actions (known: {', '.join(self.possible_agents)})")
+            raise ValueError(
+                f"unknown agent(s) {unknown} in actions (known: {', '.join(self.possible_agents)})"
+            )
         # per-agent checks on Python floats: for a handful of agents much cheaper than numpy ufuncs
         a = [0.0] * len(self.possible_agents)
         clip = self.cfg.action_out_of_bounds == "clip"
         for name in self.agents:
             if name not in actions:
-                raise ValueError(f"missing action for agent {name!r} (active agents: {', '.join(self.agents)})")
+                raise ValueError(
+                    f"missing action for agent {name!r} (active agents: {', '.join(self.agents)})"
+                )
             v = _real_array(actions[name], name)
             if v.size != 1 or v.ndim > 1:
                 raise ValueError(f"action of {name!r} must have shape (1,), got shape {v.shape}")
@@ -115,12 +152,14 @@ class UsvFleetParallelEnv(ParallelEnv):
             i = index[name]
             x, lo, hi = a[i], self._low_f[i], self._high_f[i]
             if clip:
-                x = 0.0 if x != x else min(max(x, lo), hi)  # = np.clip(np.nan_to_num(x, nan=0), lo, hi)
+                # = np.clip(np.nan_to_num(x, nan=0), lo, hi), on Python floats
+                x = 0.0 if math.isnan(x) else min(max(x, lo), hi)
             elif not self._controlled_f[i]:
                 x = 0.0  # a scripted agent's action is not used
             elif not (lo <= x <= hi):  # also catches NaN and +-inf
                 raise ValueError(
-                    f"action of {name!r} is {np.float64(x)}, outside its space [{self._low[i]}, {self._high[i]}] (or not finite)"
+                    f"action of {name!r} is {np.float64(x)}, outside its space "
+                    f"[{self._low[i]}, {self._high[i]}] (or not finite)"
                 )
             a[i] = x
         act = torch.from_numpy(np.array(a, dtype=self._np_dtype).reshape(1, -1))
@@ -136,7 +175,7 @@ class UsvFleetParallelEnv(ParallelEnv):
 
     def _convert(self, out, agents):
         # whole arrays to numpy once (zero-copy on the CPU), then plain numpy/Python slicing
-        np_ = lambda x: x.numpy(force=True)[0]  # noqa: E731  (= detach().cpu().numpy(), zero-copy on the CPU)
+        np_ = lambda x: x.numpy(force=True)[0]
         obs_pf = np_(out.obs_pf).astype(np.float32, copy=False)
         obs_f = np_(out.obs_f).astype(np.float32, copy=False) if self._formation else obs_pf
         rew = np_(out.reward).tolist()
@@ -179,6 +218,7 @@ def _real_array(x, name: str) -> np.ndarray:
     complex numbers, objects)."""
     v = np.asarray(x)
     if v.dtype.kind not in "biuf":  # bool, int, unsigned, float
-        raise ValueError(f"action of {name!r} must be a real number of shape (1,), got {type(x).__name__} {x!r:.60}")
+        raise ValueError(
+            f"action of {name!r} must be a real number of shape (1,), got {type(x).__name__} {x!r:.60}"
+        )
     return v.astype(np.float64)
-
