@@ -28,20 +28,17 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "experiments"))
+import torch
+from hydra import compose, initialize_config_dir
 
-import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from reproduce import train  # noqa: E402
-
-from usv_marl.agents.checkpoint import atomic_save, load_actor, safe_load  # noqa: E402
-from usv_marl.agents.guidance import PF_OBS_DIMS, pf_ensemble_payload  # noqa: E402
-from usv_marl.config import ENSEMBLE_RULES  # noqa: E402
-from usv_marl.evaluate import run  # noqa: E402
-from usv_marl.stage_eval import validate_actor  # noqa: E402
-from usv_marl.train import _git_commit  # noqa: E402
+from usv_marl.agents.actor_guidance import PF_OBS_DIMS, pf_ensemble_payload
+from usv_marl.agents.checkpoint import atomic_save, load_actor, safe_load
+from usv_marl.config import ENSEMBLE_RULES
+from usv_marl.evaluate import run
+from usv_marl.live_eval import validate_actor
+from usv_marl.provenance import REPO_ROOT as ROOT
+from usv_marl.provenance import git_commit
+from usv_marl.studies import train_seeds
 
 EXPERIMENT = "pf_target"
 # training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's
@@ -130,7 +127,7 @@ def main(argv=None) -> None:
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
     extra = [*a.overrides, "threads=1", *([] if a.reuse else ["cache=false"])]
     sweep = a.sweep.resolve() if a.sweep else ROOT / "outputs" / "pretrained" / stamp
-    summaries = train(a.seeds, a.jobs, runs, sweep, extra, experiment=EXPERIMENT)
+    summaries = train_seeds(a.seeds, a.jobs, runs, sweep, extra, experiment=EXPERIMENT)
     members = []
     for s in a.seeds:
         last = summaries[s]["stages"][-1]
@@ -178,7 +175,7 @@ def main(argv=None) -> None:
         **({"reduce": a.reduce} if a.select == "ensemble" else {}),
         "experiment": EXPERIMENT,
         "seeds": a.seeds,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "torch": torch.__version__,
         "written_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         # the multirun's wall-clock; stages reused from the cache took none of it

@@ -22,10 +22,7 @@ import argparse
 import datetime
 import json
 import math
-import os
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import matplotlib
@@ -33,16 +30,14 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np
 from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-from reproduce_formation import FLEETS  # noqa: E402
-from reproduce_pf import distribution_run, figure3, training_episodes  # noqa: E402
-
-from usv_marl.evaluate import run  # noqa: E402
-from usv_marl.evaluation import converged  # noqa: E402
-from usv_marl.report import aggregate, write_report  # noqa: E402
+from usv_marl.evaluate import run
+from usv_marl.metrics import converged
+from usv_marl.plotting import plot_figure3
+from usv_marl.provenance import REPO_ROOT as ROOT
+from usv_marl.provenance import git_commit, git_dirty
+from usv_marl.report import aggregate, write_report
+from usv_marl.studies import FLEETS, distribution_run, train_seeds, training_episodes
 
 BASELINES = ["los", "plos", "ilos", "alos", "clos"]
 DISTRIBUTION_EPISODES = (
@@ -90,52 +85,6 @@ F_METRICS = [
     "speed_command_total_variation",
     "communication_events",
 ]
-
-
-def sh(cmd: list[str]) -> None:
-    print("+", " ".join(cmd), flush=True)
-    subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-
-
-def train(
-    seeds: list[int],
-    jobs: int,
-    runs: Path,
-    sweep: Path,
-    extra: list[str],
-    experiment: str = "formation",
-) -> dict[int, dict]:
-    """The curriculum ``experiment`` for every seed (one multirun); returns {seed: train_summary}."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "usv_marl.train",
-        "-m",
-        f"+experiment={experiment}",
-        f"seed={','.join(map(str, seeds))}",
-        f"runs_dir={runs}",
-        f"hydra.sweep.dir={sweep}",
-        "progress=false",
-        *extra,
-    ]
-    if jobs > 1:
-        cmd += ["hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}"]
-        cmd += [] if any(x.startswith("threads=") for x in extra) else ["threads=1"]
-    t0 = time.perf_counter()
-    sh(cmd)
-    wall = time.perf_counter() - t0
-    out = {}
-    for f in sweep.glob("*/train_summary.json"):
-        seed = int(OmegaConf.load(f.parent / ".hydra" / "config.yaml").seed)
-        out[seed] = json.loads(f.read_text())
-    missing = set(seeds) - set(out)
-    if missing:
-        raise SystemExit(
-            f"reproduce: no train_summary.json for seeds {sorted(missing)} under {sweep}"
-        )
-    for s in out.values():
-        s["sweep_wall_s"] = wall
-    return out
 
 
 def actors(summary: dict) -> dict[str, str]:
@@ -306,7 +255,7 @@ def fig3(ev: Evaluator, out: Path) -> Path:
             json.loads((f.parent / "metrics.json").read_text()),
             dict(np.load(f.parent / "timeseries.npz")),
         )
-    return figure3(res, out / "fig3.png")
+    return plot_figure3(res, out / "fig3.png")
 
 
 def cell(row: dict | None, f: str = "{:.3f}") -> str:
@@ -432,7 +381,7 @@ def main(argv=None) -> Path:
     ap.add_argument("overrides", nargs="*", help="extra overrides for every training job")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
-    summaries = train(a.seeds, a.jobs, a.runs, a.out / "train", a.overrides)
+    summaries = train_seeds(a.seeds, a.jobs, a.runs, a.out / "train", a.overrides)
     started = datetime.datetime.now(datetime.timezone.utc)
     policies = {s: actors(v) for s, v in sorted(summaries.items())}
     ev = Evaluator(a.out)
@@ -455,15 +404,7 @@ def main(argv=None) -> Path:
         else None
     )
 
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "usv_marl", "conf"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
+    commit, dirty = git_commit(short=True), git_dirty()
     how = (
         f"{a.jobs} jobs at a time on the joblib launcher, one thread each"
         if a.jobs > 1

@@ -10,26 +10,14 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import subprocess
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
 from usv_marl.evaluate import run
-
-ROOT = Path(__file__).resolve().parents[1]
-FLEETS = {
-    "paper (2 followers)": [],
-    "4 followers, +-60/+-120 deg, offsets 10/20 m": [
-        "scenario.followers=[{offset: 10, alpha_d_deg: 60, start_along: 5},{offset: -10, alpha_d_deg: -60, start_along: -5},"
-        "{offset: 20, alpha_d_deg: 120, start_along: -5},{offset: -20, alpha_d_deg: -120, start_along: 5}]"
-    ],
-    "6 followers, two rows and slots behind (+-135 deg)": [
-        "scenario.followers=[{offset: 10, alpha_d_deg: 90, start_along: 10},{offset: -10, alpha_d_deg: -90, start_along: -10},"
-        "{offset: 20, alpha_d_deg: 60, start_along: 0},{offset: -20, alpha_d_deg: -60, start_along: 0},"
-        "{offset: 10, alpha_d_deg: 135, start_along: -5},{offset: -10, alpha_d_deg: -135, start_along: 5}]"
-    ],
-}
+from usv_marl.provenance import REPO_ROOT as ROOT
+from usv_marl.provenance import git_commit
+from usv_marl.studies import FLEETS
 
 
 def fmt(x, f="{:.1f}"):
@@ -72,9 +60,7 @@ def main(argv=None) -> Path:
                     f"{fmt(m['recovery_time_s'])} | {fmt(m['max_alpha_error_after_formed_deg'], '{:.2f}')} | "
                     f"{m['speed_command_total_variation']:.2f} | {m['communication_events']} |"
                 )
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
+    commit = git_commit(short=True)
     md = a.out / "report.md"
     md.write_text(
         "# Figs. 4 and 5 on `paper_formation`, and plug-and-play fleets\n\n"

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import subprocess
 from pathlib import Path
 
 import matplotlib
@@ -27,13 +26,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from hydra import compose, initialize_config_dir
 
-from usv_marl.core import make_core
-from usv_marl.episodes import draw_pf_episodes
-from usv_marl.evaluate import make_pf_guidance, run
-from usv_marl.evaluation import pf_episodes_summary, simulate_pf
-from usv_marl.rewards import DEG
+from usv_marl.evaluate import run
+from usv_marl.plotting import plot_figure3
+from usv_marl.provenance import REPO_ROOT as ROOT
+from usv_marl.provenance import git_commit
+from usv_marl.studies import distribution_run, training_episodes
 
-ROOT = Path(__file__).resolve().parents[1]
 LAWS = ["ddpg", "los", "plos", "ilos", "alos", "clos"]
 
 
@@ -48,38 +46,6 @@ def evaluate_all(out: Path, checkpoint: str | None, extra: list[str]) -> dict:
             m = run(compose("evaluate", overrides=ov), d)
             res[g] = (m, dict(np.load(d / "timeseries.npz")))
     return res
-
-
-def training_episodes(
-    n: int, seed: int, path_length: float = 150.0, train_overrides: list[str] = ()
-) -> dict:
-    """``n`` episodes of the PFACN's training distribution (inside a Hydra config context): the
-    default one, or the one the ``env.*`` keys of ``train_overrides`` make."""
-    env = [o for o in train_overrides if o.lstrip("+~").startswith("env.")]
-    return draw_pf_episodes(
-        compose("train", overrides=["+experiment=pf_target", *env]), n, seed, path_length
-    )
-
-
-def distribution_run(overrides: list[str], ep: dict, duration: float = 60.0) -> dict:
-    """One guidance law (``evaluate`` overrides) on every episode of ``ep``, batched in one run,
-    under the disturbance and model uncertainty of the evaluation scenario (``paper_pf``: both on,
-    as in the default training env); each vessel's own phase of omega(t) and initial state come
-    from ``ep``, so ``scenario.disturbance.time_offset`` and ``scenario.initial_*`` do not apply."""
-    cfg = compose("evaluate", overrides=["scenario=paper_pf", "figures=false", *overrides])
-    sc, n = cfg.scenario, ep["speed"].shape[0]
-    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
-    s = simulate_pf(
-        core,
-        make_pf_guidance(cfg),
-        ep["start"],
-        ep["end"],
-        ep["pose"],
-        ep["speed"],
-        duration,
-        time_offset=ep["time_offset"],
-    )
-    return pf_episodes_summary(s, cfg.sim.dt)
 
 
 def distribution_sweep(checkpoint: str | None, extra: list[str], n: int, seed: int) -> dict:
@@ -114,31 +80,6 @@ def distribution_figure(dist: dict, path: Path) -> Path:
     return path
 
 
-def figure3(res: dict, path: Path) -> Path:
-    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
-    sc = next(iter(res.values()))[0]["config"]["scenario"]
-    s0, e0 = sc["path"]["start"], sc["path"]["end"]
-    ax[0, 0].plot([s0[1], e0[1]], [s0[0], e0[0]], "k--", lw=1, label="path")
-    for g, (_m, s) in res.items():
-        ax[0, 0].plot(s["y"], s["x"], label=g)
-        ax[0, 1].plot(s["t"], s["reward_target"], label=g)
-        ax[1, 0].plot(s["t"], s["psi_e"] * DEG, label=g)
-        if g in ("ddpg", "los"):
-            ax[1, 1].plot(s["t"], s["W1_norm"], label=f"{g}: |W1|")
-            ax[1, 1].plot(s["t"], s["W3_norm"], "--", label=f"{g}: |W3|")
-    ax[0, 0].set(title="(a) trajectories (NED)", xlabel="y east (m)", ylabel="x north (m)")
-    ax[0, 0].set_xlim(-15, 10)
-    ax[0, 1].set(title="(b) target reward r_PF", xlabel="t (s)")
-    ax[1, 0].set(title="(c) heading error psi_e (deg)", xlabel="t (s)")
-    ax[1, 1].set(title="(d) RBF weight norms", xlabel="t (s)")
-    for a in ax.flat:
-        a.legend(fontsize=8), a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
-
-
 def main(argv=None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/results/pf")
@@ -158,7 +99,7 @@ def main(argv=None) -> Path:
         ap.error(f"--episodes must be >= 1, got {a.episodes}")
     a.out.mkdir(parents=True, exist_ok=True)
     res = evaluate_all(a.out, a.checkpoint, a.overrides)
-    fig = figure3(res, a.out / "fig3.png")
+    fig = plot_figure3(res, a.out / "fig3.png")
     dist = distribution_sweep(a.checkpoint, a.overrides, a.episodes, a.episode_seed)
     dfig = distribution_figure(dist, a.out / "fig_distribution.png")
     drows = [
@@ -181,12 +122,7 @@ def main(argv=None) -> Path:
             f"| {g} | {m['cross_track_rmse_after_25s']:.3f} | {m['mean_reward_target']:.3f} | {st} | "
             f"{m['max_overshoot_m']:.2f} | {m['command_total_variation']:.3f} |"
         )
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-        ).stdout.strip()
-    except OSError:
-        commit = "unknown"
+    commit = git_commit(short=True)
     ck = a.checkpoint or "usv_marl/pretrained/pfacn.pt (shipped)"
     md = a.out / "report.md"
     md.write_text(

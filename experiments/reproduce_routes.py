@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import subprocess
 import time
 from pathlib import Path
 
@@ -34,12 +33,14 @@ from hydra import compose, initialize_config_dir
 from usv_marl.config import register_configs, validate_route
 from usv_marl.core import make_core
 from usv_marl.evaluate import make_pf_guidance, run
-from usv_marl.evaluation import route_metrics, simulate_route
 from usv_marl.geometry import PathErrors
+from usv_marl.metrics import route_metrics
+from usv_marl.provenance import REPO_ROOT as ROOT
+from usv_marl.provenance import cpu_model, git_commit
+from usv_marl.rollout import simulate_route
 from usv_marl.route import as_waypoints, random_routes, route_duration, turn_angles
 from usv_marl.vessel import VesselState
 
-ROOT = Path(__file__).resolve().parents[1]
 LAWS = ["ddpg", "los", "plos", "ilos", "alos", "clos"]
 # 4 followers with no retraining: the two abeam slots of the default, and two more on the same
 # offset paths at 135 deg (behind them), so the formation stays 20 m wide on 40 m crossings
@@ -241,9 +242,7 @@ def report(res: dict, survey: dict, out: Path, args, cpu: str) -> None:
     per = res["per"]
     default = law_table(per, slice(0, 1))
     rnd = law_table(per, slice(1, None))
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
-    ).stdout.strip()
+    commit = git_commit(short=True)
     lines = [
         "# Waypoint routes and the survey in formation",
         "",
@@ -343,14 +342,7 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     register_configs()
-    cpu = next(
-        (
-            ln.split(":", 1)[1].strip()
-            for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-            if ln.startswith("Model name")
-        ),
-        "unknown CPU",
-    )
+    cpu = cpu_model()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         res = compare_laws(args.routes, args.seed, args.checkpoint, args.quick)
         print(f"laws on routes: {res['steps']} steps in {res['wall_s']:.0f} s", flush=True)

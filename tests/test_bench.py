@@ -1,4 +1,4 @@
-"""The benchmark runs and reports what docs/training.md quotes (no timing is asserted here:
+"""The benchmark runs and reports the figures the results log quotes (no timing is asserted here:
 speeds are the benchmark's to print, not a test's to judge)."""
 
 import json

@@ -7,8 +7,8 @@ import torch
 from tensordict import TensorDict
 
 from usv_marl.agents.actor_critic import EnsembleActor
+from usv_marl.agents.actor_guidance import PFACN_PATH, load_pf_ensemble
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save
-from usv_marl.agents.guidance import PFACN_PATH, load_pf_ensemble
 
 
 def _actor_file(tmp_path, name, seed, obs_dim=6, bound=0.5):
@@ -95,13 +95,13 @@ def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
     """A written ensemble checkpoint (the shipped pfacn.pt's kind) loads through load_actor,
     as guidance=ddpg, guidance.checkpoint and curriculum.pf_checkpoint load it, to the mean of
     its members, and steers the formation task's ActorHeading with that mean."""
-    from usv_marl.agents.checkpoint import load_actor, safe_load
-    from usv_marl.agents.guidance import (
+    from usv_marl.agents.actor_guidance import (
         PF_OBS_DIMS,
         ActorHeading,
         load_pf_actor,
         pf_ensemble_payload,
     )
+    from usv_marl.agents.checkpoint import load_actor, safe_load
     from usv_marl.geometry import PathErrors
 
     paths = [_actor_file(tmp_path, f"m{i}.pt", seed=10 + i) for i in range(2)]
@@ -130,16 +130,19 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     """experiments/pretrained.py end to end on a tiny budget: two seeds trained (a multirun),
     their target policies as one ensemble file whose card is the one beside it, with each
     member's command and the ensemble's own paper_pf metrics; nothing else left beside it."""
+    import importlib.util
     import json
-    import sys
 
     from tests.conftest import CONF_DIR
 
-    sys.path.insert(0, str(__import__("pathlib").Path(CONF_DIR).parent / "experiments"))
-    import pretrained
+    # the script itself, loaded from its file as `python experiments/pretrained.py` runs it
+    path = __import__("pathlib").Path(CONF_DIR).parent / "experiments" / "pretrained.py"
+    spec = importlib.util.spec_from_file_location("pretrained", path)
+    pretrained = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pretrained)
 
+    from usv_marl.agents.actor_guidance import PF_OBS_DIMS
     from usv_marl.agents.checkpoint import load_actor, safe_load
-    from usv_marl.agents.guidance import PF_OBS_DIMS
 
     out = tmp_path / "ship" / "pfacn.pt"
     tiny = [
@@ -229,8 +232,8 @@ def test_median_ensemble_ignores_one_outlying_member(tmp_path):
     """guidance.ensemble_reduce=median: the per-step median of the members' r_d. Of [P, P, Q] it is
     P's command whatever Q commands (the mean is pulled towards Q); of three different members it
     is, step by step, the middle one; of two it is their mean."""
+    from usv_marl.agents.actor_guidance import load_pf_guidance
     from usv_marl.agents.checkpoint import load_actor
-    from usv_marl.agents.guidance import load_pf_guidance
 
     P, Q, R = (_actor_file(tmp_path, f"{n}.pt", s) for n, s in (("p", 0), ("q", 1), ("r", 2)))
     torch.manual_seed(0)
@@ -261,13 +264,13 @@ def test_ensemble_file_keeps_its_rule_and_the_config_replaces_it(tmp_path):
     """An ensemble checkpoint written with reduce=median loads as the median everywhere it loads
     (guidance.checkpoint, curriculum.pf_checkpoint); guidance.ensemble_reduce=mean replaces it; a
     file without the key (as the shipped pfacn.pt was written) is the mean."""
-    from usv_marl.agents.checkpoint import load_actor, safe_load
-    from usv_marl.agents.guidance import (
+    from usv_marl.agents.actor_guidance import (
         PF_OBS_DIMS,
         load_pf_actor,
         load_pf_guidance,
         pf_ensemble_payload,
     )
+    from usv_marl.agents.checkpoint import load_actor, safe_load
 
     paths = [_actor_file(tmp_path, f"m{i}.pt", seed=20 + i) for i in range(3)]
     f = atomic_save(pf_ensemble_payload(paths, reduce="median"), tmp_path / "med.pt")

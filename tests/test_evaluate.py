@@ -249,14 +249,9 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     from usv_marl.config import GuidanceConfig
     from usv_marl.core import make_core
     from usv_marl.episodes import draw_pf_episodes
-    from usv_marl.evaluation import (
-        BaselineGuidance,
-        pf_episodes_summary,
-        pf_metrics,
-        simulate_pf,
-        take,
-    )
     from usv_marl.guidance import make_guidance
+    from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
+    from usv_marl.rollout import BaselineGuidance, simulate_pf
 
     cfg = _train_cfg()
     sc = compose_eval("scenario=paper_pf").scenario

@@ -13,9 +13,9 @@ from usv_marl.config import (
     VesselConfig,
 )
 from usv_marl.core import make_core
-from usv_marl.evaluation import BaselineGuidance, simulate_pf
 from usv_marl.geometry import bearing_errors, offset_path, path_angle, path_errors
 from usv_marl.guidance import make_guidance
+from usv_marl.rollout import BaselineGuidance, simulate_pf
 from usv_marl.vessel import VesselState
 
 F64 = torch.float64

@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
+from usv_marl.agents.actor_guidance import ActorGuidance, ActorHeading, load_pf_guidance
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, load_actor
-from usv_marl.agents.guidance import ActorGuidance, ActorHeading, load_pf_guidance
 from usv_marl.envs.fleet import FleetConfig, FleetTask
 from usv_marl.geometry import (
     PF_INTEGRAL_BAND,
@@ -221,7 +221,7 @@ def test_integral_actor_evaluates_and_steers_the_formation():
 
     from tests.conftest import CONF_DIR
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.stage_eval import PFLiveEval
+    from usv_marl.live_eval import PFLiveEval
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         c = compose(

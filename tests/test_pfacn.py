@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from usv_marl.agents.guidance import PFACN_PATH
+from usv_marl.agents.actor_guidance import PFACN_PATH
 from usv_marl.evaluate import run
 
 S = math.sqrt(0.5)
@@ -72,7 +72,7 @@ def test_shipped_ddpg_beats_los_and_plos_on_paper_pf(evaluate):
 
 # The shipped ensemble converges in four of the five (12.9, 20.4, 19.7, 17.5 s); its seed-0
 # member alone in three; single seeds 3, 3, 2, 2, 2 of 3 (experiments/results/reproduce/report.md)
-MISS = "measured miss of the shipped fast-budget ensemble (see docs/training.md): "
+MISS = "measured miss of the shipped fast-budget ensemble (see experiments/results/LOG.md): "
 
 
 @pytest.mark.parametrize(
@@ -106,7 +106,8 @@ def test_over_episodes_of_the_training_distribution():
     from usv_marl.core import make_core
     from usv_marl.episodes import draw_pf_episodes
     from usv_marl.evaluate import make_pf_guidance
-    from usv_marl.evaluation import pf_episodes_summary, simulate_pf
+    from usv_marl.metrics import pf_episodes_summary
+    from usv_marl.rollout import simulate_pf
 
     out = {}
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):

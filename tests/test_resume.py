@@ -212,13 +212,13 @@ def test_env_state_round_trip_continues_identically():
 
 
 def test_corrupted_resume_checkpoint_is_one_clear_error(tmp_path):
-    from usv_marl.training import _restore
+    from usv_marl.stage_loop import restore_checkpoint
 
     ck = tmp_path / "stage_last.pt"
     atomic_save({"format": 1, "kind": "stage", "x": torch.zeros(1000)}, ck)
     ck.write_bytes(ck.read_bytes()[:300])
     with pytest.raises(CheckpointError, match="stage_last.pt is unreadable"):
-        _restore(ck, None, None, None, None, None)
+        restore_checkpoint(ck, None, None, None, None, None)
 
 
 def test_evaluation_is_deterministic(tmp_path):

@@ -16,9 +16,10 @@ from usv_marl.config import (
     VesselConfig,
 )
 from usv_marl.core import make_core
-from usv_marl.evaluation import BaselineGuidance, route_metrics, simulate_route
 from usv_marl.geometry import path_errors
 from usv_marl.guidance import make_guidance
+from usv_marl.metrics import route_metrics
+from usv_marl.rollout import BaselineGuidance, simulate_route
 from usv_marl.route import (
     advance,
     as_waypoints,

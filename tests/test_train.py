@@ -137,7 +137,7 @@ def _short_run(tmp_path_factory, seed, threads, *extra):
     d = tmp_path_factory.mktemp(f"train_s{seed}")
     cfg = train_cfg(*SHORT, f"seed={seed}", f"threads={threads}", f"runs_dir={d}/runs", *extra)
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.stage_eval import PFLiveEval
+    from usv_marl.live_eval import PFLiveEval
     from usv_marl.train import run_curriculum
 
     previous = torch.get_num_threads()
@@ -187,7 +187,7 @@ def test_short_training_run_learns(run, request):
 def test_select_best_hands_on_the_best_validated_policy(short_run):
     """With select: best the stage scores its actor on held-out episodes every 4000 frames
     and exports (and would transfer) the best one, not the last."""
-    from usv_marl.stage_eval import validate_actor
+    from usv_marl.live_eval import validate_actor
 
     cfg, _d, _, summary = short_run
     st, stage = summary["stages"][0], cfg.curriculum.stages[0]
@@ -212,7 +212,7 @@ def test_select_best_hands_on_the_best_validated_policy(short_run):
 def test_select_best_exports_an_earlier_policy_when_it_validates_best(tmp_path, monkeypatch):
     """The hand-on path where the best policy is not the last: validation is stubbed to rank
     the first of three validations best, and the exported actor must be that snapshot."""
-    import usv_marl.training as tr
+    import usv_marl.stage_loop as tr
     from usv_marl.train import run_curriculum
 
     seen = []
@@ -481,8 +481,8 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
     from dataclasses import replace
 
     from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.agents.actor_guidance import load_pf_guidance
     from usv_marl.agents.checkpoint import actor_payload
-    from usv_marl.agents.guidance import load_pf_guidance
     from usv_marl.config import AlgorithmConfig
 
     cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[16, 16])
@@ -530,7 +530,7 @@ def test_episode_bookkeeping_leaves_the_stored_actions_alone():
     from tensordict import TensorDict
 
     from usv_marl.rewards import SOURCE_REWARD
-    from usv_marl.training import LoopState, _episode_bookkeeping, _transitions
+    from usv_marl.stage_loop import LoopState, episode_bookkeeping, group_transitions
 
     E, g = 3, "leader"
     td = TensorDict(
@@ -556,7 +556,7 @@ def test_episode_bookkeeping_leaves_the_stored_actions_alone():
         },
         [E],
     )
-    stored = _transitions(td, g)
+    stored = group_transitions(td, g)
     loop = LoopState(ep_ret=torch.zeros(E), ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E))
-    _episode_bookkeeping(loop, td, g, "path_following", SOURCE_REWARD, 0.05, None, 0)
+    episode_bookkeeping(loop, td, g, "path_following", SOURCE_REWARD, 0.05, None, 0)
     assert torch.all(stored["action"] == 0.3) and torch.all(loop.a_prev == 0.0)

@@ -116,7 +116,7 @@ def bench_finite_check(quick: bool = False, device: str = "cpu") -> list[dict]:
     """What the always-on non-finite state check (``sim.check_finite``, on by default) costs:
     the core and both envs with it on against off, measured alternately in the same run
     (the best of 5 alternations of each, to keep noise out of the ratio)."""
-    from usv_marl.envs.bench import _pettingzoo, _torchrl
+    from usv_marl.envs.throughput import pettingzoo_rate, torchrl_rate
 
     reps = 1 if quick else 5
     cases = [
@@ -126,11 +126,11 @@ def bench_finite_check(quick: bool = False, device: str = "cpu") -> list[dict]:
     cases += [
         (
             "pettingzoo_env",
-            lambda on: _pettingzoo(300 if quick else 2000, False, check_finite=on)["value"],
+            lambda on: pettingzoo_rate(300 if quick else 2000, False, check_finite=on)["value"],
         ),
         (
             "torchrl_env_4096",
-            lambda on: _torchrl(4096, 20 if quick else 100, False, device, check_finite=on)[
+            lambda on: torchrl_rate(4096, 20 if quick else 100, False, device, check_finite=on)[
                 "value"
             ],
         ),
@@ -426,10 +426,10 @@ def bench_live_eval(quick: bool = False, device: str = "cpu") -> list[dict]:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from usv_marl.config import register_configs
-    from usv_marl.episodes import GROUP, zero_other_groups
-    from usv_marl.stage_eval import FormationLiveEval, PFLiveEval
-    from usv_marl.training import _setup, _transitions
+    from usv_marl.config import TASK_GROUP, register_configs
+    from usv_marl.episodes import zero_other_groups
+    from usv_marl.live_eval import FormationLiveEval, PFLiveEval
+    from usv_marl.stage_loop import group_transitions, setup_stage
 
     register_configs()
     with initialize_config_dir(
@@ -441,8 +441,8 @@ def bench_live_eval(quick: bool = False, device: str = "cpu") -> list[dict]:
 
     def step_time(stage, n: int) -> tuple:
         """(seconds per batched training step of the stage, its setup)."""
-        su = _setup(cfg, stage, None, None)
-        env, agent, rb, g = su.env, su.agent, su.rb, GROUP[stage.task]
+        su = setup_stage(cfg, stage, None, None)
+        env, agent, rb, g = su.env, su.agent, su.rb, TASK_GROUP[stage.task]
         td = env.reset()
 
         def one_step(learn: bool):
@@ -451,7 +451,7 @@ def bench_live_eval(quick: bool = False, device: str = "cpu") -> list[dict]:
                 td[g] = agent.explore(td[g].exclude("action"))
                 zero_other_groups(env, td, g)
             td, nxt = env.step_and_maybe_reset(td)
-            rb.extend(_transitions(td, g))
+            rb.extend(group_transitions(td, g))
             if learn:
                 for _ in range(su.updates_per_step):
                     agent.update(rb.sample())
@@ -568,7 +568,7 @@ OPT_IN = {  # minutes each: only with --only
 
 def _register_optional_groups() -> None:
     try:  # the environments' figures (usv_marl.envs)
-        from usv_marl.envs.bench import bench_envs
+        from usv_marl.envs.throughput import bench_envs
 
         GROUPS["envs"] = lambda quick=False, device="cpu": [
             _emit(r) for r in bench_envs(quick=quick)

@@ -40,6 +40,45 @@ def check(cond: bool, key: str, msg: str) -> None:
         raise ConfigError(f"{key}: {msg}")
 
 
+# A follower's slot: offset (m, its path or route moved to starboard), alpha_d_deg (its bearing
+# from the leader relative to the leader's path) and start_along (m, ahead of the leader at t = 0).
+FOLLOWER_DEFAULTS = {"offset": 0.0, "alpha_d_deg": 90.0, "start_along": 0.0}
+
+
+def check_followers(followers, key: str) -> None:
+    """The one rule for follower slots, for the formation scenarios and for the envs' own
+    ``followers``: known keys only, alpha_d in (-180, 0) or (0, 180) deg, a finite offset and
+    start_along, and no two followers in the same slot (the same offset and alpha_d)."""
+    slots: list[tuple[float, float]] = []
+    for i, f in enumerate(followers):
+        unknown = set(f) - set(FOLLOWER_DEFAULTS)
+        check(
+            not unknown,
+            f"{key}[{i}]",
+            f"unknown keys {sorted(unknown)} (known: {', '.join(FOLLOWER_DEFAULTS)})",
+        )
+        g = {**FOLLOWER_DEFAULTS, **f}
+        a = g["alpha_d_deg"]
+        check(
+            _finite(a) and 0 < abs(float(a)) < 180,
+            f"{key}[{i}].alpha_d_deg",
+            f"must be in (-180, 0) or (0, 180) deg, got {a}",
+        )
+        check(
+            _finite(g["offset"]) and _finite(g["start_along"]),
+            f"{key}[{i}]",
+            "offset and start_along must be finite",
+        )
+        slot = (round(float(g["offset"]), 6), round(float(a), 6))
+        check(
+            slot not in slots,
+            f"{key}[{i}]",
+            f"has the same slot (offset {slot[0]} m, alpha_d {slot[1]} deg) as follower "
+            f"{slots.index(slot) if slot in slots else -1}",
+        )
+        slots.append(slot)
+
+
 def _finite(x) -> bool:
     try:
         return math.isfinite(float(x))
@@ -326,7 +365,8 @@ class AlgorithmConfig:
     pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
     pf_int_scale: float = 5.0  # y_int is divided by this (with env.pf_integral)
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])
-    fused_adam: bool = False  # Adam's fused kernel on cpu/cuda: the same rule, other rounding, ~0.9 ms less per update
+    # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
+    fused_adam: bool = False
     compile: bool = False  # torch.compile the loss forward
     policy_delay: int = 1  # critic steps per actor step and target update (TD3: 2)
     target_noise: float = 0.2  # TD3 target policy smoothing: std, fraction of the action half-range
@@ -710,27 +750,7 @@ def validate_formation_scenario(c) -> None:
         "scenario.followers",
         "is empty: the formation task needs at least one follower",
     )
-    slots = []
-    for i, f in enumerate(c.followers):
-        a = float(f.alpha_d_deg)
-        check(
-            _finite(a) and 0 < abs(a) < 180,
-            f"scenario.followers[{i}].alpha_d_deg",
-            f"must be in (-180, 0) or (0, 180) deg, got {a}",
-        )
-        check(
-            _finite(f.offset) and _finite(f.start_along),
-            f"scenario.followers[{i}]",
-            "offset and start_along must be finite",
-        )
-        slot = (round(float(f.offset), 6), round(a, 6))
-        check(
-            slot not in slots,
-            f"scenario.followers[{i}]",
-            f"has the same slot (offset {slot[0]} m, alpha_d {slot[1]} deg) as follower "
-            f"{slots.index(slot) if slot in slots else -1}",
-        )
-        slots.append(slot)
+    check_followers(c.followers, "scenario.followers")
     b = c.leader_burst
     if b is not None:
         check(
@@ -791,7 +811,10 @@ def validate_pf_scenario(c) -> None:
             )
 
 
-KNOWN_TASKS = ("path_following", "formation")
+# The tasks of the fleet envs, each with the agent group whose shared policy its stage trains:
+# the one list of task names (usv_marl.envs.TASKS and the curriculum's stage check read it).
+TASK_GROUP = {"path_following": "leader", "formation": "follower"}
+TASKS = tuple(TASK_GROUP)
 
 
 def validate_train(c) -> None:
@@ -884,9 +907,7 @@ def validate_train(c) -> None:
     seen, pf_seen = [], False
     for i, st in enumerate(c.curriculum.stages):
         key = f"curriculum.stages[{i}]"
-        check(
-            st.task in KNOWN_TASKS, f"{key}.task", f"must be one of {KNOWN_TASKS}, got {st.task!r}"
-        )
+        check(st.task in TASKS, f"{key}.task", f"must be one of {TASKS}, got {st.task!r}")
         check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
         check(
             st.select in ("last", "best"),

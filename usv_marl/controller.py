@@ -102,7 +102,7 @@ class RBFController:
         """S(Z) for Z = [u, v, r]: shape (nodes, *batch).
 
         The node axis comes first so that the batch is the contiguous inner axis: every
-        element-wise kernel then vectorises over vessels (about 1.5x faster on CPU).
+        element-wise kernel then vectorises over vessels.
         """
         c = self._centres(u).reshape(3, self.nodes, *([1] * u.dim()))
         du = u - c[0]

@@ -66,7 +66,7 @@ class FleetCore:
         self.steps = torch.zeros(self.batch_shape, device=self.device, dtype=torch.int64)
         self.time_offset = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
         self._fn = (
-            torch.compile(self._closed_loop, dynamic=False) if self.compile else self._closed_loop
+            torch.compile(self.closed_loop, dynamic=False) if self.compile else self.closed_loop
         )
 
     # -- pure step ---------------------------------------------------------------------
@@ -75,7 +75,10 @@ class FleetCore:
         """Time since each vessel's last reset, s (exact multiples of dt)."""
         return self.steps.to(self.dtype) * self.dt
 
-    def _closed_loop(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
+    def closed_loop(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
+        """One control period as a pure function of the state: the controller's torques for
+        (u_d, r_d), saturation, disturbance and uncertainty at time t (+ offset t0), and the
+        integration of eq. (1); returns (state, controller state, info). Nothing is stored."""
         tau_u_cmd, tau_r_cmd, c = self.controller.step(c, s, u_d, r_d, self.dt)
         tau_u = saturate(tau_u_cmd, self.tau_u_max)
         tau_r = saturate(tau_r_cmd, self.tau_r_max)
@@ -95,7 +98,7 @@ class FleetCore:
         self, s: VesselState, c, steps: Tensor | None = None, commands: tuple | None = None
     ) -> None:
         """Install the result (state s, controller state c) of one closed-loop step computed
-        outside ``step`` (e.g. by a caller that fuses ``_closed_loop`` into a larger compiled
+        outside ``step`` (e.g. by a caller that fuses ``closed_loop`` into a larger compiled
         graph); ``steps`` is the new step counter (default: the current one + 1); ``commands``
         (u_d, r_d) of the step name the cause when the new state is not finite."""
         if self.check_finite and not bool(

@@ -9,9 +9,6 @@ from __future__ import annotations
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-# the agent group a task's stage learns
-GROUP = {"path_following": "leader", "formation": "follower"}
-
 
 def pf_integral(cfg) -> bool:
     """Whether the path-following stages' X_PF carries y_int (env.pf_integral)."""

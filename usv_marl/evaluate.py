@@ -29,16 +29,9 @@ from usv_marl.config import (
     validate_vessel,
 )
 from usv_marl.core import make_core
-from usv_marl.evaluation import (
-    BaselineGuidance,
-    pf_metrics,
-    pose_from_config,
-    route_metrics,
-    simulate_pf,
-    simulate_route,
-    take,
-)
 from usv_marl.guidance import GUIDANCE_LAWS, make_guidance
+from usv_marl.metrics import pf_metrics, route_metrics, take
+from usv_marl.rollout import BaselineGuidance, pose_from_config, simulate_pf, simulate_route
 from usv_marl.route import as_waypoints, turn_angles
 
 register_configs()
@@ -50,7 +43,7 @@ def make_pf_guidance(cfg):
     if name in GUIDANCE_LAWS:
         return BaselineGuidance(make_guidance(cfg.guidance))
     if name == "ddpg":
-        from usv_marl.agents.guidance import load_pf_guidance
+        from usv_marl.agents.actor_guidance import load_pf_guidance
 
         return load_pf_guidance(
             cfg.guidance.checkpoint, cfg.guidance.ensemble, cfg.guidance.get("ensemble_reduce")
@@ -84,14 +77,14 @@ def validate(cfg) -> None:
 
 def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     """The formation scenario: PFACN headings, FACN speeds (with or without eq. (5))."""
-    from usv_marl.agents.checkpoint import load_actor
-    from usv_marl.agents.guidance import (
+    from usv_marl.agents.actor_guidance import (
         FACN_PATH,
         MAKE_FACN,
         ActorHeading,
         FACNSpeed,
         load_pf_guidance,
     )
+    from usv_marl.agents.checkpoint import load_actor
     from usv_marl.config import validate_formation_scenario
     from usv_marl.formation import formation_metrics, plot_formation, simulate_formation
 

@@ -251,7 +251,7 @@ def survey_metrics(s: dict, cfg, turns: np.ndarray) -> dict:
     forming), ``max_alpha_error_in_turns_deg`` (in the windows of ``TURN_WINDOW_S`` around
     each leader switch) and ``turn_recovery_s`` (per turn, the time after the leader's switch
     until |alpha_e| < 2 deg is regained and held ``REFORM_HOLD_S``; None if never)."""
-    from usv_marl.evaluation import route_metrics
+    from usv_marl.metrics import route_metrics
 
     dt, t = float(cfg.sim.dt), s["t"]
     lead = route_metrics(

@@ -143,3 +143,31 @@ def formation_figure(s: dict, title: str = ""):
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def plot_figure3(res: dict, path: str | Path) -> Path:
+    """The letter's Fig. 3 for several laws on one scenario: (a) the trajectories, (b) the
+    target reward, (c) psi_e, (d) the RBF weight norms of DDPG and LOS. ``res`` maps a law to
+    (metrics, time series) of ``usv_marl.evaluate.run``."""
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
+    sc = next(iter(res.values()))[0]["config"]["scenario"]
+    s0, e0 = sc["path"]["start"], sc["path"]["end"]
+    ax[0, 0].plot([s0[1], e0[1]], [s0[0], e0[0]], "k--", lw=1, label="path")
+    for g, (_m, s) in res.items():
+        ax[0, 0].plot(s["y"], s["x"], label=g)
+        ax[0, 1].plot(s["t"], s["reward_target"], label=g)
+        ax[1, 0].plot(s["t"], s["psi_e"] * DEG, label=g)
+        if g in ("ddpg", "los"):
+            ax[1, 1].plot(s["t"], s["W1_norm"], label=f"{g}: |W1|")
+            ax[1, 1].plot(s["t"], s["W3_norm"], "--", label=f"{g}: |W3|")
+    ax[0, 0].set(title="(a) trajectories (NED)", xlabel="y east (m)", ylabel="x north (m)")
+    ax[0, 0].set_xlim(-15, 10)
+    ax[0, 1].set(title="(b) target reward r_PF", xlabel="t (s)")
+    ax[1, 0].set(title="(c) heading error psi_e (deg)", xlabel="t (s)")
+    ax[1, 1].set(title="(d) RBF weight norms", xlabel="t (s)")
+    for a in ax.flat:
+        a.legend(fontsize=8), a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -28,7 +28,8 @@ from usv_marl.agents.checkpoint import atomic_save, safe_load
 from usv_marl.cli import guarded
 from usv_marl.config import register_configs, validate_train
 from usv_marl.dashboard import LEAD, flatten, run_name
-from usv_marl.training import Interrupted
+from usv_marl.provenance import git_commit
+from usv_marl.stage_loop import Interrupted
 
 register_configs()
 
@@ -119,7 +120,7 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
 
 def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
     from usv_marl.dashboard import StageBoard, copy_run
-    from usv_marl.training import StageResult, train_stage
+    from usv_marl.stage_loop import StageResult, train_stage
 
     validate_train(cfg)
     if cfg.threads > 0:
@@ -200,7 +201,7 @@ def run_curriculum(cfg: DictConfig, out_dir: Path) -> dict:
             "experiment": cfg.experiment,
             "seed": cfg.seed,
             "stage": last.name,
-            "git_commit": _git_commit(),
+            "git_commit": git_commit(),
             "torch": torch.__version__,
             "metrics_paper_pf": last.metrics,
             "stages": summary["stages"],
@@ -250,18 +251,6 @@ def _overrides() -> list[str]:
         return list(HydraConfig.get().overrides.task)
     except ValueError:  # not under Hydra
         return []
-
-
-def _git_commit() -> str:
-    import subprocess
-
-    try:
-        r = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
-        )
-        return r.stdout.strip() or "unknown"
-    except OSError:
-        return "unknown"
 
 
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")

@@ -49,10 +49,9 @@ def make_adam(
 ) -> torch.optim.Adam:
     """Adam for one network, with PyTorch's multi-tensor (``foreach``) implementation: on CPU
     PyTorch defaults to a loop over the parameter tensors, and ``foreach`` takes bit for bit the
-    same steps in fewer, larger ops (tests/test_train.py; 0.58 against 0.73 ms per critic step
-    here). With ``cfg.fused_adam`` (opt-in) PyTorch's fused kernel where it exists (cpu, cuda):
-    the same update rule in one kernel (0.25 ms), rounded differently, so a run with it is not
-    bit-identical to one without (docs/training.md)."""
+    same steps in fewer, larger ops (tests/test_train.py). With ``cfg.fused_adam`` (opt-in)
+    PyTorch's fused kernel where it exists (cpu, cuda): the same update rule in one kernel,
+    rounded differently, so a run with it is not bit-identical to one without."""
     fused = bool(cfg.fused_adam) and torch.device(device).type in ("cpu", "cuda")
     return torch.optim.Adam(
         params,
@@ -67,7 +66,7 @@ class ForeachSoftUpdate(SoftUpdate):
     """TorchRL's ``SoftUpdate`` (its discovery of the loss's target parameters and its checks),
     stepped with one ``torch._foreach_lerp_`` over the parameter tensors: target <- target +
     tau (source - target), the same rule, without walking the nested TensorDicts of both
-    networks on every update (measured here: 0.06 against 0.56 ms per step). The cached tensors
+    networks on every update (the bench's `ddpg_update_breakdown_ms`). The cached tensors
     are the loss's own: ``load_state_dict`` copies into them in place (tests/test_train.py);
     whatever replaces them (``loss.to(...)``, ``load_state_dict(assign=True)``) needs a new
     updater. The agent never does either: it is built on its device."""

@@ -40,12 +40,15 @@ import torch
 from torch import Tensor
 
 from usv_marl.config import (
+    FOLLOWER_DEFAULTS,
+    TASKS,
     ControllerConfig,
     DisturbanceConfig,
     GuidanceConfig,
     SimConfig,
     UncertaintyConfig,
     VesselConfig,
+    check_followers,
 )
 from usv_marl.core import make_core
 from usv_marl.geometry import (
@@ -84,7 +87,6 @@ from usv_marl.route import (
 )
 from usv_marl.vessel import VesselState
 
-TASKS = ("path_following", "formation")
 F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
 INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t")  # alpha_e in degrees
 INF = math.inf
@@ -176,6 +178,18 @@ class FleetConfig:
     disturbance: Any = True  # bool, DisturbanceConfig or dict
     uncertainty: Any = True  # bool, UncertaintyConfig or dict
 
+    @classmethod
+    def from_options(cls, **options) -> FleetConfig:
+        """The config of an env built with keyword ``options``; a name that is not a field
+        fails with one line that lists the known ones (both envs build their config here)."""
+        known = cls.__dataclass_fields__
+        unknown = set(options) - set(known)
+        if unknown:
+            raise TypeError(
+                f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(known))})"
+            )
+        return cls(**options)
+
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"unknown task {self.task!r} (known: {', '.join(TASKS)})")
@@ -188,16 +202,7 @@ class FleetConfig:
             raise ValueError(
                 f"followers lists {len(self.followers)} slots for num_followers={self.num_followers}"
             )
-        for i, f in enumerate(self.followers):
-            unknown = set(f) - {"offset", "alpha_d_deg", "start_along"}
-            if unknown:
-                raise ValueError(
-                    f"followers[{i}]: unknown keys {sorted(unknown)} (known: offset, alpha_d_deg, start_along)"
-                )
-            if "alpha_d_deg" in f and not (0 < abs(float(f["alpha_d_deg"])) < 180):
-                raise ValueError(
-                    f"followers[{i}].alpha_d_deg must be in (-180, 0) or (0, 180), got {f['alpha_d_deg']}"
-                )
+        check_followers(self.followers, "followers")
         self.sim = _as(self.sim, SimConfig)
         self.vessel = _as(self.vessel, VesselConfig)
         self.controller = _as(self.controller, ControllerConfig)
@@ -400,11 +405,10 @@ class FleetTask:
         self.act_low = self._t([ll] + [fl] * self.N)
         self.act_high = self._t([lh] + [fh] * self.N)
         f = cfg.followers
-        self.offsets = self._t([0.0] + [float(x.get("offset", 0.0)) for x in f])
-        self.alpha_d0 = self._t(
-            [0.0] + [math.radians(float(x.get("alpha_d_deg", 90.0))) for x in f]
-        )
-        along = [0.0] + [float(x.get("start_along", 0.0)) for x in f]
+        f = [{**FOLLOWER_DEFAULTS, **x} for x in f]
+        self.offsets = self._t([0.0] + [float(x["offset"]) for x in f])
+        self.alpha_d0 = self._t([0.0] + [math.radians(float(x["alpha_d_deg"])) for x in f])
+        along = [0.0] + [float(x["start_along"]) for x in f]
         self.start_along = self._t(along if self.formation else [0.0] * self.A)
         fault_t = [INF] * self.A
         for fl_ in cfg.faults:
@@ -701,7 +705,7 @@ class FleetTask:
         core = self.core
         t = steps.to(self.dtype) * self.dt  # = core.t
         u_d, r_d, gs, leaving, still = self._pre(st, t, carry, scen, action)
-        s, c, info = core._closed_loop(st, ctrl, t, t0, u_d, r_d)
+        s, c, info = core.closed_loop(st, ctrl, t, t0, u_d, r_d)
         steps = steps + 1
         new_carry, out = self._post(
             s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still

@@ -49,13 +49,9 @@ class UsvFleetEnv(EnvBase):
         seed: int | None = None,
         **overrides,
     ):
-        unknown = set(overrides) - set(FleetConfig.__dataclass_fields__)
-        if unknown:
-            raise TypeError(
-                f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})"
-            )
+        cfg = FleetConfig.from_options(task=task, num_followers=num_followers, **overrides)
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
-        self.cfg = FleetConfig(task=task, num_followers=num_followers, **overrides)
+        self.cfg = cfg
         self.task = FleetTask(self.cfg, num_envs=int(num_envs), device=self.device)
         self.num_envs = int(num_envs)
         self.groups = {"leader": 1} | (

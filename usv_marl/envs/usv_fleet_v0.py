@@ -53,16 +53,11 @@ class UsvFleetParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         **overrides,
     ):
-        unknown = set(overrides) - set(FleetConfig.__dataclass_fields__)
-        if unknown:
-            raise TypeError(
-                f"unknown option(s) {sorted(unknown)} (known: {', '.join(sorted(FleetConfig.__dataclass_fields__))})"
-            )
         if render_mode not in (None, "rgb_array", "human"):
             raise ValueError(
                 f"unknown render_mode {render_mode!r} (known: None, 'rgb_array', 'human')"
             )
-        self.cfg = FleetConfig(task=task, num_followers=num_followers, **overrides)
+        self.cfg = FleetConfig.from_options(task=task, num_followers=num_followers, **overrides)
         self.render_mode = render_mode
         self.task = FleetTask(self.cfg, num_envs=1)
         self.possible_agents = self.cfg.agents

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 
-def _pettingzoo(steps: int, compile_: bool, check_finite: bool = True) -> dict:
+def pettingzoo_rate(steps: int, compile_: bool, check_finite: bool = True) -> dict:
     from usv_marl.envs import usv_fleet_v0
 
     env = usv_fleet_v0.parallel_env(
@@ -50,7 +50,7 @@ def _pettingzoo(steps: int, compile_: bool, check_finite: bool = True) -> dict:
     }
 
 
-def _torchrl(
+def torchrl_rate(
     num_envs: int, steps: int, compile_: bool, device: str = "cpu", check_finite: bool = True
 ) -> dict:
     from torchrl.envs.utils import step_mdp
@@ -103,11 +103,13 @@ def bench_envs(
     div = 5 if quick else 1
     out = []
     for c in compile_modes:
-        out.append(_pettingzoo(max((pz_steps if c else max(pz_steps // 5, 200)) // div, 100), c))
+        out.append(
+            pettingzoo_rate(max((pz_steps if c else max(pz_steps // 5, 200)) // div, 100), c)
+        )
     for c in compile_modes:
         for e in sizes:
             steps = 1000 if e <= 1 else (300 if e <= 256 else 100)
-            out.append(_torchrl(e, max(steps // div, 20), c, device))
+            out.append(torchrl_rate(e, max(steps // div, 20), c, device))
     return out
 
 

@@ -22,17 +22,18 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from usv_marl.agents.guidance import ActorGuidance
+from usv_marl.agents.actor_guidance import ActorGuidance
+from usv_marl.config import TASK_GROUP
 from usv_marl.core import make_core
 from usv_marl.episodes import (
-    GROUP,
     draw_pf_episodes,
     make_train_env,
     pf_integral,
     zero_other_groups,
 )
-from usv_marl.evaluation import pf_episodes_summary, pf_metrics, pose_from_config, simulate_pf, take
+from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
 from usv_marl.rewards import DEG
+from usv_marl.rollout import pose_from_config, simulate_pf
 
 # the training-distribution episodes of the live evaluation run on paths of at least this length
 # (m; longer when the fastest training speed would reach the end within the scenario's duration)
@@ -125,7 +126,7 @@ class FormationLiveEval:
         self.pf_heading = pf_heading
 
     def __call__(self, actor, frames_every: int = 0) -> dict:
-        from usv_marl.agents.guidance import FACNSpeed
+        from usv_marl.agents.actor_guidance import FACNSpeed
         from usv_marl.formation import formation_metrics, simulate_formation
 
         frames = [] if frames_every > 0 else None
@@ -153,7 +154,7 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     episode return under the stage's reward (what ``select: best`` maximises) and, for path
     following, the RMS of y_e after 25 s over those episodes (logged, not used to choose).
     """
-    g, b = GROUP[stage.task], cfg.budget
+    g, b = TASK_GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
     env = make_train_env(cfg, stage, int(b.validation_seed), pf_heading, num_envs=E)
     td = env.reset()

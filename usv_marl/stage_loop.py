@@ -35,10 +35,11 @@ from tqdm import tqdm
 from usv_marl.agents.actor_critic import ActorCriticAgent
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
 from usv_marl.cli import check_finite_metrics
+from usv_marl.config import TASK_GROUP
 from usv_marl.dashboard import Stopwatch
-from usv_marl.episodes import GROUP, make_train_env, pf_integral, zero_other_groups
+from usv_marl.episodes import make_train_env, pf_integral, zero_other_groups
+from usv_marl.live_eval import FormationLiveEval, PFLiveEval, validate_actor
 from usv_marl.rewards import PFRewardParams, pf_reward
-from usv_marl.stage_eval import FormationLiveEval, PFLiveEval, validate_actor
 
 
 @dataclass
@@ -117,7 +118,7 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
-def _transitions(td: TensorDict, g: str) -> TensorDict:
+def group_transitions(td: TensorDict, g: str) -> TensorDict:
     """Per-agent transitions of group g, flattened over (envs, agents)."""
     nxt = td["next", g]
     tr = TensorDict(
@@ -196,7 +197,7 @@ class StageSetup:
     pf_heading: object = None
 
 
-def _setup(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
+def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
     task, b = stage.task, cfg.budget
     frames_total = int(
         stage.frames or (b.pf_frames if task == "path_following" else b.formation_frames)
@@ -224,14 +225,14 @@ def _setup(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSe
     torch.manual_seed(cfg.seed)
     pf_heading = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
-        from usv_marl.agents.guidance import ActorHeading, load_pf_actor, reads_integral
+        from usv_marl.agents.actor_guidance import ActorHeading, load_pf_actor, reads_integral
 
         pf_actor, pf_ck = load_pf_actor(pf_checkpoint, cfg.device)
         for p in pf_actor.parameters():
             p.requires_grad_(False)
         pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
     env = make_train_env(cfg, stage, cfg.seed, pf_heading)
-    g = GROUP[task]
+    g = TASK_GROUP[task]
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
     obs_dim = env.full_observation_spec[g, "observation"].shape[-1]
@@ -277,8 +278,8 @@ def train_stage(
 ) -> StageResult:
     """Train one stage; returns where its checkpoints are and its final evaluation. ``board``
     (a ``usv_marl.dashboard.StageBoard``) receives its TensorBoard scalars, figures and hparams."""
-    task, g, b = stage.task, GROUP[stage.task], cfg.budget
-    su = _setup(cfg, stage, init, pf_checkpoint)
+    task, g, b = stage.task, TASK_GROUP[stage.task], cfg.budget
+    su = setup_stage(cfg, stage, init, pf_checkpoint)
     env, agent, rb, nstep, frames_total = su.env, su.agent, su.rb, su.nstep, su.frames_total
     spec = env.full_action_spec[g, "action"]
     live = PFLiveEval(cfg) if task == "path_following" else FormationLiveEval(cfg, su.pf_heading)
@@ -300,7 +301,7 @@ def train_stage(
     resume_ck = stage_dir / "stage_last.pt"
     resumed = cfg.resume and resume_ck.is_file()
     if resumed:
-        td = _restore(resume_ck, agent, env, rb, nstep, loop)
+        td = restore_checkpoint(resume_ck, agent, env, rb, nstep, loop)
         print(
             f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)",
             file=sys.stderr,
@@ -332,7 +333,7 @@ def train_stage(
                 zero_other_groups(env, td, g)
             # 2. step every env; finished episodes are reset in td_next
             td, td_next = env.step_and_maybe_reset(td)
-            tr = nstep.push(_transitions(td, g))
+            tr = nstep.push(group_transitions(td, g))
             if tr is not None and tr.numel():
                 rb.extend(tr)
             n_new = td[g].batch_size.numel()
@@ -340,7 +341,7 @@ def train_stage(
             steps += 1
             agent.noise.step(n_new)
             bar.update(n_new)
-            _episode_bookkeeping(loop, td, g, task, rp, cfg.sim.dt, board, frames)
+            episode_bookkeeping(loop, td, g, task, rp, cfg.sim.dt, board, frames)
             watch.add("env", time.perf_counter() - tic)
             # 3. learn
             if frames >= su.learn_after and len(rb) >= su.algo.batch_size:
@@ -496,7 +497,7 @@ def _convenience(fn, *args):
         return None
 
 
-def _episode_bookkeeping(
+def episode_bookkeeping(
     loop: LoopState, td, g: str, task: str, rp, dt: float, board, frames: int
 ) -> None:
     """Episode returns (and, for path following, the reward's parts), logged as episodes end."""
@@ -623,7 +624,7 @@ def _resume_payload(st: LoopState, td: TensorDict, env, rb, nstep: NStep) -> dic
     }
 
 
-def _restore(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorDict:
+def restore_checkpoint(path: Path, agent, env, rb, nstep: NStep, st: LoopState) -> TensorDict:
     """Load a resume checkpoint written by ``_save_stage(..., resume=...)`` into fresh objects."""
     from usv_marl.agents.checkpoint import CheckpointError
 
