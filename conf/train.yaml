@@ -8,6 +8,7 @@ defaults:
   - algorithm: ddpg
   - budget: fast
   - scenario: paper_pf     # the evaluation scenario
+  - scenario@eval_formation: paper_formation   # the formation stages' evaluation scenario
   - _self_
 
 experiment: pf

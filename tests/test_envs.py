@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from usv_marl.envs import UsvFleetEnv, default_followers, save_gif, usv_fleet_v0
+from usv_marl.rewards import PF_REWARD_PARTS
 
 DT = 0.05
 
@@ -57,7 +58,9 @@ def test_initial_geometry_and_info():
     assert obs["follower_0"][0] == pytest.approx(math.radians(45.0), abs=1e-5)
     assert obs["follower_1"][0] == pytest.approx(-math.radians(45.0), abs=1e-5)
     assert info["follower_0"]["alpha_e"] == pytest.approx(45.0, abs=1e-4)
-    assert set(info["leader_0"]) == {"y_e", "alpha_e", "tau_u", "tau_r", "t"}
+    # the info keys, then the parts of each agent's own reward (docs/envs.md, Infos)
+    assert list(info["leader_0"]) == ["y_e", "alpha_e", "tau_u", "tau_r", "t", *PF_REWARD_PARTS]
+    assert list(info["follower_0"])[5:] == ["r_alpha", "alpha_dot_penalty"]
     _, _, _, _, info = env.step({a: np.ones(1, np.float32) for a in env.agents})
     assert info["leader_0"]["t"] == pytest.approx(DT)
     assert abs(info["leader_0"]["tau_u"]) > 0

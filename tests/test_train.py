@@ -128,9 +128,8 @@ SHORT = [
     "budget.checkpoint_every_frames=32000",
     "progress=false",
 ]
-LOS_PAPER_PF_RMSE_25S = (
-    0.818  # LOS on paper_pf (Table 1, tests/test_clos.py checks it is above 0.5)
-)
+# LOS on paper_pf (Table 1, tests/test_clos.py checks it is above 0.5)
+LOS_PAPER_PF_RMSE_25S = 0.818
 
 
 def _short_run(tmp_path_factory, seed, threads, *extra):
@@ -525,38 +524,21 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
         run_curriculum(cfg2, tmp_path / "b")
 
 
-def test_episode_bookkeeping_leaves_the_stored_actions_alone():
-    # the action a transition stores is a view of the step's td; ending an episode must not zero it
-    from tensordict import TensorDict
+def test_episode_bookkeeping_sums_the_reward_parts_the_env_reports():
+    # the training loop logs the env's own reward parts: they add up to the episode return
+    from usv_marl.envs import UsvFleetEnv
+    from usv_marl.rewards import PF_REWARD_PARTS
+    from usv_marl.stage_loop import LoopState, episode_bookkeeping
 
-    from usv_marl.rewards import SOURCE_REWARD
-    from usv_marl.stage_loop import LoopState, episode_bookkeeping, group_transitions
-
-    E, g = 3, "leader"
-    td = TensorDict(
-        {
-            g: TensorDict(
-                {"observation": torch.zeros(E, 1, 6), "action": torch.full((E, 1, 1), 0.3)}, [E, 1]
-            ),
-            "next": TensorDict(
-                {
-                    g: TensorDict(
-                        {
-                            "observation": torch.zeros(E, 1, 6),
-                            "reward": torch.zeros(E, 1, 1),
-                            "done": torch.ones(E, 1, 1, dtype=torch.bool),
-                            "terminated": torch.ones(E, 1, 1, dtype=torch.bool),
-                        },
-                        [E, 1],
-                    ),
-                    "done": torch.ones(E, 1, dtype=torch.bool),
-                },
-                [E],
-            ),
-        },
-        [E],
-    )
-    stored = group_transitions(td, g)
-    loop = LoopState(ep_ret=torch.zeros(E), ep_parts=torch.zeros(E, 4), a_prev=torch.zeros(E))
-    episode_bookkeeping(loop, td, g, "path_following", SOURCE_REWARD, 0.05, None, 0)
-    assert torch.all(stored["action"] == 0.3) and torch.all(loop.a_prev == 0.0)
+    E, g = 4, "leader"
+    env = UsvFleetEnv(num_envs=E, num_followers=0, lambda_x=0.5, lambda_y=1.5, c=0.02, seed=3)
+    gen = torch.Generator().manual_seed(0)
+    loop = LoopState(ep_ret=torch.zeros(E), ep_parts=torch.zeros(E, len(PF_REWARD_PARTS)))
+    td = env.reset()
+    for _ in range(40):
+        td[g, "action"] = 0.5 * (2 * torch.rand(E, 1, 1, generator=gen) - 1)
+        td, nxt = env.step_and_maybe_reset(td)
+        episode_bookkeeping(loop, td, g, "path_following", None, 0)
+        td = nxt
+    assert torch.allclose(loop.ep_parts.sum(-1), loop.ep_ret, atol=1e-4)
+    assert (loop.ep_parts[:, 3] < 0).all()  # the rate penalty of random commands

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from usv_marl.vessel import CyberShip2
 
@@ -89,11 +89,15 @@ def _finite(x) -> bool:
 # ---------------------------------------------------------------------------- schemas
 @dataclass
 class VesselConfig:
-    """conf/vessel: hydrodynamic model and actuator limits delta(tau)."""
+    """conf/vessel: hydrodynamic model and actuator limits delta(tau).
+
+    Every default of a config lives in its schema here; conf/GROUP/NAME.yaml says what an
+    option changes (docs/extending.md)."""
 
     name: str = "cybership2"
     model: CyberShip2 = field(default_factory=CyberShip2)
-    tau_u_max: float = 30.0  # N
+    # N: the real thrusters cannot hold 1 m/s against omega (docs/model.md, "Vessel")
+    tau_u_max: float = 30.0
     tau_r_max: float = 5.0  # N m
 
 
@@ -101,15 +105,14 @@ class VesselConfig:
 class SimConfig:
     """conf/sim: integration of eq. (1)."""
 
-    dt: float = 0.05  # control period, s
-    substeps: int = 1
+    dt: float = 0.05  # control period of the letter, s
+    substeps: int = 1  # RK4 steps per control period
     method: str = "rk4"  # rk4 | euler
     dtype: str = "float32"  # float32 | float64
-    device: str = "cpu"
-    compile: bool = False  # torch.compile the closed-loop step
-    check_finite: bool = (
-        True  # stop at the step that produces a NaN/inf state (false: only for benchmarks)
-    )
+    device: str = "cpu"  # cpu | cuda | cuda:N
+    compile: bool = False  # torch.compile the closed-loop step (pays off for large batches)
+    # stop at the step that produces a NaN/inf state (false: only for benchmarks)
+    check_finite: bool = True
 
 
 @dataclass
@@ -119,8 +122,8 @@ class ControllerConfig:
     name: str = "rbf"
     # RBF-NN (eqs. (3)-(4)); letter's values
     nodes: int = 11
-    gamma1: float = 4.0
-    gamma3: float = 4.0
+    gamma1: float = 4.0  # Gamma_1 = 4 I
+    gamma3: float = 4.0  # Gamma_3 = 4 I
     kappa1: float = 0.003
     kappa3: float = 0.5
     K1: float = 2.0
@@ -129,11 +132,12 @@ class ControllerConfig:
     alpha3: float = 5.0
     mu_u: float = 20.0
     mu_r: float = 20.0
-    width: float = 1.0
+    width: float = 1.0  # Gaussian width b of S(Z) (not given in the letter)
+    # the RBF centres spread over this box (not given in the letter)
     u_range: list = field(default_factory=lambda: [0.0, 2.0])
     v_range: list = field(default_factory=lambda: [-0.5, 0.5])
     r_range: list = field(default_factory=lambda: [-0.5, 0.5])
-    adapt: bool = True
+    adapt: bool = True  # false: Gamma = 0 (no adaptation), for the ablation
     # error driving eq. (4): "compensated" (z = e + beta, no weight wind-up under saturation)
     # or "tracking" (u_e, r_e as printed in the letter); see docs/model.md
     adaptation_error: str = "compensated"
@@ -144,7 +148,7 @@ class ControllerConfig:
     kp_r: float = 20.0
     ki_r: float = 5.0
     kd_r: float = 0.0
-    # reference filter for u_d_dot, r_d_dot (both controllers)
+    # reference filter for u_d_dot, r_d_dot (both controllers), s
     filter_T_u: float = 0.5
     filter_T_r: float = 0.1
 
@@ -156,10 +160,11 @@ class GuidanceConfig:
     name: str = "los"
     k_psi: float = 1.0  # heading gain of the shared psi_d -> r_d conversion, 1/s
     r_max: float = 0.5  # |r_d| bound, rad/s
-    delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos, clos)
-    k_chi: float = 1.0  # CLOS course gain, 1/s
-    kappa: float = 0.2  # ILOS integral gain
-    gamma: float = 0.005  # ALOS adaptation gain
+    delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos, clos; the letter's value)
+    k_chi: float = 1.0  # CLOS course gain, 1/s (untuned)
+    kappa: float = 0.2  # ILOS integral gain (tuned on paper_pf for CyberShip II, docs/model.md)
+    # ALOS adaptation gain (Fossen suggests 0.001 for ships; tuned on paper_pf, docs/model.md)
+    gamma: float = 0.005
     k1: float = 0.9  # PLOS
     k2: float = 0.18  # PLOS
     checkpoint: str | None = None  # ddpg
@@ -203,13 +208,13 @@ class MeasurementNoiseConfig:
 class ScenarioConfig:
     """conf/scenario: one path-following scenario (``paper_pf``)."""
 
-    name: str = "paper_pf"
-    task: str = "path_following"
-    path: PathConfig = field(default_factory=PathConfig)
-    initial_pose: list = field(default_factory=lambda: [0.0, -10.0, 0.0])  # x, y (m), psi (deg)
-    initial_velocity: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # u, v (m/s), r (rad/s)
-    speed: float = 1.0  # u_d, m/s
-    duration: float = 60.0  # s
+    name: str = MISSING
+    task: str = MISSING
+    path: PathConfig = MISSING
+    initial_pose: list = MISSING  # x, y (m), psi (deg)
+    initial_velocity: list = MISSING  # u, v (m/s), r (rad/s)
+    speed: float = MISSING  # u_d, m/s
+    duration: float = MISSING  # s
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
@@ -230,14 +235,13 @@ class RouteScenarioConfig:
     """conf/scenario/route.yaml: one vessel along a waypoint route."""
 
     name: str = MISSING
-    task: str = "path_following"
+    task: str = MISSING
     route: RouteConfig = MISSING
     initial_pose: list = MISSING  # x, y (m), psi (deg)
     initial_velocity: list = MISSING  # u, v (m/s), r (rad/s)
     speed: float = MISSING  # u_d, m/s
-    duration: float | None = (
-        None  # s; None: long enough for the route (usv_marl.route.route_duration)
-    )
+    # s; None: long enough for the route (usv_marl.route.route_duration)
+    duration: float | None = MISSING
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
@@ -273,16 +277,14 @@ class FollowerLeave:
 class FormationScenarioConfig:
     """conf/scenario/paper_formation.yaml: leader-follower formation."""
 
-    name: str = "paper_formation"
-    task: str = "formation"
-    path: PathConfig = field(default_factory=lambda: PathConfig(start=[0.0, 0.0], end=[200.0, 0.0]))
-    speed: float = 1.0  # u_c, the common speed exchanged once at t = 0, m/s
-    duration: float = 60.0
-    followers: list[FollowerSlot] = field(
-        default_factory=lambda: [FollowerSlot(10.0, 90.0, 10.0), FollowerSlot(-10.0, -90.0, -10.0)]
-    )
-    leader_burst: BurstConfig | None = field(default_factory=BurstConfig)
-    leaves: list[FollowerLeave] = field(default_factory=list)  # followers that leave mid-run
+    name: str = MISSING
+    task: str = MISSING
+    path: PathConfig = MISSING
+    speed: float = MISSING  # u_c, the common speed exchanged once at t = 0, m/s
+    duration: float = MISSING
+    followers: list[FollowerSlot] = MISSING
+    leader_burst: BurstConfig | None = MISSING
+    leaves: list[FollowerLeave] = MISSING  # followers that leave mid-run
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
@@ -305,14 +307,14 @@ class SurveyScenarioConfig:
     (alpha_d relative to the leader's current leg)."""
 
     name: str = MISSING
-    task: str = "formation"
+    task: str = MISSING
     route: RouteConfig = MISSING
     speed: float = MISSING  # u_c, m/s
-    duration: float | None = None  # s; None: long enough for the route
+    duration: float | None = MISSING  # s; None: long enough for the route
     followers: list[FollowerSlot] = MISSING
-    leader_burst: BurstConfig | None = None
+    leader_burst: BurstConfig | None = MISSING
     turn_speed: TurnSpeedConfig = MISSING
-    leaves: list[FollowerLeave] = field(default_factory=list)
+    leaves: list[FollowerLeave] = MISSING
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
@@ -336,9 +338,9 @@ class EvaluateConfig:
     guidance: GuidanceConfig = MISSING
     scenario: Any = MISSING  # ScenarioConfig (path following) or FormationScenarioConfig
     formation: FormationConfig = field(default_factory=FormationConfig)
-    seed: int = 0
-    figures: bool = True
-    threads: int = 0  # torch threads, 0 = leave torch's default
+    seed: int = MISSING
+    figures: bool = MISSING
+    threads: int = MISSING  # torch threads, 0 = leave torch's default
 
 
 # --------------------------------------------------------------------------- training
@@ -347,29 +349,30 @@ class AlgorithmConfig:
     """conf/algorithm: the actor-critic algorithm and its hyperparameters (usv_marl/agents/actor_critic.py)."""
 
     name: str = "ddpg"  # ddpg | td3 (ALGORITHMS)
-    hidden: list = field(default_factory=lambda: [400, 300])
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    gamma: float = 0.99
-    tau: float = 0.001
-    batch_size: int = 128
-    buffer_size: int = 1_000_000
-    noise: str = "gaussian"  # gaussian | ou
+    hidden: list = field(default_factory=lambda: [400, 300])  # ReLU layers of both (letter)
+    actor_lr: float = 1e-4  # letter
+    critic_lr: float = 1e-3  # letter
+    gamma: float = 0.99  # letter
+    tau: float = 0.001  # soft target update (letter)
+    batch_size: int = 128  # letter
+    buffer_size: int = 1_000_000  # letter
+    noise: str = "gaussian"  # gaussian | ou (Ornstein-Uhlenbeck, theta = ou_theta)
     sigma_init: float = 0.3  # fraction of the action half-range
     sigma_end: float = 0.05
-    annealing_frames: int = (
-        0  # frames over which sigma goes from init to end; 0: the stage's frames
-    )
+    # frames over which sigma goes from init to end; 0: the stage's frames
+    annealing_frames: int = 0
     ou_theta: float = 0.15
     weight_decay: float = 0.0
+    # X_PF is divided by this before the first layer (not in the letter)
     pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
     pf_int_scale: float = 5.0  # y_int is divided by this (with env.pf_integral)
-    formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])
+    formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])  # X_F (rad, rad/s)
     # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
     fused_adam: bool = False
     compile: bool = False  # torch.compile the loss forward
     policy_delay: int = 1  # critic steps per actor step and target update (TD3: 2)
-    target_noise: float = 0.2  # TD3 target policy smoothing: std, fraction of the action half-range
+    # TD3's target policy smoothing (unused by DDPG): std, fraction of the action half-range
+    target_noise: float = 0.2
     target_noise_clip: float = 0.5  # ... clipped to +- this fraction
     critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critic
 
@@ -378,56 +381,52 @@ class AlgorithmConfig:
 class BudgetConfig:
     """conf/budget: how much experience each stage collects, and how it is used."""
 
-    name: str = "fast"
-    num_envs: int = 16  # parallel episodes collected as one batch (UsvFleetEnv)
-    pf_frames: int = 60_000  # transitions of a path-following stage from scratch (pf_source)
-    pf_transfer_frames: int = (
-        30_000  # transitions of a transferred path-following stage (pf_target)
+    name: str = MISSING
+    num_envs: int = MISSING  # parallel episodes collected as one batch (UsvFleetEnv)
+    pf_frames: int = MISSING  # transitions of a path-following stage from scratch (pf_source)
+    # transitions of a transferred path-following stage (pf_target)
+    pf_transfer_frames: int = MISSING
+    formation_frames: int = MISSING
+    init_random_frames: int = MISSING  # uniform random actions first
+    updates_per_step: int = MISSING  # gradient updates per batched env step (UTD = this / num_envs)
+    formation_updates_per_step: int | None = (
+        MISSING  # the formation stage's; None: updates_per_step
     )
-    formation_frames: int = 80_000
-    init_random_frames: int = 2_000  # uniform random actions first
-    updates_per_step: int = 8  # gradient updates per batched env step (UTD = this / num_envs)
-    formation_updates_per_step: int | None = None  # the formation stage's; None: updates_per_step
-    n_step: int = 1  # n-step returns; 1 is the letter's one-step DDPG
-    tau: float | None = None  # soft-update rate for this budget; None: algorithm.tau
-    checkpoint_every_frames: int = 10_000
+    n_step: int = MISSING  # n-step returns; 1 is the letter's one-step DDPG
+    tau: float | None = MISSING  # soft-update rate for this budget; None: algorithm.tau
+    checkpoint_every_frames: int = MISSING
     # stages with select: best score the deterministic actor on these held-out episodes of the
     # training distribution (cfg.env), the same episodes every time (their own seed)
-    validation_every_frames: int = 7_500
-    validation_episodes: int = 32
-    validation_seed: int = 1_000_003
+    validation_every_frames: int = MISSING
+    validation_episodes: int = MISSING
+    validation_seed: int = MISSING
 
 
 @dataclass
 class TrainEnvConfig:
     """Distribution of training episodes (documented in docs/training.md)."""
 
-    max_steps: int = 600  # 30 s episodes, as the letter
-    path_length: float = 100.0  # m, as paper_pf (the formation stage's leader path)
+    max_steps: int = MISSING  # 30 s episodes, as the letter
+    path_length: float = MISSING  # m, as paper_pf (the formation stage's leader path)
     # path following: the length of each episode's path, so that x_e (an input of the PFACN,
     # measured from the end point) covers what a 60 s evaluation on a 100 m path sees; null: path_length
-    random_path_length: list | None = field(default_factory=lambda: [50.0, 150.0])
-    random_speed: list = field(default_factory=lambda: [0.5, 1.5])  # constant u_d per episode, m/s
-    random_y_e: list = field(default_factory=lambda: [-15.0, 15.0])  # initial cross-track offset, m
+    random_path_length: list | None = MISSING
+    random_speed: list = MISSING  # constant u_d per episode, m/s
+    random_y_e: list = MISSING  # initial cross-track offset, m
     # initial heading vs the path, deg
-    random_psi_deg: list = field(default_factory=lambda: [-45.0, 45.0])
-    random_path_angle_deg: list = field(default_factory=lambda: [-180.0, 180.0])
-    random_time_offset: list = field(default_factory=lambda: [0.0, 600.0])  # phase of omega(t), s
-    disturbance: bool = True
-    uncertainty: bool = True
+    random_psi_deg: list = MISSING
+    random_path_angle_deg: list = MISSING
+    random_time_offset: list = MISSING  # phase of omega(t), s
+    disturbance: bool = MISSING
+    uncertainty: bool = MISSING
     # path following: X_PF gets y_int, a banded leaky integral of y_e, as a seventh input
     # (not in the letter; docs/model.md)
-    pf_integral: bool = False
+    pf_integral: bool = MISSING
     # formation stage: leader + followers on offset paths, starting at random along-track
     # offsets from their slots; the leader holds formation_speed (u_c)
-    formation_followers: list = field(
-        default_factory=lambda: [
-            {"offset": 10.0, "alpha_d_deg": 90.0, "start_along": 0.0},
-            {"offset": -10.0, "alpha_d_deg": -90.0, "start_along": 0.0},
-        ]
-    )
-    random_start_along: list = field(default_factory=lambda: [-10.0, 10.0])  # m, per follower
-    formation_speed: float = 1.0
+    formation_followers: list = MISSING
+    random_start_along: list = MISSING  # m, per follower
+    formation_speed: float = MISSING
 
 
 @dataclass
@@ -464,9 +463,8 @@ class LiveEvalConfig:
     """live_eval (conf/train.yaml): the evaluation every stage runs while it trains (values in YAML)."""
 
     points: int = MISSING  # evaluations per stage, evenly spaced in frames, the last at the end
-    episodes: int = (
-        MISSING  # path following: fixed training-distribution episodes beside the scenario
-    )
+    # path following: fixed training-distribution episodes beside the scenario
+    episodes: int = MISSING
     seed: int = MISSING  # ... drawn with this seed
     gif: bool = MISSING  # fleet.gif of the final evaluation in the stage folder
 
@@ -475,7 +473,7 @@ class LiveEvalConfig:
 class TrainConfig:
     """Primary config of ``python -m usv_marl.train`` (conf/train.yaml)."""
 
-    experiment: str = "pf"
+    experiment: str = MISSING
     vessel: VesselConfig = MISSING
     sim: SimConfig = MISSING
     controller: ControllerConfig = MISSING
@@ -483,19 +481,18 @@ class TrainConfig:
     budget: BudgetConfig = MISSING
     scenario: ScenarioConfig = MISSING  # evaluation scenario (paper_pf)
     env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
-    eval_formation: FormationScenarioConfig = field(default_factory=FormationScenarioConfig)
+    eval_formation: FormationScenarioConfig = MISSING  # scenario@eval_formation in train.yaml
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     live_eval: LiveEvalConfig = field(default_factory=LiveEvalConfig)
-    seed: int = 0
-    device: str = "cpu"
-    threads: int = 0
-    runs_dir: str = "runs"  # stage checkpoints live under here
-    tensorboard_dir: str = (
-        MISSING  # one TensorBoard run per stage under here (usv_marl/dashboard.py)
-    )
-    cache: bool = True  # skip a stage whose checkpoint for the same stage config exists
-    resume: bool = True  # continue an interrupted stage from its last checkpoint (stage_last.pt)
-    progress: bool = True
+    seed: int = MISSING
+    device: str = MISSING
+    threads: int = MISSING
+    runs_dir: str = MISSING  # stage checkpoints live under here
+    # one TensorBoard run per stage under here (usv_marl/dashboard.py)
+    tensorboard_dir: str = MISSING
+    cache: bool = MISSING  # skip a stage whose checkpoint for the same stage config exists
+    resume: bool = MISSING  # continue an interrupted stage from its last checkpoint (stage_last.pt)
+    progress: bool = MISSING
     export: str | None = None  # write the last stage's actor checkpoint here
 
 
@@ -817,7 +814,15 @@ TASK_GROUP = {"path_following": "leader", "formation": "follower"}
 TASKS = tuple(TASK_GROUP)
 
 
+def check_complete(c) -> None:
+    """Every key is set: a schema field marked MISSING has its value in YAML only, so a config
+    file that leaves one out fails here, with one line naming the key."""
+    missing = sorted(OmegaConf.missing_keys(c)) if OmegaConf.is_config(c) else []
+    check(not missing, missing[0] if missing else "", "is not set: its config file must give it")
+
+
 def validate_train(c) -> None:
+    check_complete(c)
     validate_vessel(c.vessel)
     validate_sim(c.sim)
     validate_controller(c.controller)

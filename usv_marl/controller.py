@@ -15,7 +15,8 @@ the filter off (the raw command is tracked with zero feed-forward).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import torch
@@ -66,25 +67,25 @@ class RBFController:
     vessel: CyberShip2
     tau_u_max: float
     tau_r_max: float
-    nodes: int = 11
-    gamma1: float = 4.0
-    gamma3: float = 4.0
-    kappa1: float = 0.003
-    kappa3: float = 0.5
-    K1: float = 2.0
-    K3: float = 10.0
-    alpha1: float = 5.0
-    alpha3: float = 5.0
-    mu_u: float = 20.0
-    mu_r: float = 20.0
-    width: float = 1.0
-    u_range: tuple[float, float] = (0.0, 2.0)
-    v_range: tuple[float, float] = (-0.5, 0.5)
-    r_range: tuple[float, float] = (-0.5, 0.5)
-    filter_T_u: float = 0.5
-    filter_T_r: float = 0.1
-    adapt: bool = True
-    adaptation_error: str = "compensated"
+    nodes: int
+    gamma1: float
+    gamma3: float
+    kappa1: float
+    kappa3: float
+    K1: float
+    K3: float
+    alpha1: float
+    alpha3: float
+    mu_u: float
+    mu_r: float
+    width: float
+    u_range: tuple[float, float]
+    v_range: tuple[float, float]
+    r_range: tuple[float, float]
+    filter_T_u: float
+    filter_T_r: float
+    adapt: bool
+    adaptation_error: str
 
     def __post_init__(self) -> None:
         lin = lambda lo_hi: torch.linspace(lo_hi[0], lo_hi[1], self.nodes, dtype=torch.float64)
@@ -173,14 +174,14 @@ class PIDController:
     vessel: CyberShip2
     tau_u_max: float
     tau_r_max: float
-    kp_u: float = 40.0
-    ki_u: float = 10.0
-    kd_u: float = 0.0
-    kp_r: float = 20.0
-    ki_r: float = 5.0
-    kd_r: float = 0.0
-    filter_T_u: float = 0.5
-    filter_T_r: float = 0.1
+    kp_u: float
+    ki_u: float
+    kd_u: float
+    kp_r: float
+    ki_r: float
+    kd_r: float
+    filter_T_u: float
+    filter_T_r: float
 
     def init_state(self, batch_shape, device=None, dtype=torch.float32) -> PIDState:
         z = torch.zeros(batch_shape, device=device, dtype=dtype)
@@ -204,46 +205,27 @@ class PIDController:
         return tau_u, tau_r, PIDState(i_u, i_r, e_u, e_r, u_f, r_f)
 
 
+CONTROLLERS = {"rbf": RBFController, "pid": PIDController}
+
+
 def make_controller(
     cfg, vessel: CyberShip2, tau_u_max: float, tau_r_max: float
 ) -> RBFController | PIDController:
-    """Build the controller named by ``cfg.name`` from a ``ControllerConfig``."""
-    common = dict(
-        vessel=vessel,
-        tau_u_max=tau_u_max,
-        tau_r_max=tau_r_max,
-        filter_T_u=cfg.filter_T_u,
-        filter_T_r=cfg.filter_T_r,
-    )
-    if cfg.name == "rbf":
-        return RBFController(
-            **common,
-            nodes=cfg.nodes,
-            gamma1=cfg.gamma1,
-            gamma3=cfg.gamma3,
-            kappa1=cfg.kappa1,
-            kappa3=cfg.kappa3,
-            K1=cfg.K1,
-            K3=cfg.K3,
-            alpha1=cfg.alpha1,
-            alpha3=cfg.alpha3,
-            mu_u=cfg.mu_u,
-            mu_r=cfg.mu_r,
-            width=cfg.width,
-            u_range=tuple(cfg.u_range),
-            v_range=tuple(cfg.v_range),
-            r_range=tuple(cfg.r_range),
-            adapt=cfg.adapt,
-            adaptation_error=cfg.adaptation_error,
-        )
-    if cfg.name == "pid":
-        return PIDController(
-            **common,
-            kp_u=cfg.kp_u,
-            ki_u=cfg.ki_u,
-            kd_u=cfg.kd_u,
-            kp_r=cfg.kp_r,
-            ki_r=cfg.ki_r,
-            kd_r=cfg.kd_r,
-        )
-    raise ValueError(f"unknown controller {cfg.name!r} (known: rbf, pid)")
+    """Build the controller named by ``cfg.name`` from a ``ControllerConfig``: every field of
+    its dataclass from the config key of the same name (``ControllerConfig`` and
+    conf/controller/NAME.yaml hold the values), the vessel and its actuator limits."""
+    cls = CONTROLLERS.get(cfg.name)
+    if cls is None:
+        raise ValueError(f"unknown controller {cfg.name!r} (known: {', '.join(CONTROLLERS)})")
+    given = {"vessel": vessel, "tau_u_max": tau_u_max, "tau_r_max": tau_r_max}
+    params = {
+        f.name: given[f.name] if f.name in given else _plain(getattr(cfg, f.name))
+        for f in fields(cls)
+        if f.init
+    }
+    return cls(**params)
+
+
+def _plain(v):
+    """Config lists (the RBF centres' ranges) as tuples, everything else as it is."""
+    return tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v

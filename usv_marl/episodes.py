@@ -12,7 +12,7 @@ from tensordict import TensorDict
 
 def pf_integral(cfg) -> bool:
     """Whether the path-following stages' X_PF carries y_int (env.pf_integral)."""
-    return bool(cfg.env.get("pf_integral", False))
+    return bool(cfg.env.pf_integral)
 
 
 def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None = None):

@@ -20,6 +20,7 @@ from usv_marl.cli import check_finite_metrics, guarded
 from usv_marl.config import (
     ConfigError,
     check,
+    check_complete,
     register_configs,
     validate_closed_loop,
     validate_controller,
@@ -46,7 +47,7 @@ def make_pf_guidance(cfg):
         from usv_marl.agents.actor_guidance import load_pf_guidance
 
         return load_pf_guidance(
-            cfg.guidance.checkpoint, cfg.guidance.ensemble, cfg.guidance.get("ensemble_reduce")
+            cfg.guidance.checkpoint, cfg.guidance.ensemble, cfg.guidance.ensemble_reduce
         )
     raise ConfigError(
         f"guidance.name: unknown guidance {name!r} (known: {', '.join([*GUIDANCE_LAWS, 'ddpg'])})"
@@ -62,6 +63,7 @@ def measurement_noise(sc) -> tuple[float, float, int] | None:
 
 
 def validate(cfg) -> None:
+    check_complete(cfg)
     validate_vessel(cfg.vessel)
     validate_sim(cfg.sim)
     validate_controller(cfg.controller)
@@ -88,6 +90,7 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     from usv_marl.config import validate_formation_scenario
     from usv_marl.formation import formation_metrics, plot_formation, simulate_formation
 
+    check_complete(cfg)
     validate_vessel(cfg.vessel)
     validate_sim(cfg.sim)
     validate_controller(cfg.controller)

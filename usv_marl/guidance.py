@@ -30,7 +30,7 @@ Laws (NED, y_e > 0 to starboard, docs/model.md, "Guidance baselines"):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import torch
@@ -110,7 +110,7 @@ class GuidanceLaw:
 
 @dataclass
 class LOS(GuidanceLaw):
-    delta: float = 5.0
+    delta: float
     name = "los"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):
@@ -119,8 +119,8 @@ class LOS(GuidanceLaw):
 
 @dataclass
 class ILOS(GuidanceLaw):
-    delta: float = 5.0
-    kappa: float = 0.2
+    delta: float
+    kappa: float
     name = "ilos"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):
@@ -132,8 +132,8 @@ class ILOS(GuidanceLaw):
 
 @dataclass
 class ALOS(GuidanceLaw):
-    delta: float = 5.0
-    gamma: float = 0.005
+    delta: float
+    gamma: float
     name = "alos"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):
@@ -144,8 +144,8 @@ class ALOS(GuidanceLaw):
 
 @dataclass
 class PLOS(GuidanceLaw):
-    k1: float = 0.9
-    k2: float = 0.18
+    k1: float
+    k2: float
     name = "plos"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):
@@ -161,8 +161,8 @@ class CLOS(GuidanceLaw):
     of X_PF: the drift a current causes is already in y_e_dot, so no crab-angle estimate is
     needed. It has no state and does not use the heading conversion's psi_d_dot term."""
 
-    delta: float = 5.0
-    k_chi: float = 1.0
+    delta: float
+    k_chi: float
     name = "clos"
 
     def step(self, st, e, s, gamma_p, end, dt):
@@ -177,16 +177,12 @@ GUIDANCE_LAWS = {"los": LOS, "ilos": ILOS, "alos": ALOS, "plos": PLOS, "clos": C
 
 
 def make_guidance(cfg) -> GuidanceLaw:
-    """Build a baseline law from a ``GuidanceConfig`` (``ddpg`` lives in usv_marl.agents)."""
+    """Build the baseline law ``cfg.name`` from a ``GuidanceConfig`` (conf/guidance/NAME.yaml):
+    the shared heading conversion from ``k_psi`` and ``r_max``, and every other field of the
+    law's dataclass from the config key of the same name (``ddpg`` lives in usv_marl.agents)."""
+    law = GUIDANCE_LAWS.get(cfg.name)
+    if law is None:
+        raise ValueError(f"unknown guidance law {cfg.name!r} (known: {', '.join(GUIDANCE_LAWS)})")
     h = HeadingToYawRate(k_psi=cfg.k_psi, r_max=cfg.r_max)
-    if cfg.name == "los":
-        return LOS(h, delta=cfg.delta)
-    if cfg.name == "ilos":
-        return ILOS(h, delta=cfg.delta, kappa=cfg.kappa)
-    if cfg.name == "alos":
-        return ALOS(h, delta=cfg.delta, gamma=cfg.gamma)
-    if cfg.name == "plos":
-        return PLOS(h, k1=cfg.k1, k2=cfg.k2)
-    if cfg.name == "clos":
-        return CLOS(h, delta=cfg.delta, k_chi=cfg.k_chi)
-    raise ValueError(f"unknown guidance law {cfg.name!r} (known: {', '.join(GUIDANCE_LAWS)})")
+    params = {f.name: getattr(cfg, f.name) for f in fields(law) if f.name != "heading"}
+    return law(h, **params)

@@ -170,7 +170,7 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
             td, td_next = env.step_and_maybe_reset(td)
             ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
             if stage.task == "path_following" and k + 1 >= t_late:
-                y_e = td["next", g, "observation"][:, 0, 2]
+                y_e = td["next", g, "info", "y_e"][:, 0]
                 sq += alive * y_e**2
                 n += alive
             alive &= ~td["next", "done"].reshape(E)

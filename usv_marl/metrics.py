@@ -119,9 +119,8 @@ def pf_episodes_summary(
     }
 
 
-ROUTE_LEG_SKIP_S = (
-    15.0  # a leg's cross-track RMSE is taken after its first 15 s (the whole leg if shorter)
-)
+# a leg's cross-track RMSE is taken after its first 15 s (the whole leg if shorter)
+ROUTE_LEG_SKIP_S = 15.0
 
 
 def route_metrics(

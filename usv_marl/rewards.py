@@ -34,12 +34,23 @@ SOURCE_REWARD = PFRewardParams(1.0, 1.0, 0.0)
 TARGET_REWARD = PFRewardParams(0.5, 1.5, 0.02)
 
 
+# The parts of each reward, in the order of its ``parts`` tensor; they add up to the reward.
+PF_REWARD_PARTS = ("r_xe", "r_ye", "r_psi_e", "rate_penalty")
+F_REWARD_PARTS = ("r_alpha", "alpha_dot_penalty")
+
+
 class PFRewardTerms(NamedTuple):
     reward: Tensor
-    r_xe: Tensor  # exp(-0.001 x_e^2)
-    r_ye: Tensor  # exp(-0.5 y_e^2)
-    r_psi_e: Tensor  # -exp(0.1 (|psi_e|_deg - 180)), only where |psi_e| >= 90 deg, else 0
-    rate_penalty: Tensor  # c r_d_dot^2, only where |psi_e| < 90 deg, else 0
+    # (..., 4), PF_REWARD_PARTS: lambda_x exp(-0.001 x_e^2) and lambda_y exp(-0.5 y_e^2) where
+    # |psi_e| < 90 deg (else 0), -exp(0.1 (|psi_e|_deg - 180)) where |psi_e| >= 90 deg (else 0),
+    # and -c r_d_dot^2 where |psi_e| < 90 deg (else 0)
+    parts: Tensor
+
+
+class FRewardTerms(NamedTuple):
+    reward: Tensor
+    # (..., 2), F_REWARD_PARTS: exp(-0.5 alpha_e^2), and -0.2 |alpha_e_dot| where |alpha_e| < 1 deg
+    parts: Tensor
 
 
 def pf_reward(
@@ -54,17 +65,26 @@ def pf_reward(
     near = psi_deg < 90.0
     reward = torch.where(near, p.lambda_x * r_xe + p.lambda_y * r_ye - pen, r_psi)
     zero = torch.zeros_like(reward)
-    return PFRewardTerms(
-        reward, r_xe, r_ye, torch.where(near, zero, r_psi), torch.where(near, pen, zero)
+    parts = torch.stack(
+        (
+            torch.where(near, p.lambda_x * r_xe, zero),
+            torch.where(near, p.lambda_y * r_ye, zero),
+            torch.where(near, zero, r_psi),
+            torch.where(near, -pen, zero),
+        ),
+        dim=-1,
     )
+    return PFRewardTerms(reward, parts)
 
 
-def formation_reward(alpha_e: Tensor, alpha_e_dot: Tensor) -> Tensor:
+def formation_reward(alpha_e: Tensor, alpha_e_dot: Tensor) -> FRewardTerms:
     """r_F = exp(-0.5 alpha_e^2) if |alpha_e| >= 1 deg, else exp(-0.5 alpha_e^2) - 0.2 |alpha_e_dot|
-    (alpha_e in degrees, alpha_e_dot in degrees per second)."""
+    (alpha_e in degrees, alpha_e_dot in degrees per second), with its two parts."""
     a = alpha_e * DEG
     base = torch.exp(-0.5 * a * a)
-    return torch.where(a.abs() >= 1.0, base, base - 0.2 * (alpha_e_dot * DEG).abs())
+    rate = torch.where(a.abs() >= 1.0, torch.zeros_like(a), -0.2 * (alpha_e_dot * DEG).abs())
+    reward = torch.where(a.abs() >= 1.0, base, base - 0.2 * (alpha_e_dot * DEG).abs())
+    return FRewardTerms(reward, torch.stack((base, rate), dim=-1))
 
 
 def potential_speed(alpha_e: Tensor) -> Tensor:

@@ -78,6 +78,8 @@ SERIES = (
     "leg",
     "completed",
 )
+# recorded at each step; reward_target, the reward of the step, is known once it has been taken
+STEP_SERIES = tuple(k for k in SERIES if k != "reward_target")
 
 
 def simulate_pf(
@@ -160,8 +162,9 @@ def simulate_route(
     core.reset(*pose, *velocity, time_offset=time_offset)
     guidance.reset(core.batch_shape, dev, dt_)
     n = int(round(duration / core.dt))
-    rec = {k: [] for k in SERIES}
-    r_prev = None
+    rec = {k: [] for k in STEP_SERIES}
+    r_prev = torch.zeros(core.batch_shape, device=dev, dtype=dt_)  # r_d before t_0, as FleetTask
+    r_d_dot = []
     has_w = hasattr(core.ctrl, "W1")
     zeros = torch.zeros(core.batch_shape, device=dev, dtype=dt_)
     u_d = torch.as_tensor(speed, device=dev, dtype=dt_).expand(core.batch_shape)
@@ -194,9 +197,8 @@ def simulate_route(
                 x=s.x - ny * torch.sin(gamma_p), y=s.y + ny * torch.cos(gamma_p), psi=s.psi + npsi
             )
             r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, core.dt)
-        r_d_dot = zeros if r_prev is None else (r_d - r_prev) / core.dt
+        r_d_dot.append((r_d - r_prev) / core.dt)
         r_prev = r_d
-        rew = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, reward).reward
         w1, w3 = RBFController.weight_norms(core.ctrl) if has_w else (zeros, zeros)
         info = core.step(u_d, r_d)
         row = (
@@ -218,16 +220,27 @@ def simulate_route(
             info.tau_r_cmd,
             w1,
             w3,
-            rew,
             leg,
             completed,
         )
-        for k, val in zip(SERIES, row):
+        for k, val in zip(STEP_SERIES, row, strict=True):
             rec[k].append(val)
         # the first row at which every route is completed
         if stop_when_completed and bool(completed.all()):
             break
-    out = {k: torch.stack(v).cpu().numpy().astype(np.float64) for k, v in rec.items()}
+    # the reward of each step, as FleetTask gives it: r_PF of the errors the step reached (to the
+    # leg in force after it) and of r_d_dot = (r_d,k - r_d,k-1) / dt
+    s = core.state
+    e = path_errors(s, end, gamma_p)
+    if routed:
+        ended = leg_ended(s.x, s.y, e.x_e, end, radius, switching) & ~completed
+        leg, switched, _ = advance(leg, last_leg, ended)
+        if bool(switched.any()):
+            e = path_errors(s, *current_leg(waypoints, leg)[1:])
+    after = [torch.stack((*rec[k][1:], getattr(e, k))) for k in ("x_e", "y_e", "psi_e")]
+    rows = {k: torch.stack(v) for k, v in rec.items()}
+    rows["reward_target"] = pf_reward(*after, torch.stack(r_d_dot), reward).reward
+    out = {k: rows[k].cpu().numpy().astype(np.float64) for k in SERIES}
     out["has_weights"] = np.array(has_w)
     out["tau_u_max"] = np.array(core.tau_u_max)
     out["tau_r_max"] = np.array(core.tau_r_max)

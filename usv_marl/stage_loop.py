@@ -39,7 +39,7 @@ from usv_marl.config import TASK_GROUP
 from usv_marl.dashboard import Stopwatch
 from usv_marl.episodes import make_train_env, pf_integral, zero_other_groups
 from usv_marl.live_eval import FormationLiveEval, PFLiveEval, validate_actor
-from usv_marl.rewards import PFRewardParams, pf_reward
+from usv_marl.rewards import PF_REWARD_PARTS
 
 
 @dataclass
@@ -62,7 +62,6 @@ class LoopState:
     next_ckpt: int = 0
     ep_ret: torch.Tensor | None = None
     ep_parts: torch.Tensor | None = None
-    a_prev: torch.Tensor | None = None
     history: list = field(default_factory=list)
     last_eval: dict | None = None
     wall_s: float = 0.0
@@ -277,210 +276,294 @@ def train_stage(
     cfg, stage, stage_dir: Path, init: Path | None, board=None, pf_checkpoint: Path | None = None
 ) -> StageResult:
     """Train one stage; returns where its checkpoints are and its final evaluation. ``board``
-    (a ``usv_marl.dashboard.StageBoard``) receives its TensorBoard scalars, figures and hparams."""
-    task, g, b = stage.task, TASK_GROUP[stage.task], cfg.budget
-    su = setup_stage(cfg, stage, init, pf_checkpoint)
-    env, agent, rb, nstep, frames_total = su.env, su.agent, su.rb, su.nstep, su.frames_total
-    spec = env.full_action_spec[g, "action"]
-    live = PFLiveEval(cfg) if task == "path_following" else FormationLiveEval(cfg, su.pf_heading)
-    # ceil: the last evaluation is at the end
-    eval_every = -(-frames_total // int(cfg.live_eval.points))
-    rp = PFRewardParams(stage.reward.lambda_x, stage.reward.lambda_y, stage.reward.c)
-
-    td = env.reset()
-    E, dev = b.num_envs, env.device
-    loop = LoopState(
-        next_eval=eval_every,
-        next_ckpt=b.checkpoint_every_frames,
-        ep_ret=torch.zeros(E, device=dev),
-        ep_parts=torch.zeros(E, 4, device=dev),
-        a_prev=torch.zeros(E, device=dev),
-        next_val=b.validation_every_frames,
-    )
-    select_best = stage.select == "best"
-    resume_ck = stage_dir / "stage_last.pt"
-    resumed = cfg.resume and resume_ck.is_file()
-    if resumed:
-        td = restore_checkpoint(resume_ck, agent, env, rb, nstep, loop)
-        print(
-            f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames (resume=false starts over)",
-            file=sys.stderr,
-        )
-    frames, updates = loop.frames, loop.updates
-    if board is not None:
-        board.start(frames if resumed else None)
-    t0 = time.perf_counter() - loop.wall_s
-    watch = Stopwatch(frames, updates)
-    bar = tqdm(
-        total=frames_total,
-        initial=frames,
-        desc=stage.name,
-        unit="fr",
-        disable=not cfg.progress,
-        dynamic_ncols=True,
-        mininterval=0.5 if sys.stderr.isatty() else 15.0,
-    )
-    steps = 0
+    (a ``usv_marl.dashboard.StageBoard``) receives its TensorBoard scalars, figures and hparams.
+    The loop reads top to bottom; ``StageRun`` holds its state and does each part."""
+    run = StageRun.start(cfg, stage, stage_dir, init, board, pf_checkpoint)
+    td = run.td
     with StopSignals() as stop:
-        while frames < frames_total:
-            tic = time.perf_counter()
-            # 1. act: uniform random first, then the actor plus annealed exploration noise
-            with torch.no_grad():
-                if frames < su.random_frames:
-                    td[g, "action"] = spec.rand()
-                else:
-                    td[g] = agent.explore(td[g].exclude("action"))
-                zero_other_groups(env, td, g)
-            # 2. step every env; finished episodes are reset in td_next
-            td, td_next = env.step_and_maybe_reset(td)
-            tr = nstep.push(group_transitions(td, g))
-            if tr is not None and tr.numel():
-                rb.extend(tr)
-            n_new = td[g].batch_size.numel()
-            frames += n_new
-            steps += 1
-            agent.noise.step(n_new)
-            bar.update(n_new)
-            episode_bookkeeping(loop, td, g, task, rp, cfg.sim.dt, board, frames)
-            watch.add("env", time.perf_counter() - tic)
-            # 3. learn
-            if frames >= su.learn_after and len(rb) >= su.algo.batch_size:
-                tic = time.perf_counter()
-                for _ in range(su.updates_per_step):
-                    losses = agent.update(rb.sample())
-                    updates += 1
-                watch.add("update", time.perf_counter() - tic)
-                if board is not None and steps % LOG_EVERY_STEPS == 0:
-                    board.scalars(
-                        "loss",
-                        {
-                            "actor": float(losses["loss_actor"].detach()),
-                            "critic": float(losses["loss_critic"].detach()),
-                            "q_value": float(losses["q_value"].detach().mean()),
-                        },
-                        frames,
-                    )
-                    board.scalar("train/exploration_sigma", agent.exploration_scale(), frames)
+        while run.loop.frames < run.su.frames_total:
+            td, td_next = run.collect(td)  # 1-2. act, step every env, store, episode returns
+            run.learn()  # 3. gradient updates
             td = td_next
-            # 4. the live evaluation
-            if frames >= loop.next_eval or frames >= frames_total:
-                loop.next_eval += eval_every
-                tic = time.perf_counter()
-                loop.last_eval = live(agent.actor)
-                watch.add("eval", time.perf_counter() - tic)
-                _convenience(_log_eval, board, task, loop.last_eval, frames, stage.name, cfg)
-                key = (
-                    "cross_track_rmse_after_25s"
-                    if task == "path_following"
-                    else "alpha_error_mean_after_15s_deg"
-                )
-                bar.set_postfix(
-                    {key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])}
-                )
-            # 4b. select: best: score the actor on the held-out validation episodes, keep the best
-            if select_best and (frames >= loop.next_val or frames >= frames_total):
-                loop.next_val += b.validation_every_frames
-                tic = time.perf_counter()
-                v = {**validate_actor(cfg, stage, agent.actor, su.pf_heading), "frames": frames}
-                watch.add("eval", time.perf_counter() - tic)
-                loop.validations.append(v)
-                if loop.best_validation() is v:
-                    loop.best_state = copy.deepcopy(agent.state_dict())
-                if board is not None:
-                    board.scalars(
-                        "validation", {k: x for k, x in v.items() if k != "frames"}, frames
-                    )
-            if board is not None and (steps % LOG_EVERY_STEPS == 0 or frames >= frames_total):
-                board.scalars("throughput", watch.interval(frames, updates), frames)
-            # 5. periodic checkpoint, and the one a signal asks for: everything to continue exactly
-            interrupted = stop.received is not None
-            if (frames >= loop.next_ckpt or interrupted) and frames < frames_total:
-                if frames >= loop.next_ckpt:
-                    loop.next_ckpt += b.checkpoint_every_frames
-                state = replace(
-                    loop,
-                    frames=frames,
-                    updates=updates,
-                    last_eval=_public(loop.last_eval),
-                    wall_s=time.perf_counter() - t0,
-                )
-                _save_stage(
-                    stage_dir,
-                    agent,
-                    task,
-                    su.obs_dim,
-                    su.obs_scale,
-                    cfg,
-                    stage,
-                    frames,
-                    updates,
-                    final=False,
-                    resume=_resume_payload(state, td, env, rb, nstep),
-                )
-                if interrupted:
-                    raise Interrupted(stop.received, resume_ck, frames)
-    bar.close()
-    wall = time.perf_counter() - t0
-    last_eval, selection = loop.last_eval, {}
-    if select_best:
-        # hand on the best-validated policy (all of the agent: the next stage transfers its networks)
-        best = loop.best_validation()
-        selection = {
-            "selected_frames": best["frames"],
-            "validation_selected": best,
-            "validations": loop.validations,
-        }
-        if best["frames"] != frames:
-            agent.load_state_dict(loop.best_state)
-            last_eval = live(agent.actor)
-        print(
-            f"[{stage.name}] selected the policy of {best['frames']} frames "
-            f"(validation return {best['return']:.2f})",
-            file=sys.stderr,
+            run.evaluate()  # 4. the live evaluation (and, with select: best, the validation)
+            run.checkpoint(td, stop.received)  # 5. periodic, or the one a signal asks for
+    return run.finish()
+
+
+@dataclass
+class StageRun:
+    """Everything one stage's loop works on: the setup (env, agent, buffer), the loop's
+    counters (``LoopState``, what a resume restores), the live evaluation and the logging."""
+
+    cfg: object
+    stage: object
+    stage_dir: Path
+    board: object
+    pf_checkpoint: Path | None
+    su: StageSetup
+    loop: LoopState
+    live: object
+    eval_every: int
+    td: TensorDict
+    t0: float
+    watch: Stopwatch
+    bar: tqdm
+    steps: int = 0
+
+    @property
+    def task(self) -> str:
+        return self.stage.task
+
+    @property
+    def group(self) -> str:
+        return TASK_GROUP[self.stage.task]
+
+    @property
+    def resume_checkpoint(self) -> Path:
+        return self.stage_dir / "stage_last.pt"
+
+    @classmethod
+    def start(cls, cfg, stage, stage_dir: Path, init, board, pf_checkpoint) -> StageRun:
+        """Build the stage (``setup_stage``) and its loop state; continue from
+        ``stage_last.pt`` when there is one and ``cfg.resume``."""
+        b = cfg.budget
+        su = setup_stage(cfg, stage, init, pf_checkpoint)
+        live = (
+            PFLiveEval(cfg)
+            if stage.task == "path_following"
+            else FormationLiveEval(cfg, su.pf_heading)
         )
-    metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
-    metrics.update(selection)
-    if task == "formation":
-        metrics["pf_checkpoint"] = str(pf_checkpoint)
-    shares = watch.shares()  # of the wall-clock since this run (re)started the stage
-    metrics.update(
-        frames=frames,
-        updates=updates,
-        wall_s=wall,
-        mean_return_last_20=_mean(loop.history[-20:]),
-        time_share=shares,
-    )
-    check_finite_metrics(metrics)
-    ck, actor_ck = _save_stage(
-        stage_dir,
-        agent,
-        task,
-        su.obs_dim,
-        su.obs_scale,
-        cfg,
-        stage,
-        frames,
-        updates,
-        final=True,
-        metrics=metrics,
-        actor_frames=selection.get("selected_frames"),
-    )
-    (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    resume_ck.unlink(missing_ok=True)  # the stage is complete: stage.pt holds its result
-    gif = (
-        _convenience(_stage_gif, stage_dir, task, last_eval, cfg)
-        if cfg.live_eval.gif and last_eval
-        else None
-    )
-    if board is not None:
-        final = {
-            k: v
-            for k, v in metrics.items()
-            if isinstance(v, (int, float)) and not isinstance(v, bool)
-        }
-        final.update({f"time_share_{k}": v for k, v in shares.items()})
-        board.finish(final, frames, {"gif": str(gif) if gif else "", "stage_dir": str(stage_dir)})
-    return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
+        # ceil: the last evaluation is at the end
+        eval_every = -(-su.frames_total // int(cfg.live_eval.points))
+        td = su.env.reset()
+        E, dev = b.num_envs, su.env.device
+        loop = LoopState(
+            next_eval=eval_every,
+            next_ckpt=b.checkpoint_every_frames,
+            ep_ret=torch.zeros(E, device=dev),
+            ep_parts=torch.zeros(E, len(PF_REWARD_PARTS), device=dev),
+            next_val=b.validation_every_frames,
+        )
+        resume_ck = stage_dir / "stage_last.pt"
+        resumed = cfg.resume and resume_ck.is_file()
+        if resumed:
+            td = restore_checkpoint(resume_ck, su.agent, su.env, su.rb, su.nstep, loop)
+            print(
+                f"[{stage.name}] resumed from {resume_ck} at {loop.frames} frames "
+                "(resume=false starts over)",
+                file=sys.stderr,
+            )
+        if board is not None:
+            board.start(loop.frames if resumed else None)
+        bar = tqdm(
+            total=su.frames_total,
+            initial=loop.frames,
+            desc=stage.name,
+            unit="fr",
+            disable=not cfg.progress,
+            dynamic_ncols=True,
+            mininterval=0.5 if sys.stderr.isatty() else 15.0,
+        )
+        t0 = time.perf_counter() - loop.wall_s
+        watch = Stopwatch(loop.frames, loop.updates)
+        return cls(
+            cfg,
+            stage,
+            stage_dir,
+            board,
+            pf_checkpoint,
+            su,
+            loop,
+            live,
+            eval_every,
+            td,
+            t0,
+            watch,
+            bar,
+        )
+
+    def collect(self, td: TensorDict) -> tuple[TensorDict, TensorDict]:
+        """Act (uniform random first, then the actor plus annealed exploration noise), step
+        every env (finished episodes are reset in the second td), store the transitions."""
+        tic = time.perf_counter()
+        su, g, loop = self.su, self.group, self.loop
+        with torch.no_grad():
+            if loop.frames < su.random_frames:
+                td[g, "action"] = su.env.full_action_spec[g, "action"].rand()
+            else:
+                td[g] = su.agent.explore(td[g].exclude("action"))
+            zero_other_groups(su.env, td, g)
+        td, td_next = su.env.step_and_maybe_reset(td)
+        tr = su.nstep.push(group_transitions(td, g))
+        if tr is not None and tr.numel():
+            su.rb.extend(tr)
+        n_new = td[g].batch_size.numel()
+        loop.frames += n_new
+        self.steps += 1
+        su.agent.noise.step(n_new)
+        self.bar.update(n_new)
+        episode_bookkeeping(loop, td, g, self.task, self.board, loop.frames)
+        self.watch.add("env", time.perf_counter() - tic)
+        return td, td_next
+
+    def learn(self) -> None:
+        """``updates_per_step`` updates once the warm-up has passed and the buffer holds a batch."""
+        su, loop, board = self.su, self.loop, self.board
+        if loop.frames < su.learn_after or len(su.rb) < su.algo.batch_size:
+            return
+        tic = time.perf_counter()
+        for _ in range(su.updates_per_step):
+            losses = su.agent.update(su.rb.sample())
+            loop.updates += 1
+        self.watch.add("update", time.perf_counter() - tic)
+        if board is not None and self.steps % LOG_EVERY_STEPS == 0:
+            board.scalars(
+                "loss",
+                {
+                    "actor": float(losses["loss_actor"].detach()),
+                    "critic": float(losses["loss_critic"].detach()),
+                    "q_value": float(losses["q_value"].detach().mean()),
+                },
+                loop.frames,
+            )
+            board.scalar("train/exploration_sigma", su.agent.exploration_scale(), loop.frames)
+
+    def evaluate(self) -> None:
+        """The live evaluation when it is due; with ``select: best`` the validation, keeping the
+        agent state of the best; the throughput scalars."""
+        cfg, stage, loop, board, su = self.cfg, self.stage, self.loop, self.board, self.su
+        frames, done = loop.frames, loop.frames >= su.frames_total
+        if frames >= loop.next_eval or done:
+            loop.next_eval += self.eval_every
+            tic = time.perf_counter()
+            loop.last_eval = self.live(su.agent.actor)
+            self.watch.add("eval", time.perf_counter() - tic)
+            _convenience(_log_eval, board, self.task, loop.last_eval, frames, stage.name, cfg)
+            key = (
+                "cross_track_rmse_after_25s"
+                if self.task == "path_following"
+                else "alpha_error_mean_after_15s_deg"
+            )
+            self.bar.set_postfix(
+                {key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])}
+            )
+        if stage.select == "best" and (frames >= loop.next_val or done):
+            loop.next_val += cfg.budget.validation_every_frames
+            tic = time.perf_counter()
+            v = {**validate_actor(cfg, stage, su.agent.actor, su.pf_heading), "frames": frames}
+            self.watch.add("eval", time.perf_counter() - tic)
+            loop.validations.append(v)
+            if loop.best_validation() is v:
+                loop.best_state = copy.deepcopy(su.agent.state_dict())
+            if board is not None:
+                board.scalars("validation", {k: x for k, x in v.items() if k != "frames"}, frames)
+        if board is not None and (self.steps % LOG_EVERY_STEPS == 0 or done):
+            board.scalars("throughput", self.watch.interval(frames, loop.updates), frames)
+
+    def checkpoint(self, td: TensorDict, signum: int | None) -> None:
+        """Every ``budget.checkpoint_every_frames``, and when a signal arrived: everything the
+        loop needs to continue exactly (``stage_last.pt``); after a signal, ``Interrupted``."""
+        loop, su, b = self.loop, self.su, self.cfg.budget
+        interrupted = signum is not None
+        if not ((loop.frames >= loop.next_ckpt or interrupted) and loop.frames < su.frames_total):
+            return
+        if loop.frames >= loop.next_ckpt:
+            loop.next_ckpt += b.checkpoint_every_frames
+        state = replace(
+            loop, last_eval=_public(loop.last_eval), wall_s=time.perf_counter() - self.t0
+        )
+        _save_stage(
+            self.stage_dir,
+            su.agent,
+            self.task,
+            su.obs_dim,
+            su.obs_scale,
+            self.cfg,
+            self.stage,
+            loop.frames,
+            loop.updates,
+            final=False,
+            resume=_resume_payload(state, td, su.env, su.rb, su.nstep),
+        )
+        if interrupted:
+            raise Interrupted(signum, self.resume_checkpoint, loop.frames)
+
+    def finish(self) -> StageResult:
+        """Hand on the stage's policy (the last, or with ``select: best`` the best validated),
+        write stage.pt, actor.pt, metrics.json and the GIF, and close the TensorBoard run."""
+        self.bar.close()
+        cfg, stage, stage_dir, loop, su, board = (
+            self.cfg,
+            self.stage,
+            self.stage_dir,
+            self.loop,
+            self.su,
+            self.board,
+        )
+        frames, updates, task = loop.frames, loop.updates, self.task
+        wall = time.perf_counter() - self.t0
+        last_eval, selection = loop.last_eval, {}
+        if stage.select == "best":
+            # hand on the best-validated policy (all of the agent: the next stage transfers it)
+            best = loop.best_validation()
+            selection = {
+                "selected_frames": best["frames"],
+                "validation_selected": best,
+                "validations": loop.validations,
+            }
+            if best["frames"] != frames:
+                su.agent.load_state_dict(loop.best_state)
+                last_eval = self.live(su.agent.actor)
+            print(
+                f"[{stage.name}] selected the policy of {best['frames']} frames "
+                f"(validation return {best['return']:.2f})",
+                file=sys.stderr,
+            )
+        metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
+        metrics.update(selection)
+        if task == "formation":
+            metrics["pf_checkpoint"] = str(self.pf_checkpoint)
+        shares = self.watch.shares()  # of the wall-clock since this run (re)started the stage
+        metrics.update(
+            frames=frames,
+            updates=updates,
+            wall_s=wall,
+            mean_return_last_20=_mean(loop.history[-20:]),
+            time_share=shares,
+        )
+        check_finite_metrics(metrics)
+        ck, actor_ck = _save_stage(
+            stage_dir,
+            su.agent,
+            task,
+            su.obs_dim,
+            su.obs_scale,
+            cfg,
+            stage,
+            frames,
+            updates,
+            final=True,
+            metrics=metrics,
+            actor_frames=selection.get("selected_frames"),
+        )
+        (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        self.resume_checkpoint.unlink(missing_ok=True)  # stage.pt now holds its result
+        gif = (
+            _convenience(_stage_gif, stage_dir, task, last_eval, cfg)
+            if cfg.live_eval.gif and last_eval
+            else None
+        )
+        if board is not None:
+            final = {
+                k: v
+                for k, v in metrics.items()
+                if isinstance(v, (int, float)) and not isinstance(v, bool)
+            }
+            final.update({f"time_share_{k}": v for k, v in shares.items()})
+            board.finish(
+                final, frames, {"gif": str(gif) if gif else "", "stage_dir": str(stage_dir)}
+            )
+        return StageResult(stage.name, stage_dir, ck, actor_ck, metrics)
 
 
 def _convenience(fn, *args):
@@ -497,20 +580,13 @@ def _convenience(fn, *args):
         return None
 
 
-def episode_bookkeeping(
-    loop: LoopState, td, g: str, task: str, rp, dt: float, board, frames: int
-) -> None:
-    """Episode returns (and, for path following, the reward's parts), logged as episodes end."""
+def episode_bookkeeping(loop: LoopState, td, g: str, task: str, board, frames: int) -> None:
+    """Episode returns and, for path following, the reward's parts that the env reports
+    (``(g, "info", PF_REWARD_PARTS)``, of the group's first agent), logged as episodes end."""
     E = loop.ep_ret.shape[0]
     if task == "path_following":
-        obs1 = td["next", g, "observation"][:, 0]
-        act = td[g, "action"][:, 0, 0]
-        terms = pf_reward(obs1[:, 4], obs1[:, 2], obs1[:, 0], (act - loop.a_prev) / dt, rp)
-        loop.ep_parts += torch.stack(
-            [terms.r_xe, terms.r_ye, terms.r_psi_e, -terms.rate_penalty], -1
-        )
-        # not a view: a_prev[done] = 0 below must not write into the stored transition
-        loop.a_prev = act.clone()
+        info = td["next", g, "info"]
+        loop.ep_parts += torch.stack([info[k][:, 0] for k in PF_REWARD_PARTS], -1)
     loop.ep_ret += td["next", g, "reward"].reshape(E, -1).mean(-1)
     done = td["next", "done"].reshape(E)
     if done.any():
@@ -519,11 +595,10 @@ def episode_bookkeeping(
             if board is not None:
                 board.scalar("train/episode_reward", float(loop.ep_ret[i]), frames)
                 if task == "path_following":
-                    for k, name in enumerate(("r_xe", "r_ye", "r_psi_e", "action_rate_penalty")):
+                    for k, name in enumerate(PF_REWARD_PARTS):
                         board.scalar(f"train/episode_{name}", float(loop.ep_parts[i, k]), frames)
         loop.ep_ret[done] = 0.0
         loop.ep_parts[done] = 0.0
-        loop.a_prev[done] = 0.0
 
 
 PF_EVAL_SCALARS = (
@@ -608,7 +683,6 @@ def _resume_payload(st: LoopState, td: TensorDict, env, rb, nstep: NStep) -> dic
             "next_ckpt": st.next_ckpt,
             "ep_ret": st.ep_ret,
             "ep_parts": st.ep_parts,
-            "a_prev": st.a_prev,
             "history": torch.tensor(st.history, dtype=torch.float64),
             "last_eval": json.dumps(st.last_eval),
             "wall_s": st.wall_s,
@@ -653,7 +727,7 @@ def restore_checkpoint(path: Path, agent, env, rb, nstep: NStep, st: LoopState) 
     st.frames, st.updates, st.next_eval, st.next_ckpt = (
         int(lp[k]) for k in ("frames", "updates", "next_eval", "next_ckpt")
     )
-    st.ep_ret, st.ep_parts, st.a_prev = lp["ep_ret"], lp["ep_parts"], lp["a_prev"]
+    st.ep_ret, st.ep_parts = lp["ep_ret"], lp["ep_parts"]
     st.history, st.last_eval, st.wall_s = (
         lp["history"].tolist(),
         json.loads(lp["last_eval"]),

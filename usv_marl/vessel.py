@@ -5,8 +5,8 @@
 
 with eta = [x, y, psi] (NED: x north, y east, psi clockwise from north), nu = [u, v, r]
 in the body frame, tau = [tau_u, 0, tau_r] and delta(.) the hard input saturation.
-Parameters are Skjetne, Smogeli and Fossen (2004), see docs/model.md, "Vessel", and
-``docs/model.md``.
+Parameters are Skjetne, Smogeli and Fossen (2004); docs/model.md, "Vessel", says how they
+enter M, C(nu) and D(nu).
 
 Everything here works on *structure-of-arrays* tensors: each state component is a
 tensor of the same (arbitrary) batch shape, on any device, in float32 or float64.

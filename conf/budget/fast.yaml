@@ -1,5 +1,6 @@
-# About 9.4 minutes for pf_source + pf_target on a 2-core laptop-class CPU (565 s measured: bench --only curriculum).
-# Two departures from the letter's one-step DDPG make that possible (docs/training.md):
+# The default budget: minutes for pf_source + pf_target on a 2-core CPU (`python -m
+# usv_marl.bench --only curriculum` measures it). Two departures from the letter's one-step
+# DDPG make that possible (docs/training.md):
 # 10-step returns, which carry the narrow r_ye = exp(-0.5 y_e^2) back to the approach
 # from 15 m away within a few thousand updates, and a faster target update.
 defaults:
@@ -12,10 +13,10 @@ pf_transfer_frames: 30000  # pf_target, initialised from pf_source
 formation_frames: 80000     # formation: 2 followers x 16 envs per step
 init_random_frames: 2000
 updates_per_step: 8        # 0.5 updates per transition
-formation_updates_per_step: 4   # 4 per step = 0.125 per follower transition: the same FACN quality as 8
-                                # (measured, docs/training.md) at half the updates
+formation_updates_per_step: 4   # 0.125 per follower transition: as good a FACN as 8 (results log)
 n_step: 10
 tau: 0.005                 # the letter's 0.001 is for its 1.8M-frame budget
 checkpoint_every_frames: 10000
-validation_every_frames: 7500   # stages with select: best: held-out validation episodes (docs/training.md)
+validation_every_frames: 7500   # stages with select: best: held-out validation episodes
 validation_episodes: 32
+validation_seed: 1000003        # the validation episodes' own seed (never a training seed)

@@ -13,14 +13,6 @@ initial_pose: [0.0, -10.0, 0.0]     # x (m), y (m), psi (deg)
 initial_velocity: [0.0, 0.0, 0.0]   # u, v (m/s), r (rad/s)
 speed: 1.0                          # u_d, m/s
 duration: 60.0                      # s
-disturbance:
-  enabled: true
-  scale: 1.0
-  time_offset: 0.0
-uncertainty:
-  enabled: true
-  scale: 1.0
-measurement_noise:                  # beyond the letter: what the guidance law measures
-  y_e_std: 0.0                      # m, white Gaussian on y_e
-  psi_std_deg: 0.0                  # deg, white Gaussian on psi
-  seed: 0
+# disturbance, uncertainty and measurement_noise: their schemas' defaults (omega(t) and Delta
+# on at scale 1, phase 0; no measurement noise; usv_marl/config.py), overridable as
+# scenario.disturbance.enabled=false, scenario.measurement_noise.y_e_std=0.2, ...

@@ -24,10 +24,5 @@ turn_speed:                         # with enabled: the leader's speed near each
   before: 10.0                      # m before each inner waypoint
   after: 20.0                       # m after it
 leaves: []
-disturbance:
-  enabled: true
-  scale: 1.0
-  time_offset: 0.0
-uncertainty:
-  enabled: true
-  scale: 1.0
+# disturbance, uncertainty: their schemas' defaults (omega(t) and Delta on at scale 1, phase
+# 0; usv_marl/config.py), overridable as scenario.disturbance.enabled=false, ...

@@ -1,10 +1,5 @@
+# Integration of eq. (1): the letter's control period and RK4 (values: SimConfig in
+# usv_marl/config.py, the one home of every default; print them with --cfg job).
 defaults:
   - sim_schema
   - _self_
-dt: 0.05          # control period of the letter, s
-substeps: 1       # RK4 steps per control period
-method: rk4       # rk4 | euler
-dtype: float32    # float32 | float64
-device: cpu       # cpu | cuda | cuda:N
-compile: false    # torch.compile the closed-loop step (pays off for large batches)
-check_finite: true # stop at the step that makes a NaN/inf state, with one line (false: benchmarks only)

@@ -1,8 +1,7 @@
-# CyberShip II (Skjetne, Smogeli, Fossen 2004); coefficients are the schema defaults
-# (usv_marl/vessel.py: CyberShip2), overridable as vessel.model.<name>=...
+# CyberShip II (Skjetne, Smogeli, Fossen 2004): the coefficients and actuator limits are
+# VesselConfig's defaults (usv_marl/config.py, usv_marl/vessel.py: CyberShip2), overridable as
+# vessel.model.<name>=... and vessel.tau_u_max=...
 defaults:
   - vessel_schema
   - _self_
 name: cybership2
-tau_u_max: 30.0   # N   (docs/model.md, "Vessel": the real thrusters cannot hold 1 m/s against omega)
-tau_r_max: 5.0    # N m

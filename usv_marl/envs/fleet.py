@@ -69,6 +69,8 @@ from usv_marl.guidance import (
 )
 from usv_marl.rewards import (
     DEG,
+    F_REWARD_PARTS,
+    PF_REWARD_PARTS,
     PFRewardParams,
     formation_reward,
     formation_speed_command,
@@ -125,9 +127,8 @@ class FleetConfig:
     path_end: tuple = (100.0, 0.0)
     speed: float = 1.0  # PF: u_d of every vehicle; formation: leader's u_c, m/s
     speed_burst: dict | None = None  # formation leader: {"start": s, "end": s, "speed": m/s}
-    followers: list | None = (
-        None  # [{"offset", "alpha_d_deg", "start_along"}], None: default_followers
-    )
+    # [{"offset", "alpha_d_deg", "start_along"}], None: default_followers
+    followers: list | None = None
     initial_y_e: float | None = None  # initial cross-track offset, m; None: -10 (PF), 0 (formation)
     initial_psi_deg: float = 0.0  # initial heading relative to the path angle, deg
     initial_u: float | None = None  # initial surge speed, m/s; None: 0
@@ -138,9 +139,8 @@ class FleetConfig:
     lambda_y: float = 1.0
     c: float = 0.0
     pf_integral: bool = False  # X_PF gets a seventh input, y_int, a banded leaky integral of y_e (not in the letter)
-    heading_policy: Any = (
-        "los"  # formation headings: a guidance law name, or callable(PathErrors[, y_int]) -> r_d
-    )
+    # formation headings: a guidance law name, or callable(PathErrors[, y_int]) -> r_d
+    heading_policy: Any = "los"
     guidance: Any = None  # GuidanceConfig (or dict) of the named heading law
     leader_controlled: bool = False  # formation: the leader's action sets its u_d
     potential_field: bool = False  # formation: u_d = u_c + zeta_u(alpha_e) where |alpha_e| < 1 deg
@@ -152,18 +152,15 @@ class FleetConfig:
     random_psi_deg: tuple | None = None  # (lo, hi) deg, added to initial_psi_deg
     random_path_angle_deg: tuple | None = None  # (lo, hi) deg, rotates the whole scenario
     random_time_offset: tuple | None = None  # (lo, hi) s, phase of omega(t)
-    random_start_along: tuple | None = (
-        None  # (lo, hi) m, added to each follower's start_along (formation)
-    )
-    random_path_length: tuple | None = (
-        None  # (lo, hi) m, length of the path: x_e starts at -L (path following)
-    )
+    # (lo, hi) m, added to each follower's start_along (formation)
+    random_start_along: tuple | None = None
+    # (lo, hi) m, length of the path: x_e starts at -L (path following)
+    random_path_length: tuple | None = None
     # waypoint routes (usv_marl/route.py, docs/envs.md): the leader's route replaces path_start -> path_end, and
     # every other vehicle follows it moved by its slot's offset
     route: list | None = None  # [[x, y], ...] (NED, m), at least 2 waypoints
-    acceptance_radius: float = (
-        5.0  # R, m: a leg ends inside the circle of radius R around its end (or x_e >= -R)
-    )
+    # R, m: a leg ends inside the circle of radius R around its end (or x_e >= -R)
+    acceptance_radius: float = 5.0
     switching: str = "circle"  # circle | along_track
     # a random route per episode: {"legs": [lo, hi], "max_turn_deg": deg, "leg_length": [lo, hi] m}
     # (path following: every vehicle draws its own; formation: the leader's, the followers offset from it)
@@ -364,6 +361,9 @@ class Out(NamedTuple):
     terminated: Tensor  # (E, A) bool
     truncated: Tensor  # (E, A) bool
     info: Tensor  # (E, A, len(INFO_KEYS))
+    # (E, A, 4): the parts of each vehicle's reward, which add up to it: PF_REWARD_PARTS, or for a
+    # formation follower F_REWARD_PARTS in the first two columns (the others 0)
+    reward_parts: Tensor
 
 
 class FleetTask:
@@ -828,17 +828,21 @@ class FleetTask:
         if stepped is None:
             tau_u = tau_r = z
             reward = z
+            parts = torch.zeros((*z.shape, len(PF_REWARD_PARTS)), dtype=z.dtype, device=z.device)
         else:
             info, r_d_dot = stepped
             tau_u, tau_r = info.tau_u, info.tau_r
-            r_pf = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, self.pf_params).reward
+            r_pf = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, self.pf_params)
+            reward, parts = r_pf.reward, r_pf.parts
             if self.formation:
-                reward = torch.where(is_f, formation_reward(alpha_e, alpha_e_dot), r_pf)
-            else:
-                reward = r_pf
+                r_f = formation_reward(alpha_e, alpha_e_dot)
+                f_parts = torch.nn.functional.pad(r_f.parts, (0, parts.shape[-1] - 2))
+                reward = torch.where(is_f, r_f.reward, reward)
+                parts = torch.where(is_f[..., None], f_parts, parts)
             reward = torch.where(active, reward, z)
+            parts = torch.where(active[..., None], parts, torch.zeros_like(parts))
         info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t), dim=-1)
-        return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t), e, y_int
+        return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t, parts), e, y_int
 
     # ------------------------------------------------------------ save and restore
     def state_dict(self) -> dict:
@@ -881,6 +885,11 @@ class FleetTask:
         lead = out.obs_pf[:, :1]
         fol = out.obs_f[:, 1:] if self.formation else out.obs_pf[:, 1:]
         return lead.float(), fol.float()
+
+    def reward_part_names(self, group: str) -> tuple[str, ...]:
+        """The names of the reward parts (``Out.reward_parts``, first columns) of an agent group:
+        ``leader`` or ``follower``; the envs report them under these names."""
+        return F_REWARD_PARTS if (self.formation and group == "follower") else PF_REWARD_PARTS
 
     @property
     def obs_dims(self) -> tuple[int, int]:

@@ -65,6 +65,7 @@ class UsvFleetEnv(EnvBase):
         self._make_specs()
         self._group_sizes = [1] + ([self.cfg.num_followers] if self.cfg.num_followers else [])
         self._group_bs = [(g, torch.Size([self.num_envs, n])) for g, n in self.groups.items()]
+        self._group_info_keys = [self._info_keys(g) for g in self.groups]
         # checked in _step
         self._action_shapes = {g: self.full_action_spec[g, "action"].shape for g in self.groups}
         self._batch_size_E = torch.Size([self.num_envs])
@@ -87,7 +88,7 @@ class UsvFleetEnv(EnvBase):
             low = torch.tensor(lo, dtype=torch.float32, device=dev).expand(E, n, d).clone()
             high = torch.tensor(hi, dtype=torch.float32, device=dev).expand(E, n, d).clone()
             info = Composite(
-                {k: Unbounded(shape=(E, n), device=dev) for k in INFO_KEYS},
+                {k: Unbounded(shape=(E, n), device=dev) for k in self._info_keys(g)},
                 shape=(E, n),
                 device=dev,
             )
@@ -128,6 +129,11 @@ class UsvFleetEnv(EnvBase):
         self.full_done_spec = Composite(done, shape=(E,), device=dev)
 
     # ---------------------------------------------------------------------- helpers
+    def _info_keys(self, g: str) -> tuple[str, ...]:
+        """The info entries of group ``g``: INFO_KEYS, then the parts of its reward (a formation
+        follower has two; the columns of ``Out.reward_parts`` after them are unused)."""
+        return INFO_KEYS + self.task.reward_part_names(g)
+
     def _to_td(self, out, with_reward: bool) -> TensorDictBase:
         # Built with as few tensor ops as possible (split/unbind return all views in one call)
         # and TensorDict._new_unsafe: every value already has the spec's shape, dtype and
@@ -136,7 +142,8 @@ class UsvFleetEnv(EnvBase):
         new = TensorDict._new_unsafe
         obs = self.task.group_obs(out)
         f32 = torch.float32
-        info = out.info if out.info.dtype == f32 else out.info.float()
+        info = torch.cat((out.info, out.reward_parts), dim=-1)
+        info = info if info.dtype == f32 else info.float()
         term = out.terminated.unsqueeze(-1)
         trunc = out.truncated.unsqueeze(-1)
         done = term | trunc
@@ -150,12 +157,12 @@ class UsvFleetEnv(EnvBase):
         if with_reward:
             rew = out.reward if out.reward.dtype == f32 else out.reward.float()
             parts.append(rew.unsqueeze(-1).split(sizes, 1))
-        src = {}
+        src, keys = {}, self._group_info_keys
         for j, (g, bs) in enumerate(self._group_bs):
             d = {
                 "observation": obs[j],
                 "info": new(
-                    dict(zip(INFO_KEYS, parts[0][j].unbind(-1))),
+                    dict(zip(keys[j], parts[0][j].unbind(-1)[: len(keys[j])], strict=True)),
                     batch_size=bs,
                     device=dev,
                     nested=False,

@@ -90,6 +90,11 @@ class UsvFleetParallelEnv(ParallelEnv):
         self._np_dtype = np.float64 if self.task.dtype == torch.float64 else np.float32
         self._low_f, self._high_f = self._low.tolist(), self._high.tolist()
         self._controlled_f = self._controlled.tolist()
+        # info of each agent: INFO_KEYS and the parts of its reward (FleetTask.reward_part_names)
+        self._part_names = [
+            self.task.reward_part_names("leader" if a == "leader_0" else "follower")
+            for a in self.possible_agents
+        ]
         self.agents: list[str] = []
         self._renderer = None
         self._trail: list[np.ndarray] = []
@@ -177,15 +182,18 @@ class UsvFleetParallelEnv(ParallelEnv):
         term = np_(out.terminated).tolist()
         trunc = np_(out.truncated).tolist()
         info = np_(out.info).tolist()
+        parts = np_(out.reward_parts).tolist()
         obs, r, te, tr, inf = {}, {}, {}, {}, {}
-        index = self._index
+        index, names = self._index, self._part_names
         for name in agents:
             i = index[name]
             obs[name] = obs_pf[0] if i == 0 else obs_f[i]
             r[name] = rew[i]
             te[name] = term[i]
             tr[name] = trunc[i]
-            inf[name] = dict(zip(INFO_KEYS, info[i]))
+            n = names[i]
+            inf[name] = dict(zip(INFO_KEYS, info[i], strict=True))
+            inf[name].update(zip(n, parts[i][: len(n)], strict=True))
         return obs, r, te, tr, inf
 
     # ----------------------------------------------------------------------- render
