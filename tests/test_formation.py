@@ -188,7 +188,9 @@ def test_follower2_can_reach_its_slot_by_20s_at_full_thrust():
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("evaluate", overrides=["scenario=paper_formation", "figures=false"])
     full = lambda obs: torch.full(obs.shape[:-1], 2.0)
-    s = simulate_formation(cfg, full, "los", potential=False)
+    s = simulate_formation(
+        cfg.scenario, (cfg.sim, cfg.vessel, cfg.controller), full, "los", potential=False
+    )
     inside = np.flatnonzero(np.abs(s["alpha_e"][:, 1]) * 180 / math.pi < 1.0)
     assert inside.size and s["t"][inside[0]] < 20.0, s["t"][inside[0]] if inside.size else None
 

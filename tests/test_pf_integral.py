@@ -192,14 +192,17 @@ def test_integral_actor_in_training_env_shapes():
 
     from tests.conftest import CONF_DIR
     from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import register_configs
     from usv_marl.episodes import make_train_env
 
+    register_configs()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         c = compose(
             "train",
             overrides=["+experiment=pf_source", "env.pf_integral=true", "budget.num_envs=3"],
         )
-    env = make_train_env(c, c.curriculum.stages[0], 0)
+    st = c.curriculum.stages[0]
+    env = make_train_env(c, st.task, st.reward, 0)
     assert env.full_observation_spec["leader", "observation"].shape[-1] == 7
     ag = ActorCriticAgent(
         c.algorithm, 7, [-0.5], [0.5], list(c.algorithm.pf_obs_scale) + [c.algorithm.pf_int_scale]

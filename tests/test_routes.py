@@ -200,7 +200,6 @@ def test_bad_survey_route_names_the_key(compose_eval, tmp_path):
 
 
 def test_survey_metrics_on_a_known_series():
-    from omegaconf import OmegaConf
 
     from usv_marl.formation import survey_metrics
 
@@ -219,7 +218,7 @@ def test_survey_metrics_on_a_known_series():
         "alpha_e": alpha,
         "y_e": np.zeros((T, 2)),
     }
-    m = survey_metrics(s, OmegaConf.create({"sim": {"dt": dt}}), np.array([math.pi / 2]))
+    m = survey_metrics(s, dt, np.array([math.pi / 2]))
     f = m["followers"][0]
     assert f["formed_at_s"] == pytest.approx(10.0)
     assert f["turn_recovery_s"] == [pytest.approx(12.0)]

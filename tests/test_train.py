@@ -47,6 +47,8 @@ def train_cfg(*overrides):
             "algorithm.policy_delay",
         ),
         (["+experiment=pf_source", "device=cuda:7"], "device"),
+        # one key: in training sim.device follows device
+        (["+experiment=pf_source", "sim.device=cuda"], "^sim.device: follows device"),
         ([], "curriculum.stages"),
     ],
 )

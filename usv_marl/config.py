@@ -823,11 +823,17 @@ def check_complete(c) -> None:
 
 def validate_train(c) -> None:
     check_complete(c)
+    check_device(c.device, "device")
+    check(
+        str(c.sim.device) == str(c.device),
+        "sim.device",
+        f"follows device in training (got sim.device={c.sim.device}, device={c.device}): "
+        "set device=... only",
+    )
     validate_vessel(c.vessel)
     validate_sim(c.sim)
     validate_controller(c.controller)
     validate_closed_loop(c.sim, c.controller)
-    check_device(c.device, "device")
     validate_pf_scenario(c.scenario)
     a, b = c.algorithm, c.budget
     from usv_marl.agents.actor_critic import ALGORITHMS

@@ -9,14 +9,17 @@ from __future__ import annotations
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
+from usv_marl.rewards import SOURCE_REWARD
+
 
 def pf_integral(cfg) -> bool:
     """Whether the path-following stages' X_PF carries y_int (env.pf_integral)."""
     return bool(cfg.env.pf_integral)
 
 
-def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None = None):
-    """The batched env of a stage, with the training distribution of cfg.env."""
+def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs: int | None = None):
+    """The batched env of a stage of ``task`` with ``reward`` (lambda_x, lambda_y, c), on the
+    training distribution of ``cfg.env``."""
     from usv_marl.envs import UsvFleetEnv
 
     e = cfg.env
@@ -27,9 +30,9 @@ def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None 
         max_steps=e.max_steps,
         path_start=(0.0, 0.0),
         path_end=(float(e.path_length), 0.0),
-        lambda_x=stage.reward.lambda_x,
-        lambda_y=stage.reward.lambda_y,
-        c=stage.reward.c,
+        lambda_x=reward.lambda_x,
+        lambda_y=reward.lambda_y,
+        c=reward.c,
         sim=OmegaConf.to_object(cfg.sim),
         vessel=OmegaConf.to_object(cfg.vessel),
         controller=OmegaConf.to_object(cfg.controller),
@@ -37,7 +40,7 @@ def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None 
         uncertainty=bool(e.uncertainty),
         random_time_offset=tuple(e.random_time_offset),
     )
-    if stage.task == "path_following":
+    if task == "path_following":
         return UsvFleetEnv(
             task="path_following",
             num_followers=0,
@@ -52,7 +55,7 @@ def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None 
             pf_integral=pf_integral(cfg),
             **common,
         )
-    if stage.task == "formation":
+    if task == "formation":
         return UsvFleetEnv(
             task="formation",
             num_followers=len(e.formation_followers),
@@ -64,7 +67,7 @@ def make_train_env(cfg, stage, seed: int, pf_heading=None, num_envs: int | None 
             corridor=1e9,
             **common,
         )
-    raise ValueError(f"unknown task {stage.task!r}")
+    raise ValueError(f"unknown task {task!r}")
 
 
 def zero_other_groups(env, td: TensorDict, g: str) -> None:
@@ -86,16 +89,7 @@ def draw_pf_episodes(cfg, n: int, seed: int, path_length: float | None = None) -
         cfg = OmegaConf.merge(
             cfg, {"env": {"random_path_length": None, "path_length": float(path_length)}}
         )
-    stage = OmegaConf.create(
-        {"task": "path_following", "reward": {"lambda_x": 1.0, "lambda_y": 1.0, "c": 0.0}}
-    )
-    env = make_train_env(cfg, stage, seed, num_envs=n)
+    # the reward plays no part in the draws
+    env = make_train_env(cfg, "path_following", SOURCE_REWARD, seed, num_envs=n)
     env.reset()
-    sc, st = env.task.scen, env.task.core.state
-    return {
-        "start": sc.start[:, 0],
-        "end": sc.end[:, 0],
-        "pose": (st.x[:, 0], st.y[:, 0], st.psi[:, 0]),
-        "speed": sc.speed,
-        "time_offset": env.task.core.time_offset[:, 0],
-    }
+    return env.task.initial_conditions()

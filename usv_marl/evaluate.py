@@ -121,13 +121,16 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     frames: list = []
     # steps per GIF frame
     every = 0 if not cfg.figures else (120 if cfg.scenario.get("route") is not None else 20)
-    s = simulate_formation(cfg, FACNSpeed(facn), heading, bool(f.potential), every, frames=frames)
-    metrics = formation_metrics(s, cfg)
+    plant = (cfg.sim, cfg.vessel, cfg.controller)
+    s = simulate_formation(
+        cfg.scenario, plant, FACNSpeed(facn), heading, bool(f.potential), every, frames=frames
+    )
+    metrics = formation_metrics(s, cfg.scenario)
     if cfg.scenario.get("route") is not None:
         from usv_marl.formation import survey_metrics
 
         survey = survey_metrics(
-            s, cfg, turn_angles(as_waypoints(cfg.scenario.route.waypoints)).numpy()
+            s, cfg.sim.dt, turn_angles(as_waypoints(cfg.scenario.route.waypoints)).numpy()
         )
         for mine, theirs in zip(metrics["followers"], survey.pop("followers")):
             mine.update(theirs)

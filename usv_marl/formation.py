@@ -15,11 +15,11 @@ from omegaconf import OmegaConf
 from usv_marl.rewards import DEG
 
 
-def fleet_config(cfg, heading, potential: bool):
-    """The ``FleetConfig`` of a formation scenario (cfg: an evaluate config)."""
+def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
+    """The ``FleetConfig`` of the formation scenario ``sc`` (``paper_formation`` or ``survey``)
+    with the given sim, vessel and controller configs."""
     from usv_marl.envs.fleet import FleetConfig
 
-    sc = cfg.scenario
     b = sc.leader_burst
     route = sc.get("route")
     # the survey: the leader's route, the followers on it moved by their offsets
@@ -46,7 +46,7 @@ def fleet_config(cfg, heading, potential: bool):
             }
             for f in sc.followers
         ],
-        max_steps=int(round(sc.duration / cfg.sim.dt)),
+        max_steps=int(round(sc.duration / sim.dt)),
         **where,
         speed=float(sc.speed),
         speed_burst=None
@@ -59,9 +59,9 @@ def fleet_config(cfg, heading, potential: bool):
         corridor=1e9,
         heading_policy=heading,
         potential_field=potential,
-        sim=OmegaConf.to_object(cfg.sim),
-        vessel=OmegaConf.to_object(cfg.vessel),
-        controller=OmegaConf.to_object(cfg.controller),
+        sim=OmegaConf.to_object(sim),
+        vessel=OmegaConf.to_object(vessel),
+        controller=OmegaConf.to_object(controller),
         disturbance=OmegaConf.to_object(sc.disturbance),
         uncertainty=OmegaConf.to_object(sc.uncertainty),
     )
@@ -69,14 +69,21 @@ def fleet_config(cfg, heading, potential: bool):
 
 @torch.no_grad()
 def simulate_formation(
-    cfg, facn, heading, potential: bool, frames_every: int = 0, frames: list | None = None
+    sc,
+    plant: tuple,
+    facn,
+    heading,
+    potential: bool,
+    frames_every: int = 0,
+    frames: list | None = None,
 ):
-    """Run the formation scenario; arrays (T, A) for vehicles, (T, N) for followers.
+    """Run the formation scenario ``sc`` with ``plant`` = (sim, vessel, controller) configs;
+    arrays (T, A) for vehicles, (T, N) for followers.
     With ``frames_every`` > 0, an RGB frame of the fleet is appended to ``frames`` every
     that many steps (for a GIF)."""
     from usv_marl.envs.fleet import FleetTask
 
-    task = FleetTask(fleet_config(cfg, heading, potential), num_envs=1)
+    task = FleetTask(fleet_config(sc, *plant, heading, potential), num_envs=1)
     out = task.reset()
     renderer = None
     if frames_every > 0 and frames is not None:
@@ -161,10 +168,10 @@ def _hold_from(t: np.ndarray, ok: np.ndarray, t0: float, t1: float) -> float | N
     return float(tt[k]) if k < tt.size else None
 
 
-def formation_metrics(s: dict, cfg) -> dict:
-    """Per follower and the fleet's worst: formation and recovery times, the largest
-    |alpha_e| once formed, the total variation of u_d and the communication events."""
-    sc = cfg.scenario
+def formation_metrics(s: dict, sc) -> dict:
+    """Per follower and the fleet's worst, on the formation scenario ``sc``: formation and
+    recovery times, the largest |alpha_e| once formed, the total variation of u_d and the
+    communication events."""
     t, T = s["t"], float(sc.duration)
     b = sc.leader_burst
     burst_start = float(b.start) if b is not None else T
@@ -244,7 +251,7 @@ TURN_WINDOW_S = (15.0, 20.0)  # a turn: from 15 s before the leader's leg switch
 REFORM_HOLD_S = 5.0  # back in formation after a turn: |alpha_e| < 2 deg regained and held 5 s
 
 
-def survey_metrics(s: dict, cfg, turns: np.ndarray) -> dict:
+def survey_metrics(s: dict, dt: float, turns: np.ndarray) -> dict:
     """A formation along a route (``scenario=survey``): the leader's route metrics
     (``route_metrics``) and per follower, over the run up to the leader's completion:
     ``formation_kept_fraction`` (the fraction of time with |alpha_e| < 2 deg after first
@@ -253,7 +260,7 @@ def survey_metrics(s: dict, cfg, turns: np.ndarray) -> dict:
     until |alpha_e| < 2 deg is regained and held ``REFORM_HOLD_S``; None if never)."""
     from usv_marl.metrics import route_metrics
 
-    dt, t = float(cfg.sim.dt), s["t"]
+    dt, t = float(dt), s["t"]
     lead = route_metrics(
         {"t": t, "y_e": s["y_e"][:, 0], "leg": s["leg"][:, 0], "completed": s["completed"][:, 0]},
         turns,

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
 from usv_marl.agents.actor_guidance import ActorGuidance
 from usv_marl.config import TASK_GROUP
@@ -115,14 +114,7 @@ class FormationLiveEval:
     renders the fleet every that many steps into ``"_frames"`` (the stage's GIF)."""
 
     def __init__(self, cfg, pf_heading):
-        self.cfg = OmegaConf.create(
-            {
-                "scenario": OmegaConf.to_container(cfg.eval_formation),
-                "sim": cfg.sim,
-                "vessel": cfg.vessel,
-                "controller": cfg.controller,
-            }
-        )
+        self.scenario, self.plant = cfg.eval_formation, (cfg.sim, cfg.vessel, cfg.controller)
         self.pf_heading = pf_heading
 
     def __call__(self, actor, frames_every: int = 0) -> dict:
@@ -131,9 +123,15 @@ class FormationLiveEval:
 
         frames = [] if frames_every > 0 else None
         s = simulate_formation(
-            self.cfg, FACNSpeed(actor), self.pf_heading, False, frames_every, frames
+            self.scenario,
+            self.plant,
+            FACNSpeed(actor),
+            self.pf_heading,
+            False,
+            frames_every,
+            frames,
         )
-        m = formation_metrics(s, self.cfg)
+        m = formation_metrics(s, self.scenario)
         a = np.abs(s["alpha_e"][s["t"] >= 15.0]) * DEG
         out = {
             **m,
@@ -156,7 +154,9 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     """
     g, b = TASK_GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
-    env = make_train_env(cfg, stage, int(b.validation_seed), pf_heading, num_envs=E)
+    env = make_train_env(
+        cfg, stage.task, stage.reward, int(b.validation_seed), pf_heading, num_envs=E
+    )
     td = env.reset()
     ret = torch.zeros(E, device=env.device)
     alive = torch.ones(E, dtype=torch.bool, device=env.device)

@@ -230,7 +230,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         for p in pf_actor.parameters():
             p.requires_grad_(False)
         pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
-    env = make_train_env(cfg, stage, cfg.seed, pf_heading)
+    env = make_train_env(cfg, stage.task, stage.reward, cfg.seed, pf_heading)
     g = TASK_GROUP[task]
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]

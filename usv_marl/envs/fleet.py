@@ -886,6 +886,20 @@ class FleetTask:
         fol = out.obs_f[:, 1:] if self.formation else out.obs_pf[:, 1:]
         return lead.float(), fol.float()
 
+    def initial_conditions(self, agent: int = 0) -> dict:
+        """What the last reset drew for ``agent`` of every episode (call it right after the
+        reset: the pose is the current one): its path's ``start`` and ``end`` (E, 2; of the
+        first leg on a route), its ``pose`` (x, y, psi), each (E,), its ``speed`` u_d (E,) and
+        ``time_offset``, the phase of omega(t) (E,)."""
+        sc, st = self.scen, self.core.state
+        return {
+            "start": sc.start[:, agent],
+            "end": sc.end[:, agent],
+            "pose": (st.x[:, agent], st.y[:, agent], st.psi[:, agent]),
+            "speed": sc.speed,
+            "time_offset": self.core.time_offset[:, agent],
+        }
+
     def reward_part_names(self, group: str) -> tuple[str, ...]:
         """The names of the reward parts (``Out.reward_parts``, first columns) of an agent group:
         ``leader`` or ``follower``; the envs report them under these names."""
