@@ -100,41 +100,15 @@ def test_over_episodes_of_the_training_distribution():
     """What docs/training.md claims for the 64 episodes of `make reproduce-pf` (seed 2026): the
     shipped ensemble converges in more than half of them (LOS in almost none), and where the
     integral laws converge about as often, it holds the path closer (median RMSE after 25 s)."""
-    from hydra import compose, initialize_config_dir
+    from hydra import initialize_config_dir
 
     from tests.conftest import CONF_DIR
-    from usv_marl.core import make_core
-    from usv_marl.episodes import draw_pf_episodes
-    from usv_marl.evaluate import make_pf_guidance
-    from usv_marl.metrics import pf_episodes_summary
-    from usv_marl.rollout import simulate_pf
+    from usv_marl.studies import distribution_run, training_episodes
 
-    out = {}
+    # the episodes and the batched run of make reproduce-pf (usv_marl/studies.py)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        ep = draw_pf_episodes(
-            compose("train", overrides=["+experiment=pf_target"]), 64, 2026, path_length=150.0
-        )
-        for g in ("ddpg", "los", "ilos", "alos"):
-            cfg = compose("evaluate", overrides=["scenario=paper_pf", f"guidance={g}"])
-            core = make_core(
-                cfg.vessel,
-                cfg.controller,
-                cfg.sim,
-                (64,),
-                cfg.scenario.disturbance,
-                cfg.scenario.uncertainty,
-            )
-            s = simulate_pf(
-                core,
-                make_pf_guidance(cfg),
-                ep["start"],
-                ep["end"],
-                ep["pose"],
-                ep["speed"],
-                60.0,
-                time_offset=ep["time_offset"],
-            )
-            out[g] = pf_episodes_summary(s, cfg.sim.dt)
+        ep = training_episodes(64, 2026, path_length=150.0)
+        out = {g: distribution_run([f"guidance={g}"], ep) for g in ("ddpg", "los", "ilos", "alos")}
     ddpg = out["ddpg"]
     assert ddpg["converged"] > 32 and ddpg["converged"] >= out["los"]["converged"] + 20, {
         g: o["converged"] for g, o in out.items()

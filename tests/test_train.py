@@ -322,9 +322,9 @@ def test_soft_update_matches_torchrl_after_a_load():
             reference.step()
         mine = getattr(ours.loss, f"target_{net}_network_params").flatten_keys()
         theirs = getattr(ref.loss, f"target_{net}_network_params").flatten_keys()
-        moved = [k for k in mine if not torch.equal(mine[k], t0[k])]
+        moved = [k for k in mine.keys() if not torch.equal(mine[k], t0[k])]
         assert len(moved) == 6, f"{net}: the targets of 3 weights and 3 biases move, not {moved}"
-        for k in mine:
+        for k in mine.keys():
             assert torch.equal(mine[k], theirs[k]), (net, k)
 
 
@@ -364,7 +364,7 @@ def test_fused_adam_takes_the_same_steps():
     for n, b0 in before.items():  # the change of every parameter agrees to rounding
         x = getattr(f.loss, f"{n}_network_params").flatten_keys()
         y = getattr(u.loss, f"{n}_network_params").flatten_keys()
-        for k in x:
+        for k in x.keys():
             dx, dy = x[k] - b0[k], y[k] - b0[k]
             if "weight" in k or "bias" in k:
                 assert dx.abs().max() > 0, (n, k)
@@ -411,9 +411,9 @@ def test_foreach_adam_takes_bit_for_bit_the_steps_of_the_loop_adam():
     for n in ("actor", "value", "target_actor", "target_value"):
         x = getattr(fe.loss, f"{n}_network_params").flatten_keys()
         y = getattr(loop.loss, f"{n}_network_params").flatten_keys()
-        assert all(torch.equal(x[k], y[k]) for k in x), n
+        assert all(torch.equal(x[k], y[k]) for k in x.keys()), n
     moved = fe.loss.actor_network_params.flatten_keys()
-    weights = [k for k in moved if k.endswith(("weight", "bias"))]
+    weights = [k for k in moved.keys() if k.endswith(("weight", "bias"))]
     # the steps moved them
     assert len(weights) == 6 and all(not torch.equal(moved[k], before[k]) for k in weights)
     # a checkpoint saved with the loop: this config's kernel flags stay
@@ -452,7 +452,7 @@ def test_td3_has_twin_critics_and_delays_the_actor_and_the_targets():
     ag = ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale)
     assert isinstance(ag.loss, TD3Loss) and ag.loss.num_qvalue_nets == 2
     critics = ag.loss.qvalue_network_params.flatten_keys()
-    w = next(k for k in critics if k.endswith("weight"))
+    w = next(k for k in critics.keys() if k.endswith("weight"))
     # two different critics
     assert critics[w].shape[0] == 2 and not torch.equal(critics[w][0], critics[w][1])
     snap = lambda name: getattr(ag.loss, name).flatten_keys().clone()

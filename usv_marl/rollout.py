@@ -146,7 +146,9 @@ def simulate_route(
     nothing spent on them); ``pose`` = (x, y, psi[rad]). Row k holds the state at t_k, the
     commands issued at t_k (from the errors to the leg in force at t_k) and the inputs applied
     over [t_k, t_k + dt); ``leg`` is that leg and ``completed`` whether the last leg's end was
-    reached by t_k. At a switch the guidance law restarts its state (``restart``,
+    reached by t_k; ``reward_target`` is the reward the envs give that step (``FleetTask``):
+    r_PF of the errors at t_k+1, to the leg in force then, with r_d_dot = (r_d,k - r_d,k-1) / dt
+    and r_d,-1 = 0 (tests/test_one_reward_path.py). At a switch the guidance law restarts its state (``restart``,
     docs/model.md). ``noise = (y_e_std [m], psi_std [rad], seed)``: the guidance law sees
     y_e and psi with white Gaussian errors (its measured pose is moved across the path and
     turned); the recorded errors, rewards and metrics are the true ones. ``time_offset`` t0
