@@ -695,6 +695,20 @@ def resolve_route_duration(c) -> float:
     return float(c.duration)
 
 
+def _check_duration_and_speed(c) -> None:
+    """A scenario's duration (> 0 s) and speed (>= 0 m/s), for every scenario validator."""
+    check(
+        _finite(c.duration) and c.duration > 0,
+        "scenario.duration",
+        f"must be a finite number > 0 s, got {c.duration}",
+    )
+    check(
+        _finite(c.speed) and c.speed >= 0,
+        "scenario.speed",
+        f"must be a finite number >= 0 m/s, got {c.speed}",
+    )
+
+
 def _validate_route_or_path(c) -> None:
     """A scenario's waypoint route (its null duration filled in) or its straight path."""
     if c.get("route") is not None:
@@ -712,16 +726,7 @@ def _validate_route_or_path(c) -> None:
 
 def validate_formation_scenario(c) -> None:
     _validate_route_or_path(c)
-    check(
-        _finite(c.duration) and c.duration > 0,
-        "scenario.duration",
-        f"must be a finite number > 0 s, got {c.duration}",
-    )
-    check(
-        _finite(c.speed) and c.speed >= 0,
-        "scenario.speed",
-        f"must be a finite number >= 0 m/s, got {c.speed}",
-    )
+    _check_duration_and_speed(c)
     ts = c.get("turn_speed")
     if ts is not None and ts.enabled:
         for k in ("speed", "before", "after"):
@@ -778,16 +783,7 @@ def validate_pf_scenario(c) -> None:
     _validate_route_or_path(c)
     _point(c.initial_pose, "scenario.initial_pose", 3)
     _point(c.initial_velocity, "scenario.initial_velocity", 3)
-    check(
-        _finite(c.duration) and c.duration > 0,
-        "scenario.duration",
-        f"must be a finite number > 0 s, got {c.duration}",
-    )
-    check(
-        _finite(c.speed) and c.speed >= 0,
-        "scenario.speed",
-        f"must be a finite number >= 0 m/s, got {c.speed}",
-    )
+    _check_duration_and_speed(c)
     check(
         c.disturbance.scale >= 0,
         "scenario.disturbance.scale",
