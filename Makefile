@@ -33,7 +33,9 @@ format: install
 test: lint
 	$(PY) -m pytest -q
 
+# The anchors (MPE2, VMAS) come with the .[bench] extra.
 bench: install
+	$(PY) -m pip install -q -e ".[test,sweep,bench]"
 	$(PY) -m usv_marl.bench
 
 evaluate: install

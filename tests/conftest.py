@@ -3,6 +3,22 @@ import torch
 
 torch.set_num_threads(2)
 
+
+# The envs compile their step by default (usv_marl.envs.fleet.ENV_SIM_DEFAULTS), which takes
+# seconds per env config; the suite builds hundreds, so it runs them eagerly. The tests that
+# take the fixture `shipped_env_defaults` (tests/test_env_defaults.py) run the shipped default,
+# compiled, and check it against the eager path.
+from usv_marl.envs import fleet as _fleet  # noqa: E402
+
+SHIPPED_ENV_SIM_DEFAULTS = dict(_fleet.ENV_SIM_DEFAULTS)
+_fleet.ENV_SIM_DEFAULTS = {**SHIPPED_ENV_SIM_DEFAULTS, "compile": False}
+
+
+@pytest.fixture
+def shipped_env_defaults(monkeypatch):
+    monkeypatch.setattr(_fleet, "ENV_SIM_DEFAULTS", dict(SHIPPED_ENV_SIM_DEFAULTS))
+
+
 CONF_DIR = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "conf")
 
 

@@ -544,3 +544,42 @@ def test_episode_bookkeeping_sums_the_reward_parts_the_env_reports():
         td = nxt
     assert torch.allclose(loop.ep_parts.sum(-1), loop.ep_ret, atol=1e-4)
     assert (loop.ep_parts[:, 3] < 0).all()  # the rate penalty of random commands
+
+
+@pytest.mark.slow
+def test_the_compiled_update_takes_the_eager_steps(monkeypatch):
+    """algorithm.compile=true compiles the whole update (losses, backward, both Adam steps,
+    the soft target update). TD3 runs both of its updates, the critic-only one and the one
+    with the actor step, through the code every algorithm shares (about a minute of tracing
+    each, so DDPG, the same function with an actor step every time, is left out): after the same
+    updates from the same weights, every network and target equals the eager agent's to float
+    tolerance. (Dynamo and AOTAutograd trace it as they do for Inductor; the ``aot_eager``
+    backend skips Inductor's C++ code generation, which the benchmark's compiled row runs.)"""
+    from dataclasses import replace
+
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.compilation import Compiled
+    from usv_marl.config import AlgorithmConfig
+
+    real = torch.compile
+    monkeypatch.setattr(torch, "compile", lambda fn, **o: real(fn, backend="aot_eager", **o))
+    cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[32, 32])
+    agents = []
+    for compile_ in (False, True):
+        torch.manual_seed(5)
+        agents.append(
+            ActorCriticAgent(replace(cfg, compile=compile_), 6, [-0.5], [0.5], cfg.pf_obs_scale)
+        )
+    eager, comp = agents
+    assert isinstance(comp._step, Compiled) and not isinstance(eager._step, Compiled)
+    torch.manual_seed(6)
+    batches = [_batch() for _ in range(4)]
+    for ag in agents:
+        torch.manual_seed(7)  # TD3's target smoothing noise: the same draws for both
+        outs = [ag.update(b) for b in batches]
+    assert not comp._step.fell_back
+    for k in ("actor_network_params", "target_actor_network_params", eager.algorithm.critic_params):
+        a, b = (getattr(ag.loss, k).flatten_keys() for ag in agents)
+        for key in a.keys():
+            torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
+    assert all(torch.isfinite(v).all() for v in outs[-1].values())

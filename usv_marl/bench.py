@@ -6,7 +6,8 @@ against batch 1). Figure names are stable; later issues add figures.
 
     python -m usv_marl.bench                 # everything
     python -m usv_marl.bench --only core     # one group
-    python -m usv_marl.bench --quick         # fewer repetitions, no compiled variants
+    python -m usv_marl.bench --quick         # fewer repetitions; no compiled core or learner, no start-up runs
+    python -m usv_marl.bench --only envs     # the envs beside MPE2 and VMAS (make bench installs them)
     python -m usv_marl.bench --only curriculum            # opt-in: pf_source + pf_target from scratch (minutes)
     python -m usv_marl.bench --only curriculum_formation  # opt-in: the whole formation curriculum
 """
@@ -115,7 +116,8 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
 def bench_finite_check(quick: bool = False, device: str = "cpu") -> list[dict]:
     """What the always-on non-finite state check (``sim.check_finite``, on by default) costs:
     the core and both envs with it on against off, measured alternately in the same run
-    (the best of 5 alternations of each, to keep noise out of the ratio)."""
+    (the best of 5 alternations of each, to keep noise out of the ratio). The eager step: in
+    the compiled one (the envs' default) the check is a flag of the step's graph."""
     from usv_marl.envs.throughput import pettingzoo_rate, torchrl_rate
 
     reps = 1 if quick else 5
@@ -123,16 +125,12 @@ def bench_finite_check(quick: bool = False, device: str = "cpu") -> list[dict]:
         (f"core_batch{b}", lambda on, b=b: time_core(b, False, 0.3 if quick else 1.0, device, on))
         for b in (1, 4096, 65536)
     ]
+    eager = lambda on: {"sim": {"compile": False, "check_finite": on}}
     cases += [
-        (
-            "pettingzoo_env",
-            lambda on: pettingzoo_rate(300 if quick else 2000, False, check_finite=on)["value"],
-        ),
+        ("pettingzoo_env", lambda on: pettingzoo_rate(300 if quick else 2000, eager(on))["value"]),
         (
             "torchrl_env_4096",
-            lambda on: torchrl_rate(4096, 20 if quick else 100, False, device, check_finite=on)[
-                "value"
-            ],
+            lambda on: torchrl_rate(4096, 20 if quick else 100, eager(on), device)["value"],
         ),
     ]
     out = []
@@ -331,13 +329,13 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
             }
         )
     )
-    if not quick:  # algorithm.compile=true: TorchRL's DDPGLoss as one compiled graph
+    if not quick:  # algorithm.compile=true: the whole update (losses, backward, Adam, targets)
         comp = ActorCriticAgent(
             replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device
         )
         t0 = time.perf_counter()
         comp.update(batch)
-        warm = time.perf_counter() - t0
+        warm = time.perf_counter() - t0  # the first update: compilation (with this run's cache)
         ours_c, base2 = rate(comp.update), rate(plain)  # the baseline again, right after
         out.append(
             _emit(

@@ -369,7 +369,7 @@ class AlgorithmConfig:
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])  # X_F (rad, rad/s)
     # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
     fused_adam: bool = False
-    compile: bool = False  # torch.compile the loss forward
+    compile: bool = False  # torch.compile the whole update (losses, backward, Adam, targets)
     policy_delay: int = 1  # critic steps per actor step and target update (TD3: 2)
     # TD3's target policy smoothing (unused by DDPG): std, fraction of the action half-range
     target_noise: float = 0.2

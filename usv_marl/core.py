@@ -19,6 +19,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from usv_marl.compilation import Compiled
 from usv_marl.controller import PIDController, RBFController
 from usv_marl.disturbance import ExternalForces
 from usv_marl.vessel import CyberShip2, VesselState, integrate, saturate
@@ -29,6 +30,12 @@ class StepInfo(NamedTuple):
     tau_r_cmd: Tensor
     tau_u: Tensor  # applied, delta(tau)
     tau_r: Tensor
+
+
+def all_finite(s: VesselState) -> Tensor:
+    """0-d bool: every vessel's state is finite (a NaN or inf propagates through the sum, so
+    one reduction finds it). Pure, so a compiled step computes it inside its graph."""
+    return torch.isfinite(s.x + s.y + s.psi + s.u + s.v + s.r).all()
 
 
 class NonFiniteStateError(FloatingPointError):
@@ -66,7 +73,9 @@ class FleetCore:
         self.steps = torch.zeros(self.batch_shape, device=self.device, dtype=torch.int64)
         self.time_offset = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
         self._fn = (
-            torch.compile(self.closed_loop, dynamic=False) if self.compile else self.closed_loop
+            Compiled(self._checked_step, "sim.compile", dynamic=False)
+            if self.compile
+            else self._checked_step
         )
 
     # -- pure step ---------------------------------------------------------------------
@@ -86,25 +95,38 @@ class FleetCore:
         s = integrate(self.vessel, s, t, self.dt, tau_u, tau_r, ext, self.substeps, self.method)
         return s, c, StepInfo(tau_u_cmd, tau_r_cmd, tau_u, tau_r)
 
+    def _checked_step(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
+        """``closed_loop`` and, with ``check_finite``, its ``all_finite`` flag (None without)."""
+        s, c, info = self.closed_loop(s, c, t, t0, u_d, r_d)
+        return s, c, info, all_finite(s) if self.check_finite else None
+
     def step(self, u_d: Tensor, r_d: Tensor) -> StepInfo:
         """Advance every vessel by dt under commands u_d (m/s) and r_d (rad/s)."""
         u_d = torch.as_tensor(u_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         r_d = torch.as_tensor(r_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
-        s, c, info = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
-        self.commit(s, c, commands=(u_d, r_d))
+        s, c, info, finite = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
+        self.commit(s, c, commands=(u_d, r_d), finite=finite)
         return info
 
     def commit(
-        self, s: VesselState, c, steps: Tensor | None = None, commands: tuple | None = None
+        self,
+        s: VesselState,
+        c,
+        steps: Tensor | None = None,
+        commands: tuple | None = None,
+        finite: Tensor | None = None,
     ) -> None:
         """Install the result (state s, controller state c) of one closed-loop step computed
         outside ``step`` (e.g. by a caller that fuses ``closed_loop`` into a larger compiled
         graph); ``steps`` is the new step counter (default: the current one + 1); ``commands``
-        (u_d, r_d) of the step name the cause when the new state is not finite."""
-        if self.check_finite and not bool(
-            torch.isfinite(s.x + s.y + s.psi + s.u + s.v + s.r).all()
-        ):
-            self._raise_non_finite(s, commands)
+        (u_d, r_d) of the step name the cause when the new state is not finite; ``finite`` is
+        ``all_finite(s)`` when the caller computed it (inside its graph), else it is computed
+        here. With ``check_finite`` reading it is the one host sync of a step."""
+        if self.check_finite:
+            if finite is None:
+                finite = all_finite(s)
+            if not bool(finite):
+                self._raise_non_finite(s, commands)
         self.state, self.ctrl = s, c
         self.steps = self.steps + 1 if steps is None else steps
 
@@ -172,8 +194,10 @@ def make_core(
 ) -> FleetCore:
     """Build a ``FleetCore`` from the ``vessel``, ``controller`` and ``sim`` configs and a
     scenario's ``disturbance`` / ``uncertainty`` blocks (None: both off)."""
+    from usv_marl.config import check_device
     from usv_marl.controller import make_controller
 
+    check_device(sim_cfg.device, "sim.device")  # one line naming the key, not torch's traceback
     vessel = (
         vessel_cfg.model
         if isinstance(vessel_cfg.model, CyberShip2)

@@ -41,6 +41,7 @@ from torchrl.modules import (
 )
 from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
+from usv_marl.compilation import Compiled
 from usv_marl.config import AlgorithmConfig, check_ensemble_rule
 
 
@@ -257,8 +258,10 @@ class ActorCriticAgent:
         else:
             raise ValueError(f"algorithm.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
         self.explore = TensorDictSequential(self.actor, self.noise)
-        # the loss forward (networks, targets, TD target) as one compiled graph, or eager
-        self._loss = torch.compile(self.loss) if cfg.compile else self.loss
+        # the whole update (losses, backward, optimiser steps, target update) compiled, or eager
+        self._step = (
+            Compiled(self._update_step, "algorithm.compile") if cfg.compile else self._update_step
+        )
 
     def exploration_scale(self) -> float:
         s = getattr(self.noise, "sigma", None)
@@ -269,12 +272,17 @@ class ActorCriticAgent:
     def update(self, batch: TensorDict) -> dict[str, Tensor]:
         """One critic step and, every ``policy_delay`` calls, one actor step and a soft target
         update. Returns ``loss_actor``, ``loss_critic`` and ``q_value`` (the predicted Q values).
-
-        The TorchRL losses detach the critic in the actor loss and the actor in the critic
-        loss, so one backward of their sum gives each network exactly its own gradient."""
-        losses = self._loss(batch)
+        With ``algorithm.compile`` the whole of it is one compiled function (``_update_step``)."""
         self.critic_steps += 1
         actor_step = self.critic_steps % int(self.cfg.policy_delay) == 0
+        loss_actor, loss_critic, q_value = self._step(batch, actor_step)
+        return {"loss_actor": loss_actor, "loss_critic": loss_critic, "q_value": q_value}
+
+    def _update_step(self, batch: TensorDict, actor_step: bool):
+        """The update of ``update`` for a given ``actor_step``: (loss_actor, loss_critic,
+        q_value). The TorchRL losses detach the critic in the actor loss and the actor in the
+        critic loss, so one backward of their sum gives each network exactly its own gradient."""
+        losses = self.loss(batch)
         loss_critic = losses[self.algorithm.critic_loss]
         self.opt_critic.zero_grad(set_to_none=True)
         self.opt_actor.zero_grad(set_to_none=True)
@@ -283,11 +291,7 @@ class ActorCriticAgent:
         if actor_step:
             self.opt_actor.step()
             self.target.step()
-        return {
-            "loss_actor": losses["loss_actor"],
-            "loss_critic": loss_critic,
-            "q_value": losses["pred_value"],
-        }
+        return losses["loss_actor"].detach(), loss_critic.detach(), losses["pred_value"].detach()
 
     def state_dict(self) -> dict:
         return {

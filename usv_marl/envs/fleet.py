@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
+from usv_marl.compilation import Compiled
 from usv_marl.config import (
     FOLLOWER_DEFAULTS,
     TASKS,
@@ -50,7 +51,7 @@ from usv_marl.config import (
     VesselConfig,
     check_followers,
 )
-from usv_marl.core import make_core
+from usv_marl.core import all_finite, make_core
 from usv_marl.geometry import (
     PF_OBSERVATION,
     PF_OBSERVATION_INTEGRAL,
@@ -100,6 +101,12 @@ PF_INT_OBS_LOW = PF_OBS_LOW + (-INF,)
 PF_INT_OBS_HIGH = PF_OBS_HIGH + (INF,)
 F_OBS_LOW = (-math.pi, -INF)
 F_OBS_HIGH = (math.pi, INF)
+
+
+# The envs' own ``sim`` defaults, under the keys of ``sim=`` a user leaves out: the whole step is
+# one compiled graph (docs/envs.md "Speed"; ``sim={"compile": False}`` runs it eagerly). A
+# SimConfig passed whole (as training and evaluation pass theirs, from conf/sim) is used as is.
+ENV_SIM_DEFAULTS = {"compile": True}
 
 
 def default_followers(n: int) -> list[dict]:
@@ -169,7 +176,8 @@ class FleetConfig:
     # {"speed": m/s, "before": m, "after": m} (within `before` m of the end of a leg that is not
     # the last, and `after` m of the start of one that is not the first)
     turn_speed: dict | None = None
-    sim: Any = None  # SimConfig or dict
+    # SimConfig or dict; keys left out take ENV_SIM_DEFAULTS, then SimConfig's defaults
+    sim: Any = None
     vessel: Any = None  # VesselConfig or dict
     controller: Any = None  # ControllerConfig or dict
     disturbance: Any = True  # bool, DisturbanceConfig or dict
@@ -200,7 +208,7 @@ class FleetConfig:
                 f"followers lists {len(self.followers)} slots for num_followers={self.num_followers}"
             )
         check_followers(self.followers, "followers")
-        self.sim = _as(self.sim, SimConfig)
+        self.sim = _as(self.sim, SimConfig, ENV_SIM_DEFAULTS)
         self.vessel = _as(self.vessel, VesselConfig)
         self.controller = _as(self.controller, ControllerConfig)
         self.guidance = _as(self.guidance, GuidanceConfig)
@@ -310,15 +318,14 @@ def _check_random_route(rr: dict, radius: float, task: str, offsets: list) -> di
     return out
 
 
-def _as(v, cls):
+def _as(v, cls, defaults: dict | None = None):
+    """``v`` as a ``cls``: None and the keys a dict leaves out take ``defaults``, then the
+    class's own; an instance (or an omegaconf node: attribute access is all we need) as is."""
     if v is None:
-        return cls()
-    if isinstance(v, cls):
-        return v
+        v = {}
     if isinstance(v, dict):
-        base = cls()
-        return dataclasses.replace(base, **v)
-    return v  # e.g. an omegaconf node; attribute access is all we need
+        return dataclasses.replace(cls(**(defaults or {})), **v)
+    return v
 
 
 def _flag(v, cls):
@@ -430,7 +437,7 @@ class FleetTask:
         self.out: Out | None = None
         # size_asserts off: dynamo's guards already check every input's shape and strides
         self._step_fn = (
-            torch.compile(self._step_pure, dynamic=False, options={"size_asserts": False})
+            Compiled(self._step_pure, "sim.compile", dynamic=False, options={"size_asserts": False})
             if compile_
             else self._step_pure
         )
@@ -662,7 +669,7 @@ class FleetTask:
             )
         action = action.to(device=self.device, dtype=self.dtype)
         core = self.core
-        s, c, steps, carry, out, bad, u_d = self._step_fn(
+        s, c, steps, carry, out, bad, u_d, finite = self._step_fn(
             core.state,
             core.ctrl,
             core.steps,
@@ -675,7 +682,7 @@ class FleetTask:
         if bad is not None and bool(bad):  # the one host sync of "raise" mode
             self.check_action(action)  # raises with the offending agent's name
             raise ValueError("action outside its space")  # pragma: no cover (check_action raises)
-        core.commit(s, c, steps, commands=(u_d,))
+        core.commit(s, c, steps, commands=(u_d,), finite=finite)
         self.carry, self.out = carry, out
         self.last_command = u_d  # (E, A) the u_d applied this step (after the potential switch)
         return out
@@ -692,8 +699,9 @@ class FleetTask:
         check: bool,
     ):
         """One whole step as a pure function of the state; returns (state, controller state,
-        core steps, carry, out, bad) with bad the 0-d "some action is out of bounds" flag
-        (None when not checked or when clipping)."""
+        core steps, carry, out, bad, u_d, finite) with bad the 0-d "some action is out of
+        bounds" flag (None when not checked or when clipping) and finite the core's
+        ``all_finite`` flag of the new state (None without ``sim.check_finite``)."""
         bad = None
         if check:
             if self.cfg.action_out_of_bounds == "clip":
@@ -710,7 +718,8 @@ class FleetTask:
         new_carry, out = self._post(
             s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still
         )
-        return s, c, steps, new_carry, out, bad, u_d
+        finite = all_finite(s) if core.check_finite else None
+        return s, c, steps, new_carry, out, bad, u_d, finite
 
     # the task halves of _step_pure, around the core's closed loop
     def _pre(self, st: VesselState, t: Tensor, carry: Carry, scen: Scenario, action: Tensor):

@@ -1,60 +1,90 @@
-"""Throughput of the environments (called from the main benchmark).
+"""Throughput of the environments, beside anchor envs measured in the same run (called from
+the main benchmark, ``python -m usv_marl.bench --only envs``).
 
-``bench_envs()`` returns one dict per measurement:
+``bench_envs()`` returns one dict per figure. Every row of ours names the arguments it ran
+with: ``"config": "default"`` for the envs as a user gets them (``parallel_env(...)``,
+``UsvFleetEnv(...)`` with no speed flags: the step compiled, ``ENV_SIM_DEFAULTS``), or the
+``sim`` options it set (``{"sim": {"compile": False}}``: the eager step).
 
 - ``pettingzoo_env_steps_per_s``: the PettingZoo env, formation task, 1 leader + 2 followers,
-  full physics (RBF controllers, disturbance, uncertainty, RK4), random actions sampled
-  up front, for ``sim.compile`` False and True;
-- ``torchrl_env_agent_steps_per_s``: ``UsvFleetEnv`` (same task) at E = 1, 256, 4096,
-  a manual ``env.step`` / ``step_mdp`` loop of random actions, agent-steps/s = E * 3 * steps/s.
+  full physics (RBF controllers, disturbance, uncertainty, RK4), random actions drawn up
+  front, steady state (after a warm-up that compiles);
+- ``torchrl_env_agent_steps_per_s``: ``UsvFleetEnv`` (same task) at E = 1, 256, 4096, a
+  ``step_and_maybe_reset`` loop of random actions; agent-steps/s = E * 3 * steps/s;
+- ``pettingzoo_env_startup``: in a fresh process, the time from ``parallel_env()`` to the end
+  of the first step with an empty compile cache (cold) and again with the cache it left
+  (warm), and env-steps/s over the first 10k steps with that start-up counted;
+- the anchors, when ``pip install -e ".[bench]"`` brought them: MPE2's ``simple_spread_v4``
+  and ``simple_formation_v2`` (continuous actions) env-steps/s through the same PettingZoo
+  parallel API, and VMAS's ``simple_spread`` agent-steps/s at 1 and 4096 envs on the CPU.
+  Our default rows then carry ``ratio_vs_<anchor>``.
+
+Every steady row is the best of ``rounds`` (3) measurements, taken in turn with every other
+row's, so that a drift of the host's speed during the run does not skew the ratios.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
 import torch
 
+DEFAULT = "default"
+EAGER = {"sim": {"compile": False}}
 
-def pettingzoo_rate(steps: int, compile_: bool, check_finite: bool = True) -> dict:
+
+def _options(config) -> dict:
+    return {} if config == DEFAULT else dict(config)
+
+
+def pettingzoo_runner(config=DEFAULT):
+    """``run(steps) -> row``: steady env-steps/s of one PettingZoo env built with ``config``
+    (see the module doc), warmed up (compiled) once, re-measured on every call."""
     from usv_marl.envs import usv_fleet_v0
 
     env = usv_fleet_v0.parallel_env(
-        task="formation",
-        num_followers=2,
-        max_steps=10**9,
-        sim={"compile": compile_, "check_finite": check_finite},
+        task="formation", num_followers=2, max_steps=10**9, **_options(config)
     )
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    acts = rng.uniform(0.0, 2.0, size=(steps + 50, 3, 1)).astype(np.float32)
+    acts = rng.uniform(0.0, 2.0, size=(4096, 3, 1)).astype(np.float32)
     names = env.possible_agents
-    for k in range(50):  # warm-up (compiles when asked)
+    for k in range(50):  # warm-up (compiles by default)
         env.step({a: acts[k, i] for i, a in enumerate(names)})
-    env.reset(seed=0)
-    t0 = time.perf_counter()
-    n = 0
-    for k in range(steps):
-        if not env.agents:
-            env.reset()
-        env.step({a: acts[k, i] for i, a in enumerate(env.agents)})
-        n += 1
-    dt = time.perf_counter() - t0
-    return {
-        "name": "pettingzoo_env_steps_per_s",
-        "value": n / dt,
-        "unit": "env-steps/s",
-        "agents": 3,
-        "compile": compile_,
-    }
+
+    def run(steps: int) -> dict:
+        env.reset(seed=0)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            if not env.agents:
+                env.reset()
+            env.step({a: acts[k % 4096, i] for i, a in enumerate(env.agents)})
+        dt = time.perf_counter() - t0
+        return {
+            "name": "pettingzoo_env_steps_per_s",
+            "value": steps / dt,
+            "unit": "env-steps/s",
+            "agents": 3,
+            "config": config,
+        }
+
+    return run
 
 
-def torchrl_rate(
-    num_envs: int, steps: int, compile_: bool, device: str = "cpu", check_finite: bool = True
-) -> dict:
-    from torchrl.envs.utils import step_mdp
+def pettingzoo_rate(steps: int, config=DEFAULT) -> dict:
+    """One measurement of ``pettingzoo_runner(config)``."""
+    return pettingzoo_runner(config)(steps)
 
+
+def torchrl_runner(num_envs: int, config=DEFAULT, device: str = "cpu"):
+    """``run(steps) -> row``: steady agent-steps/s of one ``UsvFleetEnv`` built with
+    ``config`` (see the module doc), warmed up (compiled) once, re-measured on every call."""
     from usv_marl.envs.torchrl_env import UsvFleetEnv
 
     env = UsvFleetEnv(
@@ -63,58 +93,244 @@ def torchrl_rate(
         num_followers=2,
         device=device,
         max_steps=600,
-        sim={"compile": compile_, "check_finite": check_finite},
         action_out_of_bounds="clip",
+        **_options(config),
     )
     env.set_seed(0)
-    td = env.reset()
+    state = {"td": env.reset()}
     acts = [env.full_action_spec.rand() for _ in range(8)]
-    for k in range(20):
-        td.update(acts[k % 8])
-        td = step_mdp(env.step(td))
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    t0 = time.perf_counter()
-    for k in range(steps):
-        td.update(acts[k % 8])
-        td = env.step_and_maybe_reset(td)[1]
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    dt = time.perf_counter() - t0
-    return {
-        "name": "torchrl_env_agent_steps_per_s",
-        "value": num_envs * 3 * steps / dt,
-        "unit": "agent-steps/s",
-        "num_envs": num_envs,
-        "agents": 3,
-        "compile": compile_,
-        "device": device,
-    }
+
+    def steps_(n: int) -> None:
+        td = state["td"]
+        for k in range(n):
+            td.update(acts[k % 8])
+            td = env.step_and_maybe_reset(td)[1]
+        state["td"] = td
+
+    steps_(20)  # warm-up (compiles by default)
+
+    def run(steps: int) -> dict:
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        steps_(steps)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        dt = time.perf_counter() - t0
+        return {
+            "name": "torchrl_env_agent_steps_per_s",
+            "value": num_envs * 3 * steps / dt,
+            "unit": "agent-steps/s",
+            "num_envs": num_envs,
+            "agents": 3,
+            "config": config,
+            "device": device,
+        }
+
+    return run
+
+
+def torchrl_rate(num_envs: int, steps: int, config=DEFAULT, device: str = "cpu") -> dict:
+    """One measurement of ``torchrl_runner(num_envs, config, device)``."""
+    return torchrl_runner(num_envs, config, device)(steps)
+
+
+# what a fresh process runs for the start-up figures: build, reset, first step, then the rest
+_STARTUP = """
+import json, sys, time
+t0 = time.perf_counter()
+import numpy as np, torch
+torch.set_num_threads({threads})
+from usv_marl.envs import usv_fleet_v0
+env = usv_fleet_v0.parallel_env(task="formation", num_followers=2, max_steps=10**9)
+env.reset(seed=0)
+acts = np.random.default_rng(0).uniform(0.0, 2.0, size=({steps}, 3, 1)).astype(np.float32)
+t_build = time.perf_counter()
+env.step({{a: acts[0, i] for i, a in enumerate(env.agents)}})
+t_first = time.perf_counter()
+for k in range(1, {steps}):
+    if not env.agents:
+        env.reset()
+    env.step({{a: acts[k, i] for i, a in enumerate(env.agents)}})
+t_end = time.perf_counter()
+print(json.dumps({{"import_and_build_s": t_build - t0, "first_step_s": t_first - t0,
+                   "steps_s": t_end - t0}}))
+"""
+
+
+def pettingzoo_startup(steps: int = 10_000) -> list[dict]:
+    """Start-up of the default PettingZoo env in fresh processes, cold then warm (module doc).
+    The time counts from the interpreter's start of the script (imports included)."""
+    code = _STARTUP.format(threads=torch.get_num_threads(), steps=steps)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="usv_marl_inductor_") as cache:
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        for cache_state in ("cold", "warm"):
+            p = subprocess.run(
+                [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+            )
+            r = json.loads(p.stdout.strip().splitlines()[-1])
+            out.append(
+                {
+                    "name": "pettingzoo_env_startup",
+                    "cache": cache_state,
+                    "config": DEFAULT,
+                    "first_step_s": r["first_step_s"],
+                    "import_and_build_s": r["import_and_build_s"],
+                    "steps": steps,
+                    "value": steps / r["steps_s"],
+                    "unit": f"env-steps/s over the first {steps} steps, start-up included",
+                }
+            )
+    return out
+
+
+# ------------------------------------------------------------------------------ anchors
+def mpe2_runner(scenario: str):
+    """``run(steps) -> row``: steady env-steps/s of an MPE2 scenario (continuous actions),
+    through the same PettingZoo parallel API."""
+    import importlib
+
+    mod = importlib.import_module(f"mpe2.{scenario}")
+    env = mod.parallel_env(continuous_actions=True, max_cycles=10**9)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    spaces = {a: env.action_space(a) for a in env.agents}
+    acts = [
+        {a: rng.uniform(s.low, s.high).astype(np.float32) for a, s in spaces.items()}
+        for _ in range(64)
+    ]
+    for k in range(50):
+        env.step(acts[k % 64])
+
+    def run(steps: int) -> dict:
+        t0 = time.perf_counter()
+        for k in range(steps):
+            env.step(acts[k % 64])
+        dt = time.perf_counter() - t0
+        return {
+            "name": "anchor_mpe2_env_steps_per_s",
+            "scenario": scenario,
+            "value": steps / dt,
+            "unit": "env-steps/s",
+            "agents": len(env.agents),
+        }
+
+    return run
+
+
+def vmas_runner(num_envs: int):
+    """``run(steps) -> row``: steady agent-steps/s of VMAS's ``simple_spread`` (continuous
+    actions) on the CPU."""
+    import vmas
+
+    env = vmas.make_env(
+        "simple_spread", num_envs=num_envs, device="cpu", continuous_actions=True, seed=0
+    )
+    env.reset()
+    acts = [[env.get_random_action(a) for a in env.agents] for _ in range(8)]
+    for k in range(10):
+        env.step(acts[k % 8])
+    n = len(env.agents)
+
+    def run(steps: int) -> dict:
+        t0 = time.perf_counter()
+        for k in range(steps):
+            env.step(acts[k % 8])
+        dt = time.perf_counter() - t0
+        return {
+            "name": "anchor_vmas_agent_steps_per_s",
+            "scenario": "simple_spread",
+            "num_envs": num_envs,
+            "value": num_envs * n * steps / dt,
+            "unit": "agent-steps/s",
+            "agents": n,
+        }
+
+    return run
+
+
+def anchor_runners() -> tuple[list, list[dict]]:
+    """[(runner, steps)] of the anchors that are installed, and one row per missing package
+    saying how to get it."""
+    runners, missing = [], []
+    try:
+        import mpe2  # noqa: F401
+
+        runners += [(mpe2_runner(sc), 3000) for sc in ("simple_spread_v4", "simple_formation_v2")]
+    except ImportError:
+        missing.append(
+            {"name": "anchor_mpe2_env_steps_per_s", "skipped": 'pip install -e ".[bench]"'}
+        )
+    try:
+        import vmas  # noqa: F401
+
+        runners += [(vmas_runner(1), 1000), (vmas_runner(4096), 100)]
+    except ImportError:
+        missing.append(
+            {"name": "anchor_vmas_agent_steps_per_s", "skipped": 'pip install -e ".[bench]"'}
+        )
+    return runners, missing
+
+
+def _ratios(row: dict, anchor_rows: list[dict]) -> dict:
+    """``row`` with its ratio to each matching anchor row (same kind of figure and size)."""
+    for a in anchor_rows:
+        if "value" not in a:
+            continue
+        if row["name"] == "pettingzoo_env_steps_per_s" and a["name"].startswith("anchor_mpe2"):
+            row[f"ratio_vs_mpe2_{a['scenario']}"] = row["value"] / a["value"]
+        if (
+            row["name"] == "torchrl_env_agent_steps_per_s"
+            and a["name"].startswith("anchor_vmas")
+            and a["num_envs"] == row["num_envs"]
+        ):
+            row["ratio_vs_vmas_simple_spread"] = row["value"] / a["value"]
+    return row
 
 
 def bench_envs(
     sizes=(1, 256, 4096),
     pz_steps: int = 3000,
     device: str = "cpu",
-    compile_modes=(False, True),
+    configs=(DEFAULT, EAGER),
     quick: bool = False,
+    startup: bool = True,
+    with_anchors: bool = True,
+    rounds: int = 3,
 ) -> list[dict]:
-    """``quick``: a fifth of the steps (for a smoke run; the figures are noisier)."""
-    div = 5 if quick else 1
-    out = []
-    for c in compile_modes:
-        out.append(
-            pettingzoo_rate(max((pz_steps if c else max(pz_steps // 5, 200)) // div, 100), c)
-        )
-    for c in compile_modes:
+    """Every row above. Each env is built (and compiled) once; then every row, ours and the
+    anchors, is measured once per round, in turn, and keeps its best round, so that a host
+    whose speed drifts during the run does not skew the ratios. ``quick``: a fifth of the
+    steps, one round and no start-up runs (a smoke run; noisier figures)."""
+    div, rounds = (5, 1) if quick else (1, rounds)
+    runners, out = anchor_runners() if with_anchors else ([], [])
+    n_anchor = len(runners)
+    for c in configs:
+        runners.append((pettingzoo_runner(c), pz_steps if c == DEFAULT else pz_steps // 5))
+    for c in configs:
         for e in sizes:
-            steps = 1000 if e <= 1 else (300 if e <= 256 else 100)
-            out.append(torchrl_rate(e, max(steps // div, 20), c, device))
+            runners.append(
+                (torchrl_runner(e, c, device), 1000 if e <= 1 else (300 if e <= 256 else 100))
+            )
+    best: list[dict | None] = [None] * len(runners)
+    for _ in range(rounds):
+        for i, (run, steps) in enumerate(runners):
+            r = run(max(steps // div, 20))
+            if best[i] is None or r["value"] > best[i]["value"]:
+                best[i] = r
+    rows = [{**r, "rounds": rounds} for r in best]
+    anchor_rows = rows[:n_anchor]
+    out += anchor_rows + [_ratios(r, anchor_rows) for r in rows[n_anchor:]]
+    if startup and not quick:
+        for r in pettingzoo_startup():
+            for a in anchor_rows:
+                if a.get("scenario") == "simple_spread_v4":
+                    r["ratio_vs_mpe2_simple_spread_v4"] = r["value"] / a["value"]
+            out.append(r)
     return out
 
 
 if __name__ == "__main__":
-    import json
-
     for r in bench_envs():
         print(json.dumps(r))

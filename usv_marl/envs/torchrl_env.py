@@ -23,6 +23,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from usv_marl.config import check_device
 from usv_marl.envs.fleet import F_OBS_HIGH, F_OBS_LOW, INFO_KEYS, FleetConfig, FleetTask
 
 _INTEGER_DTYPES = (
@@ -50,6 +51,7 @@ class UsvFleetEnv(EnvBase):
         **overrides,
     ):
         cfg = FleetConfig.from_options(task=task, num_followers=num_followers, **overrides)
+        check_device(device, "device")  # one line naming the key, not torch's traceback
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
         self.cfg = cfg
         self.task = FleetTask(self.cfg, num_envs=int(num_envs), device=self.device)
