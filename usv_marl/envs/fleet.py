@@ -104,7 +104,7 @@ F_OBS_HIGH = (math.pi, INF)
 
 
 # The envs' own ``sim`` defaults, under the keys of ``sim=`` a user leaves out: the whole step is
-# one compiled graph (docs/envs.md "Speed"; ``sim={"compile": False}`` runs it eagerly). A
+# one compiled graph (docs/envs.md "Throughput"; ``sim={"compile": False}`` runs it eagerly). A
 # SimConfig passed whole (as training and evaluation pass theirs, from conf/sim) is used as is.
 ENV_SIM_DEFAULTS = {"compile": True}
 
