@@ -186,6 +186,14 @@ def pettingzoo_startup(steps: int = 10_000) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------ anchors
+def _time_steps(step, acts: list, steps: int) -> float:
+    """Seconds taken by ``steps`` calls of ``step``, cycling through the prepared ``acts``."""
+    t0 = time.perf_counter()
+    for k in range(steps):
+        step(acts[k % len(acts)])
+    return time.perf_counter() - t0
+
+
 def mpe2_runner(scenario: str):
     """``run(steps) -> row``: steady env-steps/s of an MPE2 scenario (continuous actions),
     through the same PettingZoo parallel API."""
@@ -200,14 +208,10 @@ def mpe2_runner(scenario: str):
         {a: rng.uniform(s.low, s.high).astype(np.float32) for a, s in spaces.items()}
         for _ in range(64)
     ]
-    for k in range(50):
-        env.step(acts[k % 64])
+    _time_steps(env.step, acts, 50)  # warm-up
 
     def run(steps: int) -> dict:
-        t0 = time.perf_counter()
-        for k in range(steps):
-            env.step(acts[k % 64])
-        dt = time.perf_counter() - t0
+        dt = _time_steps(env.step, acts, steps)
         return {
             "name": "anchor_mpe2_env_steps_per_s",
             "scenario": scenario,
@@ -229,15 +233,11 @@ def vmas_runner(num_envs: int):
     )
     env.reset()
     acts = [[env.get_random_action(a) for a in env.agents] for _ in range(8)]
-    for k in range(10):
-        env.step(acts[k % 8])
+    _time_steps(env.step, acts, 10)  # warm-up
     n = len(env.agents)
 
     def run(steps: int) -> dict:
-        t0 = time.perf_counter()
-        for k in range(steps):
-            env.step(acts[k % 8])
-        dt = time.perf_counter() - t0
+        dt = _time_steps(env.step, acts, steps)
         return {
             "name": "anchor_vmas_agent_steps_per_s",
             "scenario": "simple_spread",
