@@ -16,6 +16,8 @@ seed: 0
 device: cpu        # where training runs: the learner and the physics of every stage's env
 sim:
   device: ${device}   # one key: sim.device follows device in training
+algorithm:
+  tau: ${budget.tau}  # one key: the soft-update rate of a training budget (budget.tau)
 threads: 0
 runs_dir: runs      # stage checkpoints: runs/stages/<stage>-<config hash>/
 tensorboard_dir: ${runs_dir}/tb   # one run per stage: <experiment>/<algorithm>/seed<N>/<stage> (make tensorboard)

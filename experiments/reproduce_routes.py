@@ -31,13 +31,12 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from usv_marl.config import register_configs, validate_route
-from usv_marl.core import make_core
 from usv_marl.evaluate import make_pf_guidance, run
 from usv_marl.geometry import PathErrors
 from usv_marl.metrics import route_metrics
 from usv_marl.provenance import REPO_ROOT as ROOT
 from usv_marl.provenance import cpu_model, git_commit
-from usv_marl.rollout import simulate_route
+from usv_marl.rollout import Plant, simulate_route
 from usv_marl.route import as_waypoints, random_routes, route_duration, turn_angles
 from usv_marl.vessel import VesselState
 
@@ -67,7 +66,11 @@ class MixedGuidance:
         for g, sl in zip(self.laws, self._slices()):
             g.restart(mask[sl])
 
-    def __call__(self, e, s, gamma_p, end, dt):
+    @property
+    def integral(self) -> bool:  # the task keeps y_int if any law reads it
+        return any(getattr(g, "integral", False) for g in self.laws)
+
+    def __call__(self, e, s, gamma_p, end, dt, y_int=None):
         out = [
             g(
                 PathErrors(*(a[sl] for a in e)),
@@ -75,6 +78,7 @@ class MixedGuidance:
                 gamma_p[sl],
                 end[sl],
                 dt,
+                None if y_int is None else y_int[sl],
             )
             for g, sl in zip(self.laws, self._slices())
         ]
@@ -119,11 +123,10 @@ def compare_laws(n: int, seed: int, checkpoint: str | None, quick: bool = False)
         )
         laws.append(make_pf_guidance(compose("evaluate", overrides=ov)))
     sc = cfg.scenario
-    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (L * B,), sc.disturbance, sc.uncertainty)
     rep = lambda a: torch.as_tensor(a).repeat(L)
     t0 = time.perf_counter()
     s = simulate_route(
-        core,
+        Plant.of(cfg),
         MixedGuidance(laws, B),
         wp.float().repeat(L, 1, 1),
         rep(last),

@@ -536,3 +536,35 @@ def test_compiled_step_matches_eager():
         comp.step(torch.tensor([[1.0, 5.0, 1.0], [1.0, 1.0, 1.0]]))
     assert all(torch.equal(x, y) for x, y in zip(before, comp.core.state))
     assert int(comp.core.steps[0, 0]) == 25
+
+
+def test_reset_to_starts_the_given_episodes():
+    """FleetTask.reset_to (what the evaluation uses) installs each episode's own pose,
+    velocity, route, speed and phase of omega(t): the first observation is X_PF of that pose
+    to the first leg, the vessel moves at its own speed, and each route switches on its own."""
+    from usv_marl.config import SimConfig
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+    from usv_marl.geometry import PF_OBSERVATION
+
+    cfg = FleetConfig(
+        num_followers=0, route=[[0.0, 0.0], [40.0, 0.0], [40.0, 40.0]], sim=SimConfig()
+    )
+    task = FleetTask(cfg, num_envs=2)
+    wp = torch.tensor(
+        [[[0.0, 0.0], [40.0, 0.0], [40.0, 40.0]], [[0.0, 0.0], [0.0, 8.0], [30.0, 8.0]]]
+    )
+    pose = (
+        torch.tensor([[0.0], [2.0]]),
+        torch.tensor([[-3.0], [6.0]]),
+        torch.tensor([[0.0], [math.pi / 2]]),
+    )
+    out = task.reset_to(pose, wp[:, None], 1, torch.tensor([1.0, 0.6]), (0.5, 0.0, 0.0), 7.0)
+    y_e, x_e = (out.obs_pf[:, 0, PF_OBSERVATION.index(k)] for k in ("y_e", "x_e"))
+    torch.testing.assert_close(y_e, torch.tensor([-3.0, -2.0]))  # episode 1's first leg runs east
+    torch.testing.assert_close(x_e, torch.tensor([-40.0, -2.0]))
+    assert torch.all(task.core.time_offset == 7.0) and torch.all(task.core.state.u == 0.5)
+    for _ in range(20):
+        out = task.step(torch.zeros(2, 1))
+    torch.testing.assert_close(task.last_command, torch.tensor([[1.0], [0.6]]))
+    # episode 1 starts inside its first leg's acceptance circle: it switches at its first step
+    assert task.carry.leg[:, 0].tolist() == [0, 1]

@@ -247,23 +247,19 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     the one it has alone (same start, pose, speed and phase of omega), and the summary counts
     convergence with the generalisation tests' criterion (pf_metrics' settling time <= 40 s)."""
     from usv_marl.config import GuidanceConfig
-    from usv_marl.core import make_core
     from usv_marl.episodes import draw_pf_episodes
     from usv_marl.guidance import make_guidance
     from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
-    from usv_marl.rollout import BaselineGuidance, simulate_pf
+    from usv_marl.rollout import BaselineGuidance, Plant, simulate_pf
 
     cfg = _train_cfg()
     sc = compose_eval("scenario=paper_pf").scenario
     ep = draw_pf_episodes(cfg, 3, 11, path_length=150.0)
 
     def sim(idx, phase=True):
-        core = make_core(
-            cfg.vessel, cfg.controller, cfg.sim, (len(idx),), sc.disturbance, sc.uncertainty
-        )
         law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
         return simulate_pf(
-            core,
+            Plant(cfg.vessel, cfg.controller, cfg.sim, sc.disturbance, sc.uncertainty),
             law,
             ep["start"][idx],
             ep["end"][idx],

@@ -12,10 +12,9 @@ from usv_marl.config import (
     UncertaintyConfig,
     VesselConfig,
 )
-from usv_marl.core import make_core
 from usv_marl.geometry import bearing_errors, offset_path, path_angle, path_errors
 from usv_marl.guidance import make_guidance
-from usv_marl.rollout import BaselineGuidance, simulate_pf
+from usv_marl.rollout import BaselineGuidance, Plant, simulate_pf
 from usv_marl.vessel import VesselState
 
 F64 = torch.float64
@@ -87,14 +86,9 @@ def test_alpha_e_positive_when_ahead_on_both_sides_and_derivative():
 def test_rotating_path_and_pose_leaves_y_e_unchanged():
     """With omega(t) off (it is fixed in the earth frame), the closed loop is rotation invariant."""
     angles = torch.tensor([0.0, 0.3, 1.0, 2.5, -2.0, math.pi], dtype=F64)
-    B = len(angles)
-    core = make_core(
-        VesselConfig(),
-        ControllerConfig(),
-        SimConfig(dtype="float64"),
-        (B,),
-        None,
-        UncertaintyConfig(),
+
+    plant = Plant(
+        VesselConfig(), ControllerConfig(), SimConfig(dtype="float64"), None, UncertaintyConfig()
     )
     c, s = torch.cos(angles), torch.sin(angles)
     rot = lambda x, y: (c * x - s * y, s * x + c * y)
@@ -103,7 +97,7 @@ def test_rotating_path_and_pose_leaves_y_e_unchanged():
     x0, y0 = rot(torch.tensor(0.0, dtype=F64), torch.tensor(-8.0, dtype=F64))
     pose = (x0, y0, angles + 0.2)
     out = simulate_pf(
-        core,
+        plant,
         BaselineGuidance(make_guidance(GuidanceConfig(name="los"))),
         start,
         end,

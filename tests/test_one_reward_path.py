@@ -1,9 +1,9 @@
 """The env and the evaluation give the same reward for the same episode: one reward path.
 
-The evaluation (``simulate_pf``, ``simulate_route``) and the envs (``FleetTask``) compute r_PF
-with one function (``rewards.pf_reward``) on the same quantities: the errors the step reached
-and r_d_dot = (r_d,k - r_d,k-1) / dt with r_d = 0 before the first step. Here one episode of
-``paper_pf`` runs through the evaluation under ILOS, then through the PettingZoo env, which is
+The evaluation (``simulate_pf``, ``simulate_route``) drives ``FleetTask``, the envs' task
+logic, from given conditions (``FleetTask.reset_to``) and reads its observations and rewards;
+the PettingZoo env resets the same task from its config. Here one episode of ``paper_pf``
+runs through the evaluation under ILOS (and CLOS), then through the PettingZoo env, which is
 given the evaluation's r_d as its actions; both must see the same vessel and the same reward at
 every step, and the env's reward parts must add up to its reward.
 """
@@ -20,32 +20,26 @@ from usv_marl.config import (
     UncertaintyConfig,
     VesselConfig,
 )
-from usv_marl.core import make_core
 from usv_marl.envs import usv_fleet_v0
 from usv_marl.guidance import make_guidance
 from usv_marl.rewards import PF_REWARD_PARTS, TARGET_REWARD
-from usv_marl.rollout import BaselineGuidance, simulate_pf, simulate_route
+from usv_marl.rollout import BaselineGuidance, Plant, simulate_pf, simulate_route
 
 STEPS = 600  # 30 s of the letter's 60 s scenario
 
 
 def _evaluation(law: str, route=None):
-    core = make_core(
-        VesselConfig(),
-        ControllerConfig(),
-        SimConfig(),
-        (1, 1),
-        DisturbanceConfig(),
-        UncertaintyConfig(),
+    plant = Plant(
+        VesselConfig(), ControllerConfig(), SimConfig(), DisturbanceConfig(), UncertaintyConfig()
     )
     guidance = BaselineGuidance(make_guidance(GuidanceConfig(name=law)))
     if route is None:
         return simulate_pf(
-            core, guidance, (0.0, 0.0), (100.0, 0.0), (0.0, -10.0, 0.0), 1.0, STEPS * 0.05
+            plant, guidance, (0.0, 0.0), (100.0, 0.0), (0.0, -10.0, 0.0), 1.0, STEPS * 0.05
         )
     wp = torch.tensor(route)
     return simulate_route(
-        core, guidance, wp, len(route) - 2, 5.0, "circle", (0.0, -10.0, 0.0), 1.0, STEPS * 0.05
+        plant, guidance, wp, len(route) - 2, 5.0, "circle", (0.0, -10.0, 0.0), 1.0, STEPS * 0.05
     )
 
 
@@ -74,14 +68,14 @@ def _env_rewards(actions: np.ndarray, route=None) -> tuple[np.ndarray, np.ndarra
 @pytest.mark.parametrize("law", ["ilos", "clos"])
 def test_env_and_evaluation_give_the_same_reward_at_every_step(law):
     s = _evaluation(law)
-    r_d = s["r_d"][:, 0, 0]
+    r_d = s["r_d"][:, 0]
     rewards, y_e, parts = _env_rewards(r_d)
     assert len(rewards) == STEPS
     # the same vessel: y_e after each step
-    np.testing.assert_allclose(y_e[:-1], s["y_e"][1:, 0, 0], atol=1e-4)
+    np.testing.assert_allclose(y_e[:-1], s["y_e"][1:, 0], atol=1e-4)
     # the same reward at every step, the first (r_d_dot = r_d,0 / dt) included
-    np.testing.assert_allclose(rewards, s["reward_target"][:, 0, 0], rtol=1e-4, atol=1e-4)
-    assert abs(rewards[0] - s["reward_target"][0, 0, 0]) < 1e-4
+    np.testing.assert_allclose(rewards, s["reward_target"][:, 0], rtol=1e-4, atol=1e-4)
+    assert abs(rewards[0] - s["reward_target"][0, 0]) < 1e-4
     # the env reports the parts of r_PF (lambda_x r_xe, lambda_y r_ye, r_psi_e, -c r_d_dot^2),
     # which add up to its reward
     np.testing.assert_allclose(parts.sum(-1), rewards, atol=1e-5)
@@ -91,7 +85,7 @@ def test_env_and_evaluation_give_the_same_reward_at_every_step(law):
 def test_the_same_reward_along_a_route_through_a_leg_switch():
     route = [[0.0, 0.0], [20.0, 0.0], [20.0, 40.0]]
     s = _evaluation("ilos", route)
-    assert s["leg"][:, 0, 0].max() == 1  # the switch happens inside the compared steps
-    rewards, _, _ = _env_rewards(s["r_d"][:, 0, 0], route)
+    assert s["leg"][:, 0].max() == 1  # the switch happens inside the compared steps
+    rewards, _, _ = _env_rewards(s["r_d"][:, 0], route)
     n = len(rewards)
-    np.testing.assert_allclose(rewards, s["reward_target"][:n, 0, 0], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(rewards, s["reward_target"][:n, 0], rtol=1e-4, atol=1e-4)

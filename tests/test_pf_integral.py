@@ -1,5 +1,5 @@
 """The PFACN's optional seventh input y_int (env.pf_integral): a banded, leaky integral of
-y_e, kept by the training env and by the guidance in the same way."""
+y_e, kept by the task (``FleetTask``) for training, the envs and the evaluation alike."""
 
 import math
 
@@ -84,30 +84,33 @@ class _Recorder(torch.nn.Module):
         return td.set("action", (-0.05 * td["observation"][..., 2:3]).clamp(-0.5, 0.5))
 
 
-def test_guidance_keeps_y_int_as_the_env_does():
-    """The same y_e sequence gives the same y_int in the env and in ActorGuidance."""
-    task = _pf_task(True, E=2)
-    out = task.reset(seed=5)
-    obs_env, y_es = [out.obs_pf[:, 0].clone()], [out.obs_pf[:, 0, 2].clone()]
-    for _ in range(30):
-        out = task.step((-0.05 * out.obs_pf[..., 2]).clamp(-0.5, 0.5))
-        obs_env.append(out.obs_pf[:, 0].clone())
-        y_es.append(out.obs_pf[:, 0, 2].clone())
+def test_evaluation_gives_an_integral_pfacn_the_tasks_y_int():
+    """simulate_pf runs the task with y_int when the PFACN reads it, and the actor's seventh
+    input is the task's y_int: 0 at the start, then y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1,
+    y_int_k), from the y_e the run records; a law without it keeps the letter's six inputs."""
+    from usv_marl.config import ControllerConfig, SimConfig, VesselConfig
+    from usv_marl.rollout import Plant, simulate_pf
+
+    plant = Plant(VesselConfig(), ControllerConfig(), SimConfig())
+    pose = (torch.tensor([0.0, 0.0]), torch.tensor([-1.2, 0.8]), 0.0)  # within the band
     rec = _Recorder()
-    gd = ActorGuidance(rec, integral=True)
-    gd.reset((2,), "cpu", torch.float32)
-    z = torch.zeros(2)
-    for y_e in y_es:
-        gd(PathErrors(z, y_e, z, z, z, z), None, z, None, task.dt)
-    got = torch.stack([o[..., 6] for o in rec.seen])
-    torch.testing.assert_close(got, torch.stack([o[..., 6] for o in obs_env]).float())
+    s = simulate_pf(
+        plant, ActorGuidance(rec, integral=True), (0.0, 0.0), (100.0, 0.0), pose, 1.0, 2.0
+    )
+    got = torch.stack([o[..., 6] for o in rec.seen])  # (T, 2)
+    y_int = torch.zeros(2, dtype=torch.float64)
+    want = [y_int]
+    for y_e in torch.as_tensor(s["y_e"][1:]):
+        y_int = pf_integral_step(y_int, y_e, 0.05)
+        want.append(y_int)
+    torch.testing.assert_close(got.double(), torch.stack(want), atol=1e-5, rtol=1e-4)
     assert got[-1].abs().min() > 1e-2
-    # without integral: the letter's six inputs
     rec6 = _Recorder()
-    g6 = ActorGuidance(rec6)
-    g6.reset((2,), "cpu", torch.float32)
-    g6(PathErrors(z, y_es[0], z, z, z, z), None, z, None, task.dt)
+    simulate_pf(plant, ActorGuidance(rec6), (0.0, 0.0), (100.0, 0.0), pose, 1.0, 0.1)
     assert rec6.seen[0].shape[-1] == 6
+    z = torch.zeros(1)
+    with pytest.raises(ValueError, match="reads y_int"):
+        ActorGuidance(rec, integral=True)(PathErrors(z, z, z, z, z, z), None, z, None, 0.05)
 
 
 def test_formation_heading_gets_each_vehicles_y_int():
@@ -145,7 +148,7 @@ def test_checkpoint_with_y_int_loads_as_integral_guidance(tmp_path):
     assert g.integral
     g.reset((1,), "cpu", torch.float32)
     z = torch.zeros(1)
-    r = g(PathErrors(z, z + 2.0, z, z, z, z), None, z, None, 0.05)
+    r = g(PathErrors(z, z + 2.0, z, z, z, z), None, z, None, 0.05, z)
     assert r.shape == (1,) and math.isfinite(float(r))
     with pytest.raises(CheckpointError, match="observations of size 7, this task gives 6$"):
         load_actor(p, "path_following", 6)

@@ -15,11 +15,10 @@ from usv_marl.config import (
     UncertaintyConfig,
     VesselConfig,
 )
-from usv_marl.core import make_core
 from usv_marl.geometry import path_errors
 from usv_marl.guidance import make_guidance
 from usv_marl.metrics import route_metrics
-from usv_marl.rollout import BaselineGuidance, simulate_route
+from usv_marl.rollout import BaselineGuidance, Plant, simulate_route
 from usv_marl.route import (
     advance,
     as_waypoints,
@@ -70,14 +69,13 @@ def test_a_circle_passed_wide_is_missed_but_the_along_track_rule_is_not():
     assert _switch_time("along_track", 6.0) == pytest.approx(95.0, abs=0.05 + 1e-9)
 
 
-def _core(disturbance=False):
+def _plant(disturbance=False):
     from usv_marl.config import DisturbanceConfig
 
-    return make_core(
+    return Plant(
         VesselConfig(),
         ControllerConfig(),
         SimConfig(),
-        (1,),
         DisturbanceConfig(enabled=disturbance),
         UncertaintyConfig(enabled=False),
     )
@@ -88,7 +86,7 @@ def test_closed_loop_switch_time_on_the_line_and_the_law_restarts():
     # after (L - R) / u = 95 s, then turns onto the second leg and completes the route
     law = BaselineGuidance(make_guidance(GuidanceConfig(name="ilos")))
     s = simulate_route(
-        _core(),
+        _plant(),
         law,
         as_waypoints(ROUTE),
         1,

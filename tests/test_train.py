@@ -25,7 +25,9 @@ def train_cfg(*overrides):
 @pytest.mark.parametrize(
     "overrides,key",
     [
-        (["+experiment=pf_source", "algorithm.tau=0"], "algorithm.tau"),
+        (["+experiment=pf_source", "budget.tau=0"], "^budget.tau: must be in"),
+        # one key: in training algorithm.tau follows budget.tau
+        (["+experiment=pf_source", "algorithm.tau=0.01"], "^algorithm.tau: follows budget.tau"),
         (["+experiment=pf_source", "algorithm.noise=brown"], "algorithm.noise"),
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
@@ -273,7 +275,7 @@ def test_train_cli_bad_value_is_one_line(tmp_path):
             "-m",
             "usv_marl.train",
             "+experiment=pf_source",
-            "algorithm.tau=-1",
+            "budget.tau=-1",
             f"hydra.run.dir={tmp_path}",
         ],
         cwd=ROOT,
@@ -282,7 +284,7 @@ def test_train_cli_bad_value_is_one_line(tmp_path):
         env=env,
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert "algorithm.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert "budget.tau" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
 def _agent_pair(cfg_a, cfg_b):

@@ -393,7 +393,8 @@ class BudgetConfig:
         MISSING  # the formation stage's; None: updates_per_step
     )
     n_step: int = MISSING  # n-step returns; 1 is the letter's one-step DDPG
-    tau: float | None = MISSING  # soft-update rate for this budget; None: algorithm.tau
+    # soft-update rate of the target networks: in training the one key (algorithm.tau follows it)
+    tau: float = MISSING
     checkpoint_every_frames: int = MISSING
     # stages with select: best score the deterministic actor on these held-out episodes of the
     # training distribution (cfg.env), the same episodes every time (their own seed)
@@ -826,6 +827,13 @@ def validate_train(c) -> None:
         f"follows device in training (got sim.device={c.sim.device}, device={c.device}): "
         "set device=... only",
     )
+    check(0 < c.budget.tau <= 1, "budget.tau", f"must be in (0, 1], got {c.budget.tau}")
+    check(
+        c.algorithm.tau == c.budget.tau,
+        "algorithm.tau",
+        f"follows budget.tau in training (got algorithm.tau={c.algorithm.tau}, "
+        f"budget.tau={c.budget.tau}): set budget.tau=... only",
+    )
     validate_vessel(c.vessel)
     validate_sim(c.sim)
     validate_controller(c.controller)
@@ -888,7 +896,6 @@ def validate_train(c) -> None:
         "budget.formation_updates_per_step",
         f"must be >= 0 or null, got {fu}",
     )
-    check(b.tau is None or 0 < b.tau <= 1, "budget.tau", f"must be null or in (0, 1], got {b.tau}")
     check(
         c.live_eval.points >= 1,
         "live_eval.points",

@@ -38,6 +38,13 @@ def all_finite(s: VesselState) -> Tensor:
     return torch.isfinite(s.x + s.y + s.psi + s.u + s.v + s.r).all()
 
 
+def _vessel_name(idx: tuple, batch_shape: tuple) -> str:
+    """A vessel's index in a message: batch dimensions of size 1 left out (so one vessel of a
+    batch (B, 1) is "vessel i"), a bare number when one dimension remains."""
+    kept = tuple(i for i, n in zip(idx, batch_shape, strict=True) if n != 1) or idx[-1:]
+    return str(kept[0]) if len(kept) == 1 else str(kept)
+
+
 class NonFiniteStateError(FloatingPointError):
     """Raised when a step produced a NaN or infinite state (see ``FleetCore.check_finite``);
     the message is one line naming the vessel, the time and the most likely cause."""
@@ -150,7 +157,7 @@ class FleetCore:
                 "letter's RBF gains is stable up to about 0.1 s, docs/model.md): lower sim.dt or the controller.* gains"
             )
         raise NonFiniteStateError(
-            f"the state of vessel {idx[-1] if len(idx) == 1 else idx} became non-finite at t = "
+            f"the state of vessel {_vessel_name(idx, self.batch_shape)} became non-finite at t = "
             f"{float(self.t[idx]) + self.dt:.2f} s (from {prev}); most likely cause: {cause}"
         )
 

@@ -29,10 +29,9 @@ from usv_marl.config import (
     validate_sim,
     validate_vessel,
 )
-from usv_marl.core import make_core
 from usv_marl.guidance import GUIDANCE_LAWS, make_guidance
 from usv_marl.metrics import pf_metrics, route_metrics, take
-from usv_marl.rollout import BaselineGuidance, pose_from_config, simulate_pf, simulate_route
+from usv_marl.rollout import BaselineGuidance, Plant, pose_from_config, simulate_route
 from usv_marl.route import as_waypoints, turn_angles
 
 register_configs()
@@ -166,42 +165,29 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     sc = cfg.scenario
-    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (1,), sc.disturbance, sc.uncertainty)
-    guidance = make_pf_guidance(cfg)
     route = sc.get("route")
-    if route is not None:  # a waypoint route (a single segment is the route of two waypoints)
+    # a path is the route of two waypoints, run without leg switching (radius None)
+    if route is not None:
         waypoints = as_waypoints(route.waypoints)
-        radius = float(route.acceptance_radius)
-        last_leg = waypoints.shape[0] - 2
-        series = simulate_route(
-            core,
-            guidance,
-            waypoints,
-            last_leg,
-            radius,
-            route.switching,
-            pose_from_config(sc.initial_pose),
-            sc.speed,
-            sc.duration,
-            tuple(sc.initial_velocity),
-            noise=measurement_noise(sc),
-            time_offset=float(sc.disturbance.time_offset),
-            stop_when_completed=True,
-        )
+        radius, switching = float(route.acceptance_radius), route.switching
     else:
         waypoints = torch.tensor([list(sc.path.start), list(sc.path.end)])
-        series = simulate_pf(
-            core,
-            guidance,
-            waypoints[0],
-            waypoints[1],
-            pose_from_config(sc.initial_pose),
-            sc.speed,
-            sc.duration,
-            tuple(sc.initial_velocity),
-            noise=measurement_noise(sc),
-            time_offset=float(sc.disturbance.time_offset),
-        )
+        radius, switching = None, "circle"
+    series = simulate_route(
+        Plant.of(cfg),
+        make_pf_guidance(cfg),
+        waypoints,
+        waypoints.shape[0] - 2,
+        radius,
+        switching,
+        pose_from_config(sc.initial_pose),
+        sc.speed,
+        sc.duration,
+        tuple(sc.initial_velocity),
+        noise=measurement_noise(sc),
+        time_offset=float(sc.disturbance.time_offset),
+        stop_when_completed=route is not None,
+    )
     s = take(series, 0)
     metrics = pf_metrics(s, cfg.sim.dt)
     if route is not None:

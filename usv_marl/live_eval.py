@@ -23,7 +23,6 @@ import torch
 
 from usv_marl.agents.actor_guidance import ActorGuidance
 from usv_marl.config import TASK_GROUP
-from usv_marl.core import make_core
 from usv_marl.episodes import (
     draw_pf_episodes,
     make_train_env,
@@ -32,7 +31,7 @@ from usv_marl.episodes import (
 )
 from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
 from usv_marl.rewards import DEG
-from usv_marl.rollout import pose_from_config, simulate_pf
+from usv_marl.rollout import Plant, pose_from_config, simulate_pf
 
 # the training-distribution episodes of the live evaluation run on paths of at least this length
 # (m; longer when the fastest training speed would reach the end within the scenario's duration)
@@ -80,14 +79,12 @@ class PFLiveEval:
         self.velocity = tuple(
             rows(float(v), None if ep is None else zeros) for v in sc.initial_velocity
         )
-        self.core = make_core(
-            cfg.vessel, cfg.controller, cfg.sim, (1 + n,), sc.disturbance, sc.uncertainty
-        )
+        self.plant = Plant.of(cfg)
         self.episodes = n
 
     def __call__(self, actor) -> dict:
         s = simulate_pf(
-            self.core,
+            self.plant,
             ActorGuidance(actor, self.integral),
             self.start,
             self.end,

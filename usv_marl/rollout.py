@@ -1,32 +1,34 @@
-"""Closed-loop runs of a path-following guidance law on the batched core.
+"""Closed-loop runs of a path-following guidance law, on the envs' task logic.
 
-``simulate_route`` drives a ``FleetCore`` (batch of B vessels, e.g. one scenario or many
+``simulate_route`` drives a ``FleetTask`` of B single-vessel episodes (one scenario, or many
 variants at once) with a guidance policy along waypoint routes and records the time series;
-``simulate_pf`` is its single-segment case. ``usv_marl.metrics`` turns the series into the
-numbers of ``metrics.json``.
+``simulate_pf`` is its single-segment case. Observations and rewards are the envs' own
+(``FleetTask``). ``usv_marl.metrics`` turns the series into the numbers of ``metrics.json``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
+from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
 from usv_marl.controller import RBFController
-from usv_marl.core import FleetCore
 from usv_marl.geometry import PathErrors, path_errors
 from usv_marl.guidance import GuidanceLaw, init_guidance_state, reset_guidance_state
-from usv_marl.rewards import TARGET_REWARD, PFRewardParams, pf_reward
-from usv_marl.route import advance, current_leg, leg_ended
+from usv_marl.rewards import TARGET_REWARD, PFRewardParams
 from usv_marl.vessel import VesselState
 
 
 class PFGuidance(Protocol):
-    """Anything that maps path errors to a yaw-rate command r_d, with its own state."""
+    """Anything that maps path errors to a yaw-rate command r_d, with its own state.
+
+    ``y_int`` is the task's integral of y_e (``geometry.pf_integral_step``) when the law says
+    it reads one (an ``integral`` attribute that is true), else None."""
 
     def reset(self, batch_shape, device, dtype) -> None: ...
 
@@ -34,7 +36,13 @@ class PFGuidance(Protocol):
         """Restart the state of the vessels where ``mask`` is set (a leg switch of a route)."""
 
     def __call__(
-        self, e: PathErrors, s: VesselState, gamma_p: Tensor, end: Tensor, dt: float
+        self,
+        e: PathErrors,
+        s: VesselState,
+        gamma_p: Tensor,
+        end: Tensor,
+        dt: float,
+        y_int: Tensor | None = None,
     ) -> Tensor: ...
 
 
@@ -50,11 +58,12 @@ class BaselineGuidance:
     def restart(self, mask):
         self.state = reset_guidance_state(self.state, mask)
 
-    def __call__(self, e, s, gamma_p, end, dt):
+    def __call__(self, e, s, gamma_p, end, dt, y_int=None):
         r_d, self.state = self.law.step(self.state, e, s, gamma_p, end, dt)
         return r_d
 
 
+# the time series of a run, in the order of timeseries.csv
 SERIES = (
     "t",
     "x",
@@ -78,12 +87,68 @@ SERIES = (
     "leg",
     "completed",
 )
-# recorded at each step; reward_target, the reward of the step, is known once it has been taken
-STEP_SERIES = tuple(k for k in SERIES if k != "reward_target")
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The closed loop of a run: the ``vessel``, ``controller`` and ``sim`` configs and the
+    scenario's ``disturbance`` and ``uncertainty`` blocks (None: off; ``usv_marl.config``)."""
+
+    vessel: Any
+    controller: Any
+    sim: Any
+    disturbance: Any = None
+    uncertainty: Any = None
+
+    @classmethod
+    def of(cls, cfg, scenario=None) -> Plant:
+        """The plant of an ``evaluate`` config, under ``scenario`` (default: ``cfg.scenario``)."""
+        sc = cfg.scenario if scenario is None else scenario
+        return cls(cfg.vessel, cfg.controller, cfg.sim, sc.disturbance, sc.uncertainty)
+
+
+def pf_task(
+    plant: Plant,
+    episodes: int,
+    reward: PFRewardParams,
+    duration: float,
+    route: tuple[list, float, str] | None = None,
+    integral: bool = False,
+):
+    """A path-following ``FleetTask`` of ``episodes`` single-vessel episodes over ``plant``,
+    scored with ``reward``, for ``reset_to`` to start; ``route`` = (one valid route's
+    waypoints, acceptance radius, switching) makes it a routed task (None: a path, no switch
+    and no completion); ``integral`` adds y_int to X_PF. The episodes never end early:
+    corridor, action bound and truncation are out of the way of a fixed-duration run."""
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    to_obj = lambda c: OmegaConf.to_object(c) if isinstance(c, DictConfig) else c
+    off = lambda c: False if c is None else to_obj(c)
+    where = {}
+    if route is not None:
+        where = {"route": route[0], "acceptance_radius": float(route[1]), "switching": route[2]}
+    cfg = FleetConfig(
+        task="path_following",
+        num_followers=0,
+        max_steps=max(1, int(round(duration / float(plant.sim.dt)))),
+        corridor=math.inf,
+        r_max=math.inf,
+        lambda_x=reward.lambda_x,
+        lambda_y=reward.lambda_y,
+        c=reward.c,
+        pf_integral=integral,
+        **where,
+        sim=to_obj(plant.sim),
+        vessel=to_obj(plant.vessel),
+        controller=to_obj(plant.controller),
+        disturbance=off(plant.disturbance),
+        uncertainty=off(plant.uncertainty),
+    )
+    return FleetTask(cfg, num_envs=episodes)
 
 
 def simulate_pf(
-    core: FleetCore,
+    plant: Plant,
     guidance: PFGuidance,
     start: Tensor,
     end: Tensor,
@@ -96,15 +161,14 @@ def simulate_pf(
     time_offset: Tensor | float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Run the closed loop on the straight path ``start`` -> ``end`` (the route of two
-    waypoints, ``simulate_route``) for ``duration`` seconds; arrays of shape (T, *batch).
+    waypoints, ``simulate_route``) for ``duration`` seconds; arrays of shape (T, B).
 
-    ``start``/``end`` are (2,) or (*batch, 2) tensors, ``pose`` = (x, y, psi[rad])."""
-    dev, dt_ = core.device, core.dtype
-    start = torch.as_tensor(start, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
-    end = torch.as_tensor(end, device=dev, dtype=dt_).expand(*core.batch_shape, 2)
-    waypoints = torch.stack((start, end), dim=-2)
+    ``start``/``end`` are (2,) or (B, 2) tensors, ``pose`` = (x, y, psi[rad])."""
+    start, end = (torch.as_tensor(p, dtype=torch.float64) for p in (start, end))
+    lead = torch.broadcast_shapes(start.shape[:-1], end.shape[:-1])
+    waypoints = torch.stack((start.expand(*lead, 2), end.expand(*lead, 2)), dim=-2)
     return simulate_route(
-        core,
+        plant,
         guidance,
         waypoints,
         0,
@@ -120,9 +184,17 @@ def simulate_pf(
     )
 
 
+def _episodes(*per_vessel) -> int:
+    """B, the number of vessels that per-vessel arguments (scalars or (B,) tensors) describe."""
+    shape = torch.broadcast_shapes(*(torch.as_tensor(a).shape for a in per_vessel))
+    if len(shape) > 1:
+        raise ValueError(f"one batch dimension of vessels expected, got shape {tuple(shape)}")
+    return int(shape[0]) if shape else 1
+
+
 @torch.no_grad()
 def simulate_route(
-    core: FleetCore,
+    plant: Plant,
     guidance: PFGuidance,
     waypoints: Tensor,
     last_leg: Tensor | int,
@@ -137,116 +209,114 @@ def simulate_route(
     time_offset: Tensor | float = 0.0,
     stop_when_completed: bool = False,
 ) -> dict[str, np.ndarray]:
-    """Run the closed loop along waypoint routes for ``duration`` seconds; returns arrays of
-    shape (T, *batch).
+    """Run B vessels of ``plant`` along waypoint routes for ``duration`` seconds, each steered
+    by ``guidance``; returns arrays of shape (T, B).
 
-    ``waypoints`` (W, 2) or (*batch, W, 2), ``last_leg`` the index of each route's last leg
+    The run drives ``FleetTask``, the envs' task logic (``pf_task``, ``FleetTask.reset_to``):
+    the law sees what a policy sees in the env and every step gets the env's reward.
+    ``waypoints`` (W, 2) or (B, W, 2), ``last_leg`` the index of each route's last leg
     (W - 2 unless routes are padded), ``radius`` and ``switching`` the leg switch of
-    ``usv_marl.route`` (``radius`` None: a path, not a route: no switch, no completion, and
-    nothing spent on them); ``pose`` = (x, y, psi[rad]). Row k holds the state at t_k, the
-    commands issued at t_k (from the errors to the leg in force at t_k) and the inputs applied
-    over [t_k, t_k + dt); ``leg`` is that leg and ``completed`` whether the last leg's end was
-    reached by t_k; ``reward_target`` is the reward the envs give that step (``FleetTask``):
-    r_PF of the errors at t_k+1, to the leg in force then, with r_d_dot = (r_d,k - r_d,k-1) / dt
-    and r_d,-1 = 0 (tests/test_one_reward_path.py). At a switch the guidance law restarts its state (``restart``,
-    docs/model.md). ``noise = (y_e_std [m], psi_std [rad], seed)``: the guidance law sees
-    y_e and psi with white Gaussian errors (its measured pose is moved across the path and
-    turned); the recorded errors, rewards and metrics are the true ones. ``time_offset`` t0
-    (s; a float or a batch-shaped tensor) is the phase of the disturbance: the vessels feel
-    omega(t + t0). With ``stop_when_completed`` the run ends once every route is completed.
+    ``usv_marl.route`` (``radius`` None: a path, not a route: no switch, no completion);
+    ``pose`` = (x, y, psi[rad]), ``velocity`` = (u, v, r), ``speed``, ``time_offset`` (the phase
+    t0 of omega(t + t0), s) and ``last_leg``: floats or (B,) tensors. Row k holds the state at
+    t_k, the commands issued at t_k (from the errors to the leg in force at t_k) and the inputs
+    applied over [t_k, t_k + dt); ``leg`` is that leg and ``completed`` whether the last leg's
+    end was reached by t_k; ``reward_target`` is the env's reward of that step: r_PF of the
+    errors at t_k+1, to the leg in force then, with r_d_dot = (r_d,k - r_d,k-1) / dt and
+    r_d,-1 = 0. At a switch the guidance law restarts its state (``restart``, docs/model.md).
+    ``noise = (y_e_std [m], psi_std [rad], seed)``: the law sees y_e and psi with white Gaussian
+    errors (its measured pose is moved across the path and turned); the recorded errors,
+    rewards, metrics and the task's y_int are the true ones. With ``stop_when_completed`` the
+    run ends once every route is completed.
     """
-    dev, dt_ = core.device, core.dtype
-    waypoints = torch.as_tensor(waypoints, device=dev, dtype=dt_)
-    waypoints = waypoints.expand(*core.batch_shape, *waypoints.shape[-2:])
-    last_leg = torch.as_tensor(last_leg, device=dev, dtype=torch.long).expand(core.batch_shape)
-    leg = torch.zeros(core.batch_shape, device=dev, dtype=torch.long)
-    completed = torch.zeros(core.batch_shape, device=dev, dtype=torch.bool)
-    core.reset(*pose, *velocity, time_offset=time_offset)
-    guidance.reset(core.batch_shape, dev, dt_)
-    n = int(round(duration / core.dt))
-    rec = {k: [] for k in STEP_SERIES}
-    r_prev = torch.zeros(core.batch_shape, device=dev, dtype=dt_)  # r_d before t_0, as FleetTask
-    r_d_dot = []
-    has_w = hasattr(core.ctrl, "W1")
-    zeros = torch.zeros(core.batch_shape, device=dev, dtype=dt_)
-    u_d = torch.as_tensor(speed, device=dev, dtype=dt_).expand(core.batch_shape)
+    waypoints = torch.as_tensor(waypoints, dtype=torch.float64)
+    B = _episodes(torch.empty(waypoints.shape[:-2]), last_leg, speed, time_offset, *pose, *velocity)
+    routed = radius is not None
+    first = None
+    if routed:  # the task checks one route; reset_to installs every vessel's own
+        w0 = waypoints.expand(B, *waypoints.shape[-2:])[0]
+        k0 = int(torch.as_tensor(last_leg).expand(B)[0])
+        first = (w0[: k0 + 2].tolist(), float(radius), switching)
+    task = pf_task(plant, B, reward, duration, first, bool(getattr(guidance, "integral", False)))
+    dev, dt_, dt = task.device, task.dtype, task.dt
+    col = lambda a: torch.as_tensor(a, device=dev, dtype=dt_).expand(B)[:, None]
+    out = task.reset_to(
+        tuple(col(p) for p in pose),
+        waypoints.to(dev, dt_).expand(B, *waypoints.shape[-2:])[:, None],
+        torch.as_tensor(last_leg, device=dev).expand(B)[:, None],
+        torch.as_tensor(speed, device=dev, dtype=dt_).expand(B),
+        tuple(col(v) for v in velocity),
+        col(time_offset),
+    )
+    guidance.reset((B,), dev, dt_)
+    names = task.pf_obs_names
+    has_w = hasattr(task.core.ctrl, "W1")
+    zeros = torch.zeros(B, device=dev, dtype=dt_)
+    u_d = task.scen.speed
     gen = None
     if noise is not None and (noise[0] > 0 or noise[1] > 0):
         gen = torch.Generator(device="cpu").manual_seed(int(noise[2]))
-    routed = radius is not None
-    _, end, gamma_p = current_leg(waypoints, leg)
-    for step in range(n):
-        s = core.state
-        e = path_errors(s, end, gamma_p)
-        # the leg switch on the state the last step reached (usv_marl/route.py)
-        if routed and step > 0:
-            ended = leg_ended(s.x, s.y, e.x_e, end, radius, switching) & ~completed
-            leg, switched, done = advance(leg, last_leg, ended)
-            completed = completed | done
-            if bool(switched.any()):
-                guidance.restart(switched)
-                _, end, gamma_p = current_leg(waypoints, leg)
-                e = path_errors(s, end, gamma_p)
+    rec = {k: [] for k in SERIES}
+    for _ in range(int(round(duration / dt))):
+        s = _vessel(task.core.state)
+        legs = task.legs()
+        end, gamma_p = legs.end[:, 0], legs.gamma_p[:, 0]
+        # what the law sees: the task's observation X_PF, by name
+        seen = {k: out.obs_pf[:, 0, names.index(k)] for k in names}
+        e = PathErrors(**{k: seen[k] for k in PathErrors._fields})
+        leg, completed = task.carry.leg[:, 0], task.carry.completed[:, 0]
         if gen is None:
-            r_d = guidance(e, s, gamma_p, end, core.dt)
+            r_d = guidance(e, s, gamma_p, end, dt, seen.get("y_int"))
         else:
             ny, npsi = (
-                float(sd)
-                * torch.randn(core.batch_shape, generator=gen, dtype=torch.float64).to(dev, dt_)
+                float(sd) * torch.randn(B, generator=gen, dtype=torch.float64).to(dev, dt_)
                 for sd in noise[:2]
             )
             sm = s._replace(
                 x=s.x - ny * torch.sin(gamma_p), y=s.y + ny * torch.cos(gamma_p), psi=s.psi + npsi
             )
-            r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, core.dt)
-        r_d_dot.append((r_d - r_prev) / core.dt)
-        r_prev = r_d
-        w1, w3 = RBFController.weight_norms(core.ctrl) if has_w else (zeros, zeros)
-        info = core.step(u_d, r_d)
-        row = (
-            core.t - core.dt,
-            s.x,
-            s.y,
-            s.psi,
-            s.u,
-            s.v,
-            s.r,
-            u_d,
-            r_d,
-            e.x_e,
-            e.y_e,
-            e.psi_e,
-            info.tau_u,
-            info.tau_r,
-            info.tau_u_cmd,
-            info.tau_r_cmd,
-            w1,
-            w3,
-            leg,
-            completed,
+            r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, dt, seen.get("y_int"))
+        w1, w3 = (
+            (n[:, 0] for n in RBFController.weight_norms(task.core.ctrl))
+            if has_w
+            else (zeros, zeros)
         )
-        for k, val in zip(STEP_SERIES, row, strict=True):
-            rec[k].append(val)
+        t = task.core.t[:, 0]
+        out = task.step(r_d[:, None].to(dt_), checked=True)
+        tq = task.last_torques
+        row = {
+            "t": t,
+            **{k: getattr(s, k) for k in ("x", "y", "psi", "u", "v", "r")},
+            "u_d": u_d,
+            "r_d": r_d,
+            "x_e": e.x_e,
+            "y_e": e.y_e,
+            "psi_e": e.psi_e,
+            **{k: getattr(tq, k)[:, 0] for k in ("tau_u", "tau_r", "tau_u_cmd", "tau_r_cmd")},
+            "W1_norm": w1,
+            "W3_norm": w3,
+            "reward_target": out.reward[:, 0],
+            "leg": leg,
+            "completed": completed,
+        }
+        for k in SERIES:
+            rec[k].append(row[k])
+        switched = task.carry.leg[:, 0] != leg
+        if bool(switched.any()):
+            guidance.restart(switched)
         # the first row at which every route is completed
         if stop_when_completed and bool(completed.all()):
             break
-    # the reward of each step, as FleetTask gives it: r_PF of the errors the step reached (to the
-    # leg in force after it) and of r_d_dot = (r_d,k - r_d,k-1) / dt
-    s = core.state
-    e = path_errors(s, end, gamma_p)
-    if routed:
-        ended = leg_ended(s.x, s.y, e.x_e, end, radius, switching) & ~completed
-        leg, switched, _ = advance(leg, last_leg, ended)
-        if bool(switched.any()):
-            e = path_errors(s, *current_leg(waypoints, leg)[1:])
-    after = [torch.stack((*rec[k][1:], getattr(e, k))) for k in ("x_e", "y_e", "psi_e")]
-    rows = {k: torch.stack(v) for k, v in rec.items()}
-    rows["reward_target"] = pf_reward(*after, torch.stack(r_d_dot), reward).reward
-    out = {k: rows[k].cpu().numpy().astype(np.float64) for k in SERIES}
-    out["has_weights"] = np.array(has_w)
-    out["tau_u_max"] = np.array(core.tau_u_max)
-    out["tau_r_max"] = np.array(core.tau_r_max)
-    return out
+    series = {k: torch.stack(v).cpu().numpy().astype(np.float64) for k, v in rec.items()}
+    series["has_weights"] = np.array(has_w)
+    series["tau_u_max"] = np.array(task.core.tau_u_max)
+    series["tau_r_max"] = np.array(task.core.tau_r_max)
+    return series
+
+
+def _vessel(st: VesselState) -> VesselState:
+    """The (B,) state of single-vessel episodes, from the task's (B, 1)."""
+    return VesselState(*(a[:, 0] for a in st))
 
 
 def pose_from_config(initial_pose) -> tuple[float, float, float]:

@@ -205,7 +205,6 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         cfg.algorithm,
         {
             "annealing_frames": cfg.algorithm.annealing_frames or frames_total,
-            "tau": b.tau if b.tau is not None else cfg.algorithm.tau,
         },
     )
     # the first update waits for init_random_frames of experience, in a transferred stage too

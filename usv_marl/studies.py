@@ -18,12 +18,11 @@ from pathlib import Path
 from hydra import compose
 from omegaconf import OmegaConf
 
-from usv_marl.core import make_core
 from usv_marl.episodes import draw_pf_episodes
 from usv_marl.evaluate import make_pf_guidance
 from usv_marl.metrics import pf_episodes_summary
 from usv_marl.provenance import REPO_ROOT
-from usv_marl.rollout import simulate_pf
+from usv_marl.rollout import Plant, simulate_pf
 
 CONF_DIR = REPO_ROOT / "conf"
 
@@ -112,10 +111,8 @@ def distribution_run(overrides: Sequence[str], ep: dict, duration: float = 60.0)
     as in the default training env); each vessel's own phase of omega(t) and initial state come
     from ``ep``, so ``scenario.disturbance.time_offset`` and ``scenario.initial_*`` do not apply."""
     cfg = compose("evaluate", overrides=["scenario=paper_pf", "figures=false", *overrides])
-    sc, n = cfg.scenario, ep["speed"].shape[0]
-    core = make_core(cfg.vessel, cfg.controller, cfg.sim, (n,), sc.disturbance, sc.uncertainty)
     s = simulate_pf(
-        core,
+        Plant.of(cfg),
         make_pf_guidance(cfg),
         ep["start"],
         ep["end"],

@@ -38,7 +38,8 @@ TB_RUN_FILE = "tensorboard_run.txt"  # in a stage folder: the TensorBoard run th
 
 # Keys that change how fast a stage runs or what it checks, never its result
 _NEVER = {
-    "algorithm": ("compile",),
+    # algorithm.tau is budget.tau in training (validate_train), which the key has
+    "algorithm": ("compile", "tau"),
     "sim": ("compile", "check_finite"),
     "live_eval": ("points", "gif"),
 }

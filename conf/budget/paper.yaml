@@ -13,7 +13,7 @@ init_random_frames: 10000
 updates_per_step: 16         # = num_envs: one update per transition
 formation_updates_per_step: null   # the formation stage's: null = updates_per_step
 n_step: 1
-tau: null                    # algorithm.tau = 0.001
+tau: 0.001
 checkpoint_every_frames: 100000
 validation_every_frames: 100000
 validation_episodes: 32

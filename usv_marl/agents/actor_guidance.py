@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-from usv_marl.geometry import (
-    PF_OBSERVATION,
-    PF_OBSERVATION_INTEGRAL,
-    pf_integral_step,
-    pf_observation,
-)
+from usv_marl.geometry import PF_OBSERVATION, PF_OBSERVATION_INTEGRAL, pf_observation
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 PFACN_PATH = PRETRAINED / "pfacn.pt"
@@ -31,32 +26,24 @@ def reads_integral(obs_dim: int) -> bool:
 class ActorGuidance:
     """r_d = actor(X_PF): the deterministic PFACN, applied to a batch of vessels.
 
-    With ``integral`` the guidance keeps y_int itself, as the training env does
-    (``FleetTask``): 0 at the first call after ``reset``, then advanced with each call's y_e."""
+    With ``integral`` the actor's seventh input is the y_int the task keeps (``FleetTask``,
+    passed by ``usv_marl.rollout``), as in training."""
 
     actor: torch.nn.Module
     integral: bool = False
-    y_int: torch.Tensor | None = field(default=None, repr=False)
 
     def reset(self, batch_shape, device, dtype) -> None:
         self.actor.to(device)
         self.dtype = dtype
-        self.y_int = None
 
     def restart(self, mask: torch.Tensor) -> None:
-        """At a leg switch: y_int starts again from 0 where ``mask`` is set (docs/model.md)."""
-        if self.y_int is not None:
-            self.y_int = torch.where(mask, torch.zeros_like(self.y_int), self.y_int)
+        """Nothing to restart: the actor has no state (the task restarts y_int at a switch)."""
 
     @torch.no_grad()
-    def __call__(self, e, s, gamma_p, end, dt):
-        y_int = None
-        if self.integral:
-            prev = self.y_int
-            self.y_int = y_int = (
-                torch.zeros_like(e.y_e) if prev is None else pf_integral_step(prev, e.y_e, dt)
-            )
-        obs = pf_observation(e, y_int).float()
+    def __call__(self, e, s, gamma_p, end, dt, y_int=None):
+        if self.integral and y_int is None:
+            raise ValueError("this PFACN reads y_int: run it on a task with pf_integral=True")
+        obs = pf_observation(e, y_int if self.integral else None).float()
         td = self.actor(TensorDict({"observation": obs}, batch_size=obs.shape[:-1]))
         return td["action"][..., 0].to(self.dtype)
 

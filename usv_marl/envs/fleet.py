@@ -535,17 +535,7 @@ class FleetTask:
             self.communication_events = self.communication_events + exchanged * mask.to(
                 self.device
             ).reshape(E, 1)
-        gs0 = init_guidance_state((E, A), self.device, self.dtype)
-        carry0 = Carry(
-            gs0,
-            torch.zeros((E, A), device=self.device, dtype=self.dtype),
-            torch.zeros((E,), device=self.device, dtype=torch.long),
-            torch.ones((E, A), device=self.device, dtype=torch.bool),
-            torch.zeros((E, A), device=self.device, dtype=torch.bool),
-            torch.zeros((E, A), device=self.device, dtype=self.dtype),
-            torch.zeros((E, A), device=self.device, dtype=torch.long),
-            torch.zeros((E, A), device=self.device, dtype=torch.bool),
-        )
+        carry0 = self._fresh_carry()
         if mask is None or self.scen is None:
             self.core.reset(x, y, psi, u, 0.0, 0.0, time_offset=toff[:, None])
             self.scen, self.carry = scen, carry0
@@ -564,21 +554,84 @@ class FleetTask:
                 torch.where(ma, carry0.leg, self.carry.leg),
                 self.carry.completed & ~ma,
             )
-        legs = self._legs(self.scen, self.carry.leg)
-        out, _, _ = self._observe(
-            self.core.state, self.scen, legs, self.carry.active, None, self.core.t, self.carry.y_int
-        )
-        zero_b = torch.zeros((E, A), device=self.device, dtype=torch.bool)
-        out = out._replace(
-            reward=torch.zeros((E, A), device=self.device, dtype=self.dtype),
-            terminated=zero_b,
-            truncated=zero_b,
-        )
+        out = self._first_out()
         if mask is None or self.out is None:
             self.out = out
         else:
             self.out = _where(mask.to(self.device).reshape(E), out, self.out)
         return self.out
+
+    def reset_to(
+        self,
+        pose: tuple,
+        waypoints: Tensor,
+        last_leg: Tensor | int,
+        speed: Tensor | float,
+        velocity: tuple = (0.0, 0.0, 0.0),
+        time_offset: Tensor | float = 0.0,
+    ) -> Out:
+        """Start every episode from given conditions instead of drawing them from the config
+        (evaluation runs many given episodes as one batch this way, ``usv_marl.rollout``).
+
+        ``pose`` = (x, y, psi [rad]) and ``velocity`` = (u, v, r), each broadcastable to
+        (E, A); ``waypoints`` every vehicle's route, broadcastable to (E, A, W, 2) (W = 2: a
+        path), with ``last_leg`` (E, A) the index of its last leg (W - 2 unless padded);
+        ``speed`` (E,) the scenario speed; ``time_offset`` (E, A) the phase of omega(t), s.
+        The config's paths, slots and random draws are not used; the episode RNG is left as it
+        is. On a task whose config has no route (``routed`` false) a vehicle's first leg is its
+        whole path: it never switches legs."""
+        E, A = self.E, self.A
+        full = lambda a, shape: self._t(a).expand(shape).clone()
+        waypoints = full(waypoints, (E, A, *self._t(waypoints).shape[-2:]))
+        start, end = waypoints[:, :, 0], waypoints[:, :, 1]
+        speed = full(speed, (E,))
+        self.scen = Scenario(
+            start,
+            end,
+            path_angle(start, end),
+            self.alpha_d0.expand(E, A).clone(),
+            speed,
+            self.fault_t0.expand(E, A).clone(),
+            speed[:, None].expand(E, A).clone(),
+            waypoints,
+            torch.as_tensor(last_leg, device=self.device, dtype=torch.long).expand(E, A).clone(),
+        )
+        self.communication_events = torch.zeros((E, A), dtype=torch.long, device=self.device)
+        self.core.reset(*pose, *velocity, time_offset=time_offset)
+        self.carry = self._fresh_carry()
+        self.out = self._first_out()
+        return self.out
+
+    def _fresh_carry(self) -> Carry:
+        """The task state of every episode at its start."""
+        E, A, dev = self.E, self.A, self.device
+        return Carry(
+            init_guidance_state((E, A), dev, self.dtype),
+            torch.zeros((E, A), device=dev, dtype=self.dtype),
+            torch.zeros((E,), device=dev, dtype=torch.long),
+            torch.ones((E, A), device=dev, dtype=torch.bool),
+            torch.zeros((E, A), device=dev, dtype=torch.bool),
+            torch.zeros((E, A), device=dev, dtype=self.dtype),
+            torch.zeros((E, A), device=dev, dtype=torch.long),
+            torch.zeros((E, A), device=dev, dtype=torch.bool),
+        )
+
+    def _first_out(self) -> Out:
+        """The outputs at the start of an episode: the observations of the current state, no
+        reward and no done."""
+        out, _, _ = self._observe(
+            self.core.state,
+            self.scen,
+            self.legs(),
+            self.carry.active,
+            None,
+            self.core.t,
+            self.carry.y_int,
+        )
+        zero_b = torch.zeros((self.E, self.A), device=self.device, dtype=torch.bool)
+        return out._replace(
+            reward=torch.zeros_like(out.reward), terminated=zero_b, truncated=zero_b
+        )
 
     def _routes(self, th: Tensor, cast) -> tuple[Tensor, Tensor]:
         """(waypoints (E, A, W, 2), last leg (E, A)) of a routed task: the leader's route
@@ -615,6 +668,11 @@ class FleetTask:
         return offset_route(
             lead[:, None].expand(E, A, *lead.shape[1:]), self.offsets.expand(E, A)
         ), last
+
+    def legs(self) -> Legs:
+        """Every vehicle's leg in force now, (E, A) (its one segment when the task has no
+        routes): what its observation and reward are measured to."""
+        return self._legs(self.scen, self.carry.leg)
 
     def _legs(self, scen: Scenario, leg: Tensor) -> Legs:
         """Every vehicle's leg in force (its one segment when the task has no routes)."""
@@ -669,7 +727,7 @@ class FleetTask:
             )
         action = action.to(device=self.device, dtype=self.dtype)
         core = self.core
-        s, c, steps, carry, out, bad, u_d, finite = self._step_fn(
+        s, c, steps, carry, out, bad, u_d, torques, finite = self._step_fn(
             core.state,
             core.ctrl,
             core.steps,
@@ -685,6 +743,7 @@ class FleetTask:
         core.commit(s, c, steps, commands=(u_d,), finite=finite)
         self.carry, self.out = carry, out
         self.last_command = u_d  # (E, A) the u_d applied this step (after the potential switch)
+        self.last_torques = torques  # the core's StepInfo of this step: commanded and applied tau
         return out
 
     def _step_pure(
@@ -699,7 +758,7 @@ class FleetTask:
         check: bool,
     ):
         """One whole step as a pure function of the state; returns (state, controller state,
-        core steps, carry, out, bad, u_d, finite) with bad the 0-d "some action is out of
+        core steps, carry, out, bad, u_d, torques, finite) with bad the 0-d "some action is out of
         bounds" flag (None when not checked or when clipping) and finite the core's
         ``all_finite`` flag of the new state (None without ``sim.check_finite``)."""
         bad = None
@@ -719,7 +778,7 @@ class FleetTask:
             s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still
         )
         finite = all_finite(s) if core.check_finite else None
-        return s, c, steps, new_carry, out, bad, u_d, finite
+        return s, c, steps, new_carry, out, bad, u_d, info, finite
 
     # the task halves of _step_pure, around the core's closed loop
     def _pre(self, st: VesselState, t: Tensor, carry: Carry, scen: Scenario, action: Tensor):

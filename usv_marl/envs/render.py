@@ -109,7 +109,7 @@ class FleetRenderer:
             [a[env_index].detach().cpu().double().numpy() for a in task.core.state[:3]], axis=-1
         )
         sc = task.scen
-        legs = task._legs(sc, task.carry.leg)
+        legs = task.legs()
         slots = None
         # the slots on the legs in force, at bearings relative to the leader's leg
         if task.formation:
