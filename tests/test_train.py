@@ -48,6 +48,11 @@ def train_cfg(*overrides):
             ["+experiment=pf_source", "algorithm=td3", "algorithm.policy_delay=0"],
             "algorithm.policy_delay",
         ),
+        (["+experiment=pf_source", "algorithm.prior=los"], "^algorithm.prior: must be null"),
+        (
+            ["+experiment=pf_source", "algorithm.prior=clos", "algorithm.prior_frames=-1"],
+            "^algorithm.prior_frames",
+        ),
         (["+experiment=pf_source", "device=cuda:7"], "device"),
         # one key: in training sim.device follows device
         (["+experiment=pf_source", "sim.device=cuda"], "^sim.device: follows device"),
@@ -82,6 +87,20 @@ def test_stage_hash_covers_validation_only_when_it_selects():
     assert (
         best != last and key("curriculum.stages.0.select=best", "budget.validation_seed=7") != best
     )
+
+
+def test_the_prior_enters_the_stage_key_only_when_it_is_on():
+    from usv_marl.train import stage_key
+
+    def key(*ov):
+        c = train_cfg("+experiment=pf_source", *ov)
+        return stage_key(c, c.curriculum.stages[0], None)
+
+    off = key()
+    # off, its keys do not touch the stage (stages trained before the option keep their key)
+    assert key("algorithm.prior_frames=5000") == off
+    on = key("algorithm.prior=clos")
+    assert on != off and key("algorithm.prior=clos", "algorithm.prior_frames=5000") != on
 
 
 def test_checkpoint_errors_name_the_file(tmp_path):

@@ -375,6 +375,15 @@ class AlgorithmConfig:
     target_noise: float = 0.2
     target_noise_clip: float = 0.5  # ... clipped to +- this fraction
     critic_layer_norm: bool = False  # LayerNorm after each hidden layer of the critic
+    # a jump-start (not in the letter; docs/training.md): a path-following stage from scratch acts
+    # with this law (clos: a static function of X_PF) plus the exploration noise for its first
+    # prior_frames (instead of budget.init_random_frames of uniform random actions), fits the
+    # actor to it on those observations (prior_fit_updates steps of behaviour cloning), then
+    # trains the critic alone for prior_critic_updates updates before the actor learns; null: off
+    prior: str | None = None
+    prior_frames: int = 10000
+    prior_fit_updates: int = 2000
+    prior_critic_updates: int = 2000
 
 
 @dataclass
@@ -868,6 +877,9 @@ def validate_train(c) -> None:
         f"must be 'gaussian' or 'ou', got {a.noise!r}",
     )
     check(0 < a.tau <= 1, "algorithm.tau", f"must be in (0, 1], got {a.tau}")
+    check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
+    for k in ("prior_frames", "prior_fit_updates", "prior_critic_updates"):
+        check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")
     for k in ("actor_lr", "critic_lr"):
         check(getattr(a, k) > 0, f"algorithm.{k}", f"must be > 0, got {getattr(a, k)}")

@@ -194,6 +194,7 @@ class StageSetup:
     obs_dim: int
     obs_scale: list
     pf_heading: object = None
+    prior: object = None  # the jump-start law (agents/prior.py), None: off
 
 
 def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
@@ -255,6 +256,12 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         storage=LazyTensorStorage(min(algo.buffer_size, frames_total), device=cfg.device),
         batch_size=algo.batch_size,
     )
+    prior = None
+    if algo.prior is not None and task == "path_following" and init is None:
+        from usv_marl.agents.prior import ObservationLaw
+
+        prior = ObservationLaw.named(algo.prior, env.task.pf_obs_names)
+        random_frames = learn_after = int(algo.prior_frames)  # the law acts, then learning starts
     return StageSetup(
         env,
         agent,
@@ -268,6 +275,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         obs_dim,
         obs_scale,
         pf_heading,
+        prior,
     )
 
 
@@ -387,7 +395,10 @@ class StageRun:
         tic = time.perf_counter()
         su, g, loop = self.su, self.group, self.loop
         with torch.no_grad():
-            if loop.frames < su.random_frames:
+            if loop.frames < su.random_frames and su.prior is not None:  # the law plus noise
+                obs = td[g].exclude("action")
+                td[g] = su.agent.noise(obs.set("action", su.prior(obs["observation"])))
+            elif loop.frames < su.random_frames:
                 td[g, "action"] = su.env.full_action_spec[g, "action"].rand()
             else:
                 td[g] = su.agent.explore(td[g].exclude("action"))
@@ -411,8 +422,13 @@ class StageRun:
         if loop.frames < su.learn_after or len(su.rb) < su.algo.batch_size:
             return
         tic = time.perf_counter()
+        prior_updates = int(su.algo.prior_critic_updates) if su.prior is not None else 0
+        if su.prior is not None and loop.updates == 0:  # the jump-start's behaviour cloning
+            from usv_marl.agents.prior import imitate
+
+            imitate(su.agent, su.rb.sample, su.prior, int(su.algo.prior_fit_updates))
         for _ in range(su.updates_per_step):
-            losses = su.agent.update(su.rb.sample())
+            losses = su.agent.update(su.rb.sample(), actor=loop.updates >= prior_updates)
             loop.updates += 1
         self.watch.add("update", time.perf_counter() - tic)
         if board is not None and self.steps % LOG_EVERY_STEPS == 0:

@@ -71,6 +71,9 @@ _NOT_FOR = {
 # trained), neither it nor the keys that only matter with it enter the hash
 _ONLY_WHEN_ON = {
     ("algorithm", "fused_adam"): {"algorithm": ("fused_adam",)},
+    ("algorithm", "prior"): {
+        "algorithm": ("prior", "prior_frames", "prior_fit_updates", "prior_critic_updates")
+    },
     ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
 }
 

@@ -269,13 +269,17 @@ class ActorCriticAgent:
             s = getattr(self.noise, "eps", torch.tensor(0.0))
         return float(s)
 
-    def update(self, batch: TensorDict) -> dict[str, Tensor]:
+    def update(self, batch: TensorDict, actor: bool = True) -> dict[str, Tensor]:
         """One critic step and, every ``policy_delay`` calls, one actor step and a soft target
-        update. Returns ``loss_actor``, ``loss_critic`` and ``q_value`` (the predicted Q values).
-        With ``algorithm.compile`` the whole of it is one compiled function (``_update_step``)."""
+        update (with ``actor`` false: no actor step, and a target update every call, while the
+        critic alone learns the value of the current actor). Returns ``loss_actor``,
+        ``loss_critic`` and ``q_value`` (the predicted Q values). With ``algorithm.compile`` the
+        whole of it is one compiled function (``_update_step``)."""
         self.critic_steps += 1
-        actor_step = self.critic_steps % int(self.cfg.policy_delay) == 0
+        actor_step = actor and self.critic_steps % int(self.cfg.policy_delay) == 0
         loss_actor, loss_critic, q_value = self._step(batch, actor_step)
+        if not actor:  # the critic's target follows it (the target actor stays the actor)
+            self.target.step()
         return {"loss_actor": loss_actor, "loss_critic": loss_critic, "q_value": q_value}
 
     def _update_step(self, batch: TensorDict, actor_step: bool):

@@ -1,0 +1,140 @@
+"""The jump-start from a classical law (``algorithm.prior``, usv_marl/agents/prior.py)."""
+
+import math
+
+import torch
+from tensordict import TensorDict
+
+from usv_marl.agents.actor_critic import ActorCriticAgent
+from usv_marl.agents.prior import ObservationLaw, imitate
+from usv_marl.config import AlgorithmConfig, GuidanceConfig
+from usv_marl.geometry import PF_OBSERVATION, PathErrors
+from usv_marl.guidance import make_guidance
+
+
+def _observations(n: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    lo = torch.tensor([-math.pi, -0.5, -15.0, -1.5, -150.0, 0.0])
+    hi = torch.tensor([math.pi, 0.5, 15.0, 1.5, 0.0, 1.6])
+    return lo + (hi - lo) * torch.rand(n, 6, generator=g)
+
+
+def test_the_law_reads_the_observation_by_name():
+    obs = _observations(64, 0)
+    got = ObservationLaw.named("clos", PF_OBSERVATION)(obs)
+    e = PathErrors(**{k: obs[:, PF_OBSERVATION.index(k)] for k in PathErrors._fields})
+    want, _ = make_guidance(GuidanceConfig(name="clos")).step(None, e, None, None, None, 0.05)
+    assert got.shape == (64, 1)
+    torch.testing.assert_close(got[:, 0], want)
+    # columns in another order: the same commands
+    perm = (4, 0, 2, 5, 1, 3)
+    other = ObservationLaw.named("clos", tuple(PF_OBSERVATION[i] for i in perm))
+    torch.testing.assert_close(other(obs[:, perm]), got)
+
+
+def test_imitation_fits_the_actor_and_its_target_to_the_law():
+    torch.manual_seed(0)
+    agent = ActorCriticAgent(AlgorithmConfig(hidden=[64, 64]), 6, [-0.5], [0.5])
+    law = ObservationLaw.named("clos", PF_OBSERVATION)
+    test = _observations(512, 1)
+
+    @torch.no_grad()
+    def mse(params=None):
+        td = TensorDict({"observation": test}, batch_size=[512])
+        if params is None:
+            out = agent.actor(td)["action"]
+        else:
+            with params.to_module(agent.loss.actor_network):
+                out = agent.loss.actor_network(td)["action"]
+        return float(((out - law(test)) ** 2).mean())
+
+    before = mse()
+    batches = iter(_observations(256, 2 + i) for i in range(400))
+    imitate(agent, lambda: TensorDict({"observation": next(batches)}, batch_size=[256]), law, 400)
+    assert mse() < 0.1 * before  # 0.446 -> 0.023 rad^2/s^2 here (AMD EPYC)
+    # the target actor is the fitted actor (the critic's targets use it)
+    assert mse(agent.loss.target_actor_network_params) == mse()
+
+
+def test_the_critic_alone_learns_while_the_actor_stays():
+    torch.manual_seed(0)
+    agent = ActorCriticAgent(AlgorithmConfig(hidden=[32, 32]), 6, [-0.5], [0.5])
+    obs = _observations(128, 3)
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.zeros(128, 1),
+            ("next", "observation"): obs,
+            ("next", "reward"): torch.ones(128, 1),
+            ("next", "done"): torch.zeros(128, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(128, 1, dtype=torch.bool),
+        },
+        batch_size=[128],
+    )
+    actor0 = [p.clone() for p in agent.loss.actor_network_params.flatten_keys().values()]
+    critic = agent.loss.value_network_params.flatten_keys().values()
+    critic0 = [p.clone() for p in critic]
+    target0 = [p.clone() for p in agent.loss.target_value_network_params.flatten_keys().values()]
+    agent.update(batch, actor=False)
+    actor1 = agent.loss.actor_network_params.flatten_keys().values()
+    assert all(torch.equal(a, b) for a, b in zip(actor0, actor1, strict=True))
+    assert not all(
+        torch.equal(a, b)
+        for a, b in zip(critic0, agent.loss.value_network_params.flatten_keys().values())
+    )
+    # the critic's target moves with it
+    target1 = agent.loss.target_value_network_params.flatten_keys().values()
+    assert not all(torch.equal(a, b) for a, b in zip(target0, target1, strict=True))
+
+
+def test_a_stage_with_the_prior_starts_from_the_cloned_law(tmp_path):
+    """A tiny pf_source stage end to end: the law acts for the first 400 frames, the actor is
+    fitted to it, and (prior_critic_updates above the stage's updates) only the critic learns
+    after that, so the stage's actor is the cloned law."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.agents.checkpoint import load_actor
+    from usv_marl.train import run_curriculum
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(
+            "train",
+            overrides=[
+                "+experiment=pf_source",
+                "algorithm.prior=clos",
+                "algorithm.prior_frames=400",
+                "algorithm.prior_fit_updates=1000",
+                "algorithm.prior_critic_updates=1000",
+                "algorithm.hidden=[64,64]",
+                "algorithm.batch_size=64",
+                "budget.num_envs=4",
+                "budget.pf_frames=800",
+                "budget.updates_per_step=1",
+                "budget.checkpoint_every_frames=800",
+                "live_eval.points=1",
+                "live_eval.gif=false",
+                "progress=false",
+                "threads=1",
+                f"runs_dir={tmp_path}/runs",
+            ],
+        )
+    previous = torch.get_num_threads()
+    try:
+        summary = run_curriculum(cfg, tmp_path / "out")
+    finally:
+        torch.set_num_threads(previous)
+    actor, _ = load_actor(summary["stages"][0]["actor"], "path_following", 6)
+    law = ObservationLaw.named("clos", PF_OBSERVATION)
+    obs = _observations(512, 4)
+    # where the collected episodes are: psi_e within +-45 deg, y_e within +-3 m
+    obs[:, 0], obs[:, 2] = obs[:, 0] / 4.0, obs[:, 2] / 5.0
+    with torch.no_grad():
+        got = actor(TensorDict({"observation": obs}, batch_size=[512]))["action"]
+    torch.manual_seed(1)
+    untrained = ActorCriticAgent(AlgorithmConfig(hidden=[64, 64]), 6, [-0.5], [0.5])
+    with torch.no_grad():
+        raw = untrained.actor(TensorDict({"observation": obs}, batch_size=[512]))["action"]
+    fitted, before = float(((got - law(obs)) ** 2).mean()), float(((raw - law(obs)) ** 2).mean())
+    # measured (AMD EPYC): 0.046 against 0.396 rad^2/s^2 for seed 0, 0.032 for seed 3
+    assert fitted < 0.25 * before, (fitted, before)
