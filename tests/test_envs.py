@@ -59,8 +59,10 @@ def test_initial_geometry_and_info():
     assert obs["follower_1"][0] == pytest.approx(-math.radians(45.0), abs=1e-5)
     assert info["follower_0"]["alpha_e"] == pytest.approx(45.0, abs=1e-4)
     # the info keys, then the parts of each agent's own reward (docs/envs.md, Infos)
-    assert list(info["leader_0"]) == ["y_e", "alpha_e", "tau_u", "tau_r", "t", *PF_REWARD_PARTS]
-    assert list(info["follower_0"])[5:] == ["r_alpha", "alpha_dot_penalty"]
+    keys = ["y_e", "alpha_e", "tau_u", "tau_r", "t", "r_d"]
+    assert list(info["leader_0"]) == [*keys, *PF_REWARD_PARTS]
+    assert list(info["follower_0"])[len(keys) :] == ["r_alpha", "alpha_dot_penalty"]
+    assert info["leader_0"]["r_d"] == 0.0
     _, _, _, _, info = env.step({a: np.ones(1, np.float32) for a in env.agents})
     assert info["leader_0"]["t"] == pytest.approx(DT)
     assert abs(info["leader_0"]["tau_u"]) > 0

@@ -89,3 +89,21 @@ def test_the_same_reward_along_a_route_through_a_leg_switch():
     rewards, _, _ = _env_rewards(s["r_d"][:, 0], route)
     n = len(rewards)
     np.testing.assert_allclose(rewards, s["reward_target"][:n, 0], rtol=1e-4, atol=1e-4)
+
+
+def test_the_info_r_d_is_the_command_the_next_rate_penalty_reads():
+    """info["r_d"] after a step is the command it applied (0 at reset): with it the rate
+    penalty of the next step is -c ((r_d,k - r_d,k-1) / dt)^2 (docs/envs.md, Infos)."""
+    p = TARGET_REWARD
+    env = usv_fleet_v0.parallel_env(
+        num_followers=0, lambda_x=p.lambda_x, lambda_y=p.lambda_y, c=p.c
+    )
+    _, info = env.reset(seed=0)
+    assert info["leader_0"]["r_d"] == 0.0
+    dt = env.task.dt
+    for a in (0.1, -0.05, 0.2, 0.2):
+        prev = info["leader_0"]["r_d"]
+        _, _, _, _, info = env.step({"leader_0": np.array([a], np.float32)})
+        assert info["leader_0"]["r_d"] == pytest.approx(a)
+        want = -p.c * ((a - prev) / dt) ** 2
+        assert info["leader_0"]["rate_penalty"] == pytest.approx(want, rel=1e-5, abs=1e-7)

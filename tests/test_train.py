@@ -50,6 +50,10 @@ def train_cfg(*overrides):
         ),
         (["+experiment=pf_source", "algorithm.prior=los"], "^algorithm.prior: must be null"),
         (
+            ["+experiment=pf_source", "algorithm=td3", "algorithm.critic_previous_action=true"],
+            "^algorithm.critic_previous_action: needs algorithm=ddpg",
+        ),
+        (
             ["+experiment=pf_source", "algorithm.prior=clos", "algorithm.prior_frames=-1"],
             "^algorithm.prior_frames",
         ),
@@ -545,6 +549,15 @@ def test_an_actor_of_any_algorithm_is_a_pfacn_and_stages_do_not_mix_critics(tmp_
         match="is a ddpg stage and this stage runs td3: its critic does not transfer",
     ):
         run_curriculum(cfg2, tmp_path / "b")
+    # nor to a stage whose critic also reads the previous command
+    cfg3 = train_cfg(
+        "+experiment=pf_source",
+        *tiny,
+        "algorithm.critic_previous_action=true",
+        f"curriculum.stages.0.init_from={src}",
+    )
+    with pytest.raises(CheckpointError, match="critic reads no input beyond observation"):
+        run_curriculum(cfg3, tmp_path / "c")
 
 
 def test_episode_bookkeeping_sums_the_reward_parts_the_env_reports():

@@ -380,6 +380,10 @@ class AlgorithmConfig:
     # prior_frames (instead of budget.init_random_frames of uniform random actions), fits the
     # actor to it on those observations (prior_fit_updates steps of behaviour cloning), then
     # trains the critic alone for prior_critic_updates updates before the actor learns; null: off
+    # an asymmetric critic (not in the letter; docs/training.md): in path-following stages the
+    # critic also reads the previous command r_d,k-1 (the env's info "r_d"), on which the target
+    # reward's rate penalty depends and which X_PF does not carry; the actor's inputs stay X_PF
+    critic_previous_action: bool = False
     prior: str | None = None
     prior_frames: int = 10000
     prior_fit_updates: int = 2000
@@ -878,6 +882,12 @@ def validate_train(c) -> None:
     )
     check(0 < a.tau <= 1, "algorithm.tau", f"must be in (0, 1], got {a.tau}")
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
+    check(
+        not a.critic_previous_action or a.name == "ddpg",
+        "algorithm.critic_previous_action",
+        f"needs algorithm=ddpg (TorchRL's TD3Loss gives its critics the actor's inputs only), "
+        f"got algorithm={a.name}",
+    )
     for k in ("prior_frames", "prior_fit_updates", "prior_critic_updates"):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")

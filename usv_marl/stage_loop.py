@@ -32,7 +32,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
-from usv_marl.agents.actor_critic import ActorCriticAgent
+from usv_marl.agents.actor_critic import PREVIOUS_ACTION, ActorCriticAgent
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
 from usv_marl.cli import check_finite_metrics
 from usv_marl.config import TASK_GROUP
@@ -117,18 +117,16 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
-def group_transitions(td: TensorDict, g: str) -> TensorDict:
-    """Per-agent transitions of group g, flattened over (envs, agents)."""
+def group_transitions(td: TensorDict, g: str, inputs=()) -> TensorDict:
+    """Per-agent transitions of group g, flattened over (envs, agents); ``inputs``: further
+    keys of the group (e.g. an asymmetric critic's ``PREVIOUS_ACTION``), kept now and next."""
     nxt = td["next", g]
+    now = {"observation": td[g, "observation"], "action": td[g, "action"]}
+    later = {k: nxt[k] for k in ("observation", "reward", "done", "terminated")}
+    for k in inputs:
+        now[k], later[k] = td[g][k], nxt[k]
     tr = TensorDict(
-        {
-            "observation": td[g, "observation"],
-            "action": td[g, "action"],
-            "next": TensorDict(
-                {k: nxt[k] for k in ("observation", "reward", "done", "terminated")},
-                batch_size=nxt.batch_size,
-            ),
-        },
+        {**now, "next": TensorDict(later, batch_size=nxt.batch_size)},
         batch_size=td[g].batch_size,
     )
     return tr.reshape(-1)
@@ -143,8 +141,9 @@ class NStep:
     bootstrap would need gamma^k with k < n; that is n - 1 transitions per episode.
     """
 
-    def __init__(self, n: int, gamma: float):
+    def __init__(self, n: int, gamma: float, inputs=()):
         self.n, self.gamma, self.window = n, gamma, []
+        self.inputs = ("observation", *inputs)  # what "next" holds of the step n later
 
     def push(self, tr: TensorDict) -> TensorDict | None:
         if self.n == 1:
@@ -162,13 +161,13 @@ class NStep:
         ended = done.any(0)
         first = torch.argmax(done.int(), 0)  # index of the first end (0 if none)
         pick = torch.where(ended, first, torch.full_like(first, self.n - 1))
-        nobs = torch.stack([x["next", "observation"] for x in w])
-        idx = pick.unsqueeze(0).expand(1, *nobs.shape[1:-1], 1).expand(1, *nobs.shape[1:])
-        next_obs = nobs.gather(0, idx)[0]
         terminated = torch.gather(term, 0, pick.unsqueeze(0))[0] & ended
         out = w[0].clone()
+        for k in self.inputs:
+            later = torch.stack([x["next", k] for x in w])  # (n, B, ...)
+            p = pick.reshape(1, -1, *[1] * (later.dim() - 2))
+            out["next", k] = later.gather(0, p.expand(1, *later.shape[1:]))[0]
         out["next", "reward"] = ret
-        out["next", "observation"] = next_obs
         out["next", "terminated"] = terminated
         out["next", "done"] = ended
         keep = (~ended | terminated).reshape(-1)
@@ -195,6 +194,7 @@ class StageSetup:
     obs_scale: list
     pf_heading: object = None
     prior: object = None  # the jump-start law (agents/prior.py), None: off
+    critic_inputs: tuple = ()  # the critic's inputs beyond observation and action
 
 
 def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
@@ -238,8 +238,11 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     obs_scale = list(algo.pf_obs_scale if task == "path_following" else algo.formation_obs_scale)
     if task == "path_following" and pf_integral(cfg):
         obs_scale.append(float(algo.pf_int_scale))
-    agent = ActorCriticAgent(algo, obs_dim, low, high, obs_scale, cfg.device)
-    nstep = NStep(int(b.n_step), algo.gamma)
+    # the asymmetric critic reads the previous command (path following only: r_F has no term in it)
+    prev = bool(algo.critic_previous_action) and task == "path_following"
+    critic_inputs = (PREVIOUS_ACTION,) if prev else ()
+    agent = ActorCriticAgent(algo, obs_dim, low, high, obs_scale, cfg.device, prev)
+    nstep = NStep(int(b.n_step), algo.gamma, critic_inputs)
     agent.loss.make_value_estimator(gamma=algo.gamma ** int(b.n_step))
     if init is not None:  # transfer: every network parameter (actor, critic(s) and their targets)
         ck = safe_load(init)
@@ -250,6 +253,13 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
                 f"{init} is a {src} stage and this stage runs {algo.name}: its critic does not "
                 f"transfer to {algo.name}'s ({src} and {algo.name} have different critics); train the "
                 f"source stage with algorithm={algo.name}"
+            )
+        had = [tuple(k) for k in ck.get("critic_inputs", [])]
+        if had != list(critic_inputs):
+            raise CheckpointError(
+                f"{init}'s critic reads {had or 'no input'} beyond observation and action, this "
+                f"stage's reads {list(critic_inputs) or 'none'}: its critic does not transfer; "
+                f"train both stages with the same algorithm.critic_previous_action"
             )
         agent.loss.load_state_dict(ck["agent"]["loss"])
     rb = TensorDictReplayBuffer(
@@ -276,6 +286,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         obs_scale,
         pf_heading,
         prior,
+        critic_inputs,
     )
 
 
@@ -404,7 +415,7 @@ class StageRun:
                 td[g] = su.agent.explore(td[g].exclude("action"))
             zero_other_groups(su.env, td, g)
         td, td_next = su.env.step_and_maybe_reset(td)
-        tr = su.nstep.push(group_transitions(td, g))
+        tr = su.nstep.push(group_transitions(td, g, su.critic_inputs))
         if tr is not None and tr.numel():
             su.rb.extend(tr)
         n_new = td[g].batch_size.numel()
@@ -786,6 +797,7 @@ def _save_stage(
         "kind": "stage",
         "task": task,
         "algorithm": agent.cfg.name,
+        "critic_inputs": [list(k) for k in agent.critic.in_keys[1:-1]],
         "agent": agent.state_dict(),
         "actor_checkpoint": actor,
         "counters": {"frames": frames, "updates": updates},

@@ -59,7 +59,7 @@ _NOT_FOR = {
             "random_path_length",
             "pf_integral",
         ),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
-        "algorithm": ("pf_int_scale",),
+        "algorithm": ("pf_int_scale", "critic_previous_action"),
         # followers leaving only changes whom the periodic evaluation judges
         "eval_formation": ("leaves",),
         "live_eval": ("episodes", "seed"),
@@ -71,6 +71,7 @@ _NOT_FOR = {
 # trained), neither it nor the keys that only matter with it enter the hash
 _ONLY_WHEN_ON = {
     ("algorithm", "fused_adam"): {"algorithm": ("fused_adam",)},
+    ("algorithm", "critic_previous_action"): {"algorithm": ("critic_previous_action",)},
     ("algorithm", "prior"): {
         "algorithm": ("prior", "prior_frames", "prior_fit_updates", "prior_critic_updates")
     },

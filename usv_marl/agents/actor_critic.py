@@ -139,39 +139,71 @@ class EnsembleActor(nn.Module):
         return td
 
 
+# the command of the step before (the env's info "r_d", docs/envs.md): an input of the critic
+# with ``algorithm.critic_previous_action``, not of the actor
+PREVIOUS_ACTION = ("info", "r_d")
+
+
 class _Critic(nn.Module):
-    def __init__(self, obs_dim, act_dim, hidden, obs_scale, act_scale, layer_norm: bool = False):
+    """Q(observation, [previous action,] action): the inputs scaled and concatenated."""
+
+    def __init__(
+        self,
+        obs_dim,
+        act_dim,
+        hidden,
+        obs_scale,
+        act_scale,
+        layer_norm: bool = False,
+        previous_action: bool = False,
+    ):
         super().__init__()
         self.obs = ObsScale(obs_scale if obs_scale is not None else torch.ones(obs_dim))
         self.act = ObsScale(act_scale)
+        self.previous_action = previous_action
         norm = (
             dict(norm_class=nn.LayerNorm, norm_kwargs=[{"normalized_shape": h} for h in hidden])
             if layer_norm
             else {}
         )
         self.net = MLP(
-            in_features=obs_dim + act_dim,
+            in_features=obs_dim + act_dim * (2 if previous_action else 1),
             out_features=1,
             num_cells=list(hidden),
             activation_class=nn.ReLU,
             **norm,
         )
 
-    def forward(self, obs, action):
-        return self.net(torch.cat([self.obs(obs), self.act(action)], -1))
+    def forward(self, obs, *actions):
+        # actions: (previous action of shape (..., ) from the info, action) or (action,)
+        if self.previous_action:
+            prev, action = actions
+            acts = [self.act(prev.unsqueeze(-1)), self.act(action)]
+        else:
+            acts = [self.act(actions[0])]
+        return self.net(torch.cat([self.obs(obs), *acts], -1))
 
 
 def make_critic(
-    obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", layer_norm=False
+    obs_dim: int,
+    low,
+    high,
+    hidden=(400, 300),
+    obs_scale=None,
+    device="cpu",
+    layer_norm=False,
+    previous_action=False,
 ) -> ValueOperator:
-    """Q(observation, action) with a linear output (LayerNorm after each hidden layer with ``layer_norm``)."""
+    """Q(observation, action) with a linear output (LayerNorm after each hidden layer with
+    ``layer_norm``); with ``previous_action`` Q(observation, previous action, action), the
+    previous action read from ``PREVIOUS_ACTION`` (an asymmetric critic: the actor does not
+    see it)."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     act_scale = torch.maximum(high.abs(), low.abs())
-    net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale, layer_norm)
-    return ValueOperator(
-        net, in_keys=["observation", "action"], out_keys=["state_action_value"]
-    ).to(device)
+    net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale, layer_norm, previous_action)
+    keys = ["observation", *([PREVIOUS_ACTION] if previous_action else []), "action"]
+    return ValueOperator(net, in_keys=keys, out_keys=["state_action_value"]).to(device)
 
 
 @dataclass(frozen=True)
@@ -215,7 +247,16 @@ class ActorCriticAgent:
     exploration. ``update`` is the same for every algorithm: a critic step each call, and an
     actor step and a soft target update every ``cfg.policy_delay`` calls (1 for DDPG)."""
 
-    def __init__(self, cfg: AlgorithmConfig, obs_dim: int, low, high, obs_scale=None, device="cpu"):
+    def __init__(
+        self,
+        cfg: AlgorithmConfig,
+        obs_dim: int,
+        low,
+        high,
+        obs_scale=None,
+        device="cpu",
+        critic_previous_action: bool = False,
+    ):
         self.cfg = cfg
         self.algorithm = ALGORITHMS[cfg.name]
         self.device = torch.device(device)
@@ -224,7 +265,14 @@ class ActorCriticAgent:
         spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
         self.actor = make_actor(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
         self.critic = make_critic(
-            obs_dim, self.low, self.high, cfg.hidden, obs_scale, device, cfg.critic_layer_norm
+            obs_dim,
+            self.low,
+            self.high,
+            cfg.hidden,
+            obs_scale,
+            device,
+            cfg.critic_layer_norm,
+            critic_previous_action,
         )
         self.loss = self.algorithm.build_loss(self.actor, self.critic, cfg, spec)
         self.loss.make_value_estimator(gamma=cfg.gamma)

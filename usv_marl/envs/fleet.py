@@ -91,7 +91,9 @@ from usv_marl.route import (
 from usv_marl.vessel import VesselState
 
 F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
-INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t")  # alpha_e in degrees
+# alpha_e in degrees; r_d: the yaw-rate command of the step that led to this state (0 at an
+# episode's start), the r_d_k-1 of the next step's rate penalty
+INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t", "r_d")
 INF = math.inf
 # Observation bounds (documented in docs/envs.md): angles are wrapped, the rest unbounded.
 PF_OBS_LOW = (-math.pi, -INF, -INF, -INF, -INF, -INF)
@@ -859,7 +861,7 @@ class FleetTask:
             gs = reset_guidance_state(gs, switched)
             y_int0 = torch.where(switched, torch.zeros_like(y_int0), y_int0)
             legs = current_leg(scen.waypoints, leg)
-        out, e, y_int = self._observe(st, scen, legs, still, (info, r_d_dot), t, y_int0)
+        out, e, y_int = self._observe(st, scen, legs, still, (info, r_d_dot, r_d), t, y_int0)
         term_v = (e.y_e.abs() > cfg.corridor) | (e.x_e > 0) | completed
         ep_term = (term_v & still).any(dim=1, keepdim=True)
         terminated = ep_term | leaving | ~carry.active
@@ -878,7 +880,7 @@ class FleetTask:
         y_int: Tensor,
     ):
         """Observations, rewards and info of state ``st``; after a step (``stepped`` is
-        (info, r_d_dot)) y_int also advances: y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k).
+        (info, r_d_dot, r_d)) y_int also advances: y_int_k+1 = y_int_k + dt y_int_dot(y_e_k+1, y_int_k).
         Returns (out, path errors, y_int)."""
         e = path_errors(st, legs.end, legs.gamma_p)
         if stepped is not None and self.integral:
@@ -894,12 +896,12 @@ class FleetTask:
         obs_f = torch.where(active[..., None], obs_f, torch.zeros_like(obs_f))
         z = torch.zeros_like(e.y_e)
         if stepped is None:
-            tau_u = tau_r = z
+            tau_u = tau_r = r_d = z
             reward = z
             parts = torch.zeros((*z.shape, len(PF_REWARD_PARTS)), dtype=z.dtype, device=z.device)
         else:
-            info, r_d_dot = stepped
-            tau_u, tau_r = info.tau_u, info.tau_r
+            info, r_d_dot, r_d = stepped
+            tau_u, tau_r, r_d = info.tau_u, info.tau_r, r_d.to(z.dtype)
             r_pf = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, self.pf_params)
             reward, parts = r_pf.reward, r_pf.parts
             if self.formation:
@@ -909,7 +911,7 @@ class FleetTask:
                 parts = torch.where(is_f[..., None], f_parts, parts)
             reward = torch.where(active, reward, z)
             parts = torch.where(active[..., None], parts, torch.zeros_like(parts))
-        info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t), dim=-1)
+        info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t, r_d), dim=-1)
         return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t, parts), e, y_int
 
     # ------------------------------------------------------------ save and restore
