@@ -12,8 +12,9 @@ produces (groups "leader" and "follower", see docs/envs.md):
     "done" | "terminated" | "truncated"               [E, 1] bool (any agent, as the wrapper's
                                                       default done_on_any=True for parallel envs)
 
-k in (y_e, alpha_e [deg], tau_u, tau_r, t). Everything lives on ``device``; partial resets
-follow the "_reset" mask (global [E, 1] or per group [E, n, 1]: an env is reset if any entry is set).
+k in INFO_KEYS (y_e, alpha_e [deg], tau_u, tau_r, t, r_d) and the parts of the group's reward.
+Everything lives on ``device``; partial resets follow the "_reset" mask (global [E, 1] or per
+group [E, n, 1]: an env is reset if any entry is set).
 """
 
 from __future__ import annotations
