@@ -115,3 +115,9 @@ def pf_observation(e: PathErrors, y_int: Tensor | None = None) -> Tensor:
     with the integral y_int appended as a seventh input when it is given."""
     parts = (e.psi_e, e.psi_e_dot, e.y_e, e.y_e_dot, e.x_e, e.x_e_dot)
     return torch.stack(parts if y_int is None else parts + (y_int,), dim=-1)
+
+
+def observed_errors(obs: Tensor, names: tuple[str, ...]) -> PathErrors:
+    """The path errors in an observation (..., D) whose columns are named ``names`` (e.g.
+    ``FleetTask.pf_obs_names``): the inverse of ``pf_observation``, read by name."""
+    return PathErrors(**{k: obs[..., names.index(k)] for k in PathErrors._fields})

@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
 from usv_marl.controller import RBFController
-from usv_marl.geometry import PathErrors, path_errors
+from usv_marl.geometry import PathErrors, observed_errors, path_errors
 from usv_marl.guidance import GuidanceLaw, init_guidance_state, reset_guidance_state
 from usv_marl.rewards import TARGET_REWARD, PFRewardParams
 from usv_marl.vessel import VesselState
@@ -262,11 +262,12 @@ def simulate_route(
         legs = task.legs()
         end, gamma_p = legs.end[:, 0], legs.gamma_p[:, 0]
         # what the law sees: the task's observation X_PF, by name
-        seen = {k: out.obs_pf[:, 0, names.index(k)] for k in names}
-        e = PathErrors(**{k: seen[k] for k in PathErrors._fields})
+        seen = out.obs_pf[:, 0]
+        e = observed_errors(seen, names)
+        y_int = seen[:, names.index("y_int")] if "y_int" in names else None
         leg, completed = task.carry.leg[:, 0], task.carry.completed[:, 0]
         if gen is None:
-            r_d = guidance(e, s, gamma_p, end, dt, seen.get("y_int"))
+            r_d = guidance(e, s, gamma_p, end, dt, y_int)
         else:
             ny, npsi = (
                 float(sd) * torch.randn(B, generator=gen, dtype=torch.float64).to(dev, dt_)
@@ -275,7 +276,7 @@ def simulate_route(
             sm = s._replace(
                 x=s.x - ny * torch.sin(gamma_p), y=s.y + ny * torch.cos(gamma_p), psi=s.psi + npsi
             )
-            r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, dt, seen.get("y_int"))
+            r_d = guidance(path_errors(sm, end, gamma_p), sm, gamma_p, end, dt, y_int)
         w1, w3 = (
             (n[:, 0] for n in RBFController.weight_norms(task.core.ctrl))
             if has_w

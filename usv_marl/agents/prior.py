@@ -17,7 +17,7 @@ from tensordict import TensorDict
 from torch import Tensor
 
 from usv_marl.config import GuidanceConfig
-from usv_marl.geometry import PathErrors
+from usv_marl.geometry import observed_errors
 from usv_marl.guidance import GuidanceLaw, make_guidance
 
 
@@ -34,8 +34,7 @@ class ObservationLaw:
         return cls(make_guidance(GuidanceConfig(name=name)), tuple(names))
 
     def __call__(self, obs: Tensor) -> Tensor:
-        e = PathErrors(**{k: obs[..., self.names.index(k)] for k in PathErrors._fields})
-        r_d, _ = self.law.step(None, e, None, None, None, 0.0)
+        r_d, _ = self.law.step(None, observed_errors(obs, self.names), None, None, None, 0.0)
         return r_d.unsqueeze(-1)
 
 
