@@ -1,5 +1,5 @@
 # Primary config of `python -m usv_marl.train`. Choose a curriculum with +experiment=NAME
-# (conf/experiment/): pf_source, pf_target.
+# (conf/experiment/): pf_source, pf_target, formation, formation_only, route.
 defaults:
   - train_schema
   - vessel: cybership2
@@ -67,3 +67,8 @@ env:
     - {offset: -10.0, alpha_d_deg: -90.0, start_along: 0.0}
   random_start_along: [-10.0, 10.0]
   formation_speed: 1.0
+  # a random waypoint route per episode (null: one segment); a stage sets it in its own env:
+  # (curriculum.stages.N.env, conf/experiment/route.yaml), e.g. {legs: [2, 6], max_turn_deg: 150,
+  # leg_length: [30, 150]}; the switch is the acceptance circle of radius acceptance_radius
+  random_route: null
+  acceptance_radius: 5.0

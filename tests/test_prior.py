@@ -138,3 +138,60 @@ def test_a_stage_with_the_prior_starts_from_the_cloned_law(tmp_path):
     fitted, before = float(((got - law(obs)) ** 2).mean()), float(((raw - law(obs)) ** 2).mean())
     # measured (AMD EPYC): 0.046 against 0.396 rad^2/s^2 for seed 0, 0.032 for seed 3
     assert fitted < 0.25 * before, (fitted, before)
+
+
+def test_a_transferred_stage_can_train_its_critic_alone_first(tmp_path):
+    """With algorithm.transfer_critic_updates above the stage's updates, pf_target's actor is
+    pf_source's, bit for bit, while its critic learns the target reward; without it the actor
+    moves. The key enters the stage hash only when it is on."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.train import run_curriculum, stage_key
+
+    def cfg(*ov):
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            return compose(
+                "train",
+                overrides=[
+                    "+experiment=pf_target",
+                    "algorithm.hidden=[32,32]",
+                    "algorithm.batch_size=32",
+                    "budget.num_envs=4",
+                    "budget.pf_frames=400",
+                    "budget.pf_transfer_frames=400",
+                    "budget.init_random_frames=100",
+                    "budget.updates_per_step=1",
+                    "budget.checkpoint_every_frames=400",
+                    "live_eval.points=1",
+                    "live_eval.episodes=0",
+                    "live_eval.gif=false",
+                    "scenario.duration=5",
+                    "progress=false",
+                    "threads=1",
+                    f"runs_dir={tmp_path}/runs",
+                    *ov,
+                ],
+            )
+
+    def nets(path):
+        ag = torch.load(path, weights_only=True)["agent"]["loss"]
+        return {k: v for k, v in ag.items() if "actor_network_params" in k and "target" not in k}, {
+            k: v for k, v in ag.items() if "value_network_params" in k and "target" not in k
+        }
+
+    c0, c1 = cfg(), cfg("algorithm.transfer_critic_updates=1000")
+    k = lambda c: stage_key(c, c.curriculum.stages[1], "parent")
+    assert k(cfg("algorithm.transfer_critic_updates=0")) == k(c0) != k(c1)
+    previous = torch.get_num_threads()
+    try:
+        plain = run_curriculum(c0, tmp_path / "a")["stages"]
+        waiting = run_curriculum(c1, tmp_path / "b")["stages"]  # pf_source from the cache
+    finally:
+        torch.set_num_threads(previous)
+    src_actor, src_critic = nets(waiting[0]["checkpoint"])
+    actor, critic = nets(waiting[1]["checkpoint"])
+    assert all(torch.equal(v, actor[n]) for n, v in src_actor.items())
+    assert any(not torch.equal(v, critic[n]) for n, v in src_critic.items())
+    moved, _ = nets(plain[1]["checkpoint"])
+    assert any(not torch.equal(v, moved[n]) for n, v in src_actor.items())

@@ -40,6 +40,10 @@ def train_cfg(*overrides):
             ["+experiment=pf_target", "curriculum.stages.0.select=worst"],
             "curriculum.stages[0].select",
         ),
+        (
+            ["+experiment=formation", "curriculum.stages.2.select=best_converged"],
+            "^curriculum.stages[2].select: best_converged judges path following",
+        ),
         (["+experiment=pf_source", "budget.validation_episodes=0"], "budget.validation_episodes"),
         (["+experiment=pf_source", "algorithm.hidden=[]"], "algorithm.hidden"),
         (["+experiment=pf_source", "algorithm.hidden=[64,0]"], "algorithm.hidden"),
@@ -61,10 +65,34 @@ def train_cfg(*overrides):
         # one key: in training sim.device follows device
         (["+experiment=pf_source", "sim.device=cuda"], "^sim.device: follows device"),
         ([], "curriculum.stages"),
+        # a stage's own training distribution (conf/experiment/route.yaml)
+        (
+            ["+experiment=route", "+curriculum.stages.2.env.speed=3"],
+            r"^curriculum.stages\[2\].env.speed: is not a key of env",
+        ),
+        (
+            ["+experiment=route", "curriculum.stages.2.env.random_route.legs=[0,3]"],
+            r"^curriculum.stages\[2\].env.random_route.legs must be",
+        ),
+        (
+            ["+experiment=route", "+curriculum.stages.2.env.acceptance_radius=10"],
+            r"^curriculum.stages\[2\].env.acceptance_radius: 10.0 m is larger than half",
+        ),
+        (
+            # 10 m slots on 40 m legs: turns of 150 deg would cut the inner follower's legs away
+            ["+experiment=route", "curriculum.stages.4.env.random_route.max_turn_deg=150"],
+            r"^curriculum.stages\[4\].env.random_route: with followers 10 m off the route",
+        ),
+        (
+            ["+experiment=pf_source", "env.acceptance_radius=0"],
+            "^env.acceptance_radius: must be > 0",
+        ),
     ],
 )
 def test_bad_training_config_names_the_key(overrides, key):
-    with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+    if "\\[" not in key:
+        key = key.replace("[", r"\[").replace("]", r"\]")
+    with pytest.raises(ConfigError, match=key):
         validate_train(train_cfg(*overrides))
 
 
@@ -91,6 +119,34 @@ def test_stage_hash_covers_validation_only_when_it_selects():
     assert (
         best != last and key("curriculum.stages.0.select=best", "budget.validation_seed=7") != best
     )
+
+
+def test_a_stage_trains_on_its_own_env_and_its_key_says_so():
+    from usv_marl.episodes import make_train_env, with_stage_env
+    from usv_marl.train import stage_key
+
+    route, plain = train_cfg("+experiment=route"), train_cfg("+experiment=formation")
+    validate_train(route)
+    keys = lambda c: [stage_key(c, st, None) for st in c.curriculum.stages]
+    # the letter's stages are the same stages (their caches are shared); the route stages differ
+    assert keys(route)[:2] == keys(plain)[:2] and keys(route)[3] == keys(plain)[2]
+    other = train_cfg("+experiment=route", "curriculum.stages.2.env.random_route.legs=[2,3]")
+    assert keys(other)[2] != keys(route)[2] and keys(other)[:2] == keys(route)[:2]
+    st = route.curriculum.stages[2]
+    assert route.env.random_route is None  # the stage's env, not everyone's
+    env = make_train_env(with_stage_env(route, st), st.task, st.reward, 0, num_envs=8)
+    env.reset()
+    wp, last = env.task.scen.waypoints[:, 0], env.task.scen.last_leg[:, 0]
+    legs = (wp[:, 1:] - wp[:, :-1]).norm(dim=-1)
+    assert env.task.cfg.routed and int(last.min()) >= 1 and int(last.max()) <= 3
+    assert all(
+        15.0 - 1e-4 <= float(x) <= 35.0 + 1e-4
+        for b in range(8)
+        for x in legs[b, : int(last[b]) + 1]
+    )
+    f = route.curriculum.stages[4]
+    fenv = make_train_env(with_stage_env(route, f), f.task, f.reward, 0, num_envs=2)
+    assert fenv.task.cfg.max_steps == 1200 and fenv.task.cfg.routed
 
 
 def test_the_prior_enters_the_stage_key_only_when_it_is_on():
@@ -269,6 +325,48 @@ def test_select_best_exports_an_earlier_policy_when_it_validates_best(tmp_path, 
     exported = torch.load(st["actor"], weights_only=True)
     assert exported["frames"] == 400
     assert all(torch.equal(v, seen[0][k]) for k, v in exported["actor"].items())
+
+
+def test_best_converged_ranks_by_the_count_then_the_median():
+    from usv_marl.stage_loop import LoopState
+
+    loop = LoopState()
+    loop.validations = [
+        {"frames": 1, "score": [20, -0.30]},
+        {"frames": 2, "score": [25, -0.40]},
+        {"frames": 3, "score": [25, -0.35]},
+        {"frames": 4, "score": [25, -0.35]},  # a tie keeps the earlier policy
+    ]
+    assert loop.best_validation()["frames"] == 3
+    # validations saved before scores existed rank by their return
+    loop.validations = [{"frames": 1, "return": 3.0}, {"frames": 2, "return": 5.0}]
+    assert loop.best_validation()["frames"] == 2
+
+
+def test_best_converged_validates_on_held_out_episodes_only():
+    """The score of select: best_converged comes from the held-out episodes of
+    budget.validation_seed, never from the evaluation scenario (row 0 of the batch)."""
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.live_eval import validate_actor
+
+    def score(*ov):
+        c = train_cfg(
+            "+experiment=pf_source",
+            "curriculum.stages.0.select=best_converged",
+            "budget.validation_episodes=4",
+            "scenario.duration=45",
+            *ov,
+        )
+        validate_train(c)
+        torch.manual_seed(0)
+        ag = ActorCriticAgent(c.algorithm, 6, [-0.5], [0.5], c.algorithm.pf_obs_scale)
+        return validate_actor(c, c.curriculum.stages[0], ag.actor)
+
+    v = score()
+    assert set(v) == {"converged", "rmse_after_25s_median", "score"}
+    assert 0 <= v["converged"] <= 4 and v["score"] == [v["converged"], -v["rmse_after_25s_median"]]
+    assert score("scenario.initial_pose=[0,-30,45]") == v  # the scenario plays no part
+    assert score("budget.validation_seed=5") != v  # the episodes do
 
 
 def test_stage_artifacts_and_cache(short_run, capsys):

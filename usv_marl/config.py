@@ -388,6 +388,10 @@ class AlgorithmConfig:
     prior_frames: int = 10000
     prior_fit_updates: int = 2000
     prior_critic_updates: int = 2000
+    # a transferred stage (init_from) trains the critic alone for its first this many updates,
+    # so that it learns the new reward before the actor follows its gradient (not in the
+    # letter; docs/training.md); 0: off, the actor learns from the first update
+    transfer_critic_updates: int = 0
 
 
 @dataclass
@@ -441,6 +445,10 @@ class TrainEnvConfig:
     formation_followers: list = MISSING
     random_start_along: list = MISSING  # m, per follower
     formation_speed: float = MISSING
+    # a random waypoint route per episode instead of one segment (usv_marl/envs/fleet.py:
+    # random_route): {legs: [lo, hi], max_turn_deg: deg, leg_length: [lo, hi] m}; null: a segment
+    random_route: dict | None = MISSING
+    acceptance_radius: float = MISSING  # m, R of the leg switch on a random route
 
 
 @dataclass
@@ -448,6 +456,9 @@ class RewardConfig:
     lambda_x: float = 1.0
     lambda_y: float = 1.0
     c: float = 0.0
+
+
+SELECT = ("last", "best", "best_converged")
 
 
 @dataclass
@@ -459,10 +470,14 @@ class StageConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     init_from: str | None = None  # name of an earlier stage, or a checkpoint path
     frames: int = 0  # 0: the budget's frames for the task
-    # which of the stage's policies it hands on (and exports): "last", or "best", the one with the
+    # which of the stage's policies it hands on (and exports): "last"; "best", the one with the
     # highest return on the budget's held-out validation episodes (drawn from cfg.env, never the
-    # evaluation scenario); the test scenarios play no part in the choice
+    # evaluation scenario); "best_converged" (path following), the one under which most of those
+    # episodes converge (|y_e| < 0.5 m held from 40 s), then the lower median RMSE after 25 s; the
+    # test scenarios play no part in the choice (SELECT)
     select: str = "last"
+    # this stage's changes to the training distribution (keys of env, e.g. random_route); {}: env
+    env: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -888,7 +903,12 @@ def validate_train(c) -> None:
         f"needs algorithm=ddpg (TorchRL's TD3Loss gives its critics the actor's inputs only), "
         f"got algorithm={a.name}",
     )
-    for k in ("prior_frames", "prior_fit_updates", "prior_critic_updates"):
+    for k in (
+        "prior_frames",
+        "prior_fit_updates",
+        "prior_critic_updates",
+        "transfer_critic_updates",
+    ):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")
     for k in ("actor_lr", "critic_lr"):
@@ -946,9 +966,14 @@ def validate_train(c) -> None:
         check(st.task in TASKS, f"{key}.task", f"must be one of {TASKS}, got {st.task!r}")
         check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
         check(
-            st.select in ("last", "best"),
+            st.select in SELECT,
             f"{key}.select",
-            f"must be 'last' or 'best', got {st.select!r}",
+            f"must be one of {', '.join(SELECT)}, got {st.select!r}",
+        )
+        check(
+            st.select != "best_converged" or st.task == "path_following",
+            f"{key}.select",
+            f"best_converged judges path following, not a {st.task} stage",
         )
         if st.init_from is not None and not str(st.init_from).endswith(".pt"):
             check(
@@ -965,6 +990,26 @@ def validate_train(c) -> None:
             )
         pf_seen = pf_seen or st.task == "path_following"
         seen.append(st.name)
+    validate_train_env(c.env)
+    for i, st in enumerate(c.curriculum.stages):
+        changes = st.get("env") or {}
+        key = f"curriculum.stages[{i}].env"
+        for k in changes:
+            check(k in c.env, f"{key}.{k}", f"is not a key of env ({', '.join(c.env)})")
+        if changes:
+            from usv_marl.episodes import merge_env
+
+            e = merge_env(c.env, changes)
+            offsets = (
+                [float(f["offset"]) for f in e.formation_followers]
+                if st.task == "formation"
+                else None
+            )
+            validate_train_env(e, key, offsets)
+
+
+def validate_train_env(e, key: str = "env", formation_offsets: list | None = None) -> None:
+    """A training distribution (``env``, or a stage's env with its changes merged in)."""
     for k in (
         "random_speed",
         "random_y_e",
@@ -972,19 +1017,36 @@ def validate_train(c) -> None:
         "random_path_angle_deg",
         "random_time_offset",
     ):
-        v = list(getattr(c.env, k))
+        v = list(getattr(e, k))
         check(
             len(v) == 2 and v[0] <= v[1],
-            f"env.{k}",
+            f"{key}.{k}",
             f"must be [low, high] with low <= high, got {v}",
         )
-    check(c.env.random_speed[0] >= 0, "env.random_speed", "speeds must be >= 0")
-    check(c.env.path_length > 0, "env.path_length", f"must be > 0 m, got {c.env.path_length}")
-    if c.env.random_path_length is not None:
-        v = list(c.env.random_path_length)
+    check(e.random_speed[0] >= 0, f"{key}.random_speed", "speeds must be >= 0")
+    check(e.path_length > 0, f"{key}.path_length", f"must be > 0 m, got {e.path_length}")
+    if e.random_path_length is not None:
+        v = list(e.random_path_length)
         check(
             len(v) == 2 and 0 < v[0] <= v[1],
-            "env.random_path_length",
+            f"{key}.random_path_length",
             f"must be null or [low, high] with 0 < low <= high (m), got {v}",
         )
-    check(c.env.max_steps >= 1, "env.max_steps", f"must be >= 1, got {c.env.max_steps}")
+    check(e.max_steps >= 1, f"{key}.max_steps", f"must be >= 1, got {e.max_steps}")
+    check(
+        e.acceptance_radius > 0,
+        f"{key}.acceptance_radius",
+        f"must be > 0 m, got {e.acceptance_radius}",
+    )
+    if e.random_route is not None:
+        from usv_marl.envs.fleet import check_random_route
+
+        try:
+            check_random_route(
+                dict(e.random_route),
+                float(e.acceptance_radius),
+                "formation",
+                formation_offsets or [],
+            )
+        except ValueError as err:
+            raise ConfigError(f"{key}.{err}") from None

@@ -6,7 +6,7 @@ Training, the live evaluation, the validation of ``select: best`` and the studie
 
 from __future__ import annotations
 
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 from tensordict import TensorDict
 
 from usv_marl.rewards import SOURCE_REWARD
@@ -17,12 +17,42 @@ def pf_integral(cfg) -> bool:
     return bool(cfg.env.pf_integral)
 
 
+def with_stage_env(cfg, stage):
+    """``cfg`` with the stage's own changes to the training distribution (``stage.env``, e.g.
+    a random route) merged into ``cfg.env``; ``cfg`` itself when the stage has none."""
+    changes = stage.get("env") or {}
+    if not changes:
+        return cfg
+    out = cfg.copy()
+    out.env = merge_env(cfg.env, changes)
+    return out
+
+
+def merge_env(env, changes):
+    """The training distribution ``env`` with ``changes`` (a stage's env) put in its keys."""
+    out = env.copy()
+    with open_dict(out):  # a null node (random_route) takes a dict
+        for k, v in OmegaConf.to_container(OmegaConf.create(dict(changes)), resolve=True).items():
+            out[k] = v
+    return out
+
+
 def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs: int | None = None):
     """The batched env of a stage of ``task`` with ``reward`` (lambda_x, lambda_y, c), on the
-    training distribution of ``cfg.env``."""
+    training distribution of ``cfg.env`` (with ``env.random_route``: a random waypoint route per
+    episode, its legs switched at the acceptance circle of ``env.acceptance_radius``)."""
     from usv_marl.envs import UsvFleetEnv
 
     e = cfg.env
+    route = e.get("random_route")
+    routed = (
+        {}
+        if route is None
+        else dict(
+            random_route=OmegaConf.to_container(route, resolve=True),
+            acceptance_radius=float(e.acceptance_radius),
+        )
+    )
     common = dict(
         num_envs=int(num_envs or cfg.budget.num_envs),
         device=cfg.device,
@@ -39,6 +69,7 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
         disturbance=bool(e.disturbance),
         uncertainty=bool(e.uncertainty),
         random_time_offset=tuple(e.random_time_offset),
+        **routed,
     )
     if task == "path_following":
         return UsvFleetEnv(

@@ -12,14 +12,16 @@
   on ``cfg.eval_formation`` with ``FleetTask``, with the formation and recovery times and the
   mean |alpha_e| after 15 s. Neither touches the global torch RNG, so how often they run never
   changes what a stage learns.
-* The **validation** of ``select: best`` (``validate_actor``): the mean return under the
-  stage's reward on held-out episodes of the training distribution.
+* The **validation** of ``select: best`` and ``best_converged`` (``validate_actor``): the mean
+  return under the stage's reward, or how many converge, on held-out episodes of the training
+  distribution.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 
 from usv_marl.agents.actor_guidance import ActorGuidance
 from usv_marl.config import TASK_GROUP
@@ -27,6 +29,7 @@ from usv_marl.episodes import (
     draw_pf_episodes,
     make_train_env,
     pf_integral,
+    with_stage_env,
     zero_other_groups,
 )
 from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
@@ -143,12 +146,21 @@ class FormationLiveEval:
 def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     """The deterministic actor on ``budget.validation_episodes`` held-out episodes.
 
-    The episodes are drawn from the training distribution (cfg.env) with their own seed,
-    ``budget.validation_seed``, so every call sees the same ones: not the training episodes
-    (unless ``seed`` equals that seed) and never an evaluation scenario. Returns the mean
-    episode return under the stage's reward (what ``select: best`` maximises) and, for path
-    following, the RMS of y_e after 25 s over those episodes (logged, not used to choose).
+    The episodes are drawn from the stage's training distribution (cfg.env with the stage's
+    env) with their own seed, ``budget.validation_seed``, so every call sees the same ones: not
+    the training episodes (unless ``seed`` equals that seed) and never an evaluation scenario.
+
+    * ``select: best``: one training episode each (``env.max_steps``); returns the mean episode
+      return under the stage's reward, its ``score``, and for path following the RMS of y_e
+      after 25 s (logged, not used to choose).
+    * ``select: best_converged`` (path following): the episodes run as the live evaluation's
+      (at rest on long paths, for the scenario's duration; ``PFLiveEval`` with the validation's
+      seed and count); returns how many converge (|y_e| < 0.5 m held from 40 s) and their median
+      RMSE after 25 s, and scores by the count, then the lower median.
     """
+    if stage.select == "best_converged":
+        return _validate_convergence(cfg, actor)
+    cfg = with_stage_env(cfg, stage)
     g, b = TASK_GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
     env = make_train_env(
@@ -177,4 +189,21 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     out = {"return": float(ret.mean())}
     if stage.task == "path_following":
         out["cross_track_rms_after_25s"] = float((sq.sum() / n.sum().clamp(min=1)).sqrt())
+    out["score"] = [out["return"]]
     return out
+
+
+def _validate_convergence(cfg, actor) -> dict:
+    b = cfg.budget
+    held_out = OmegaConf.merge(
+        cfg,
+        {"live_eval": {"episodes": int(b.validation_episodes), "seed": int(b.validation_seed)}},
+    )
+    d = PFLiveEval(held_out)(actor)  # row 0 (the scenario) plays no part in the score
+    n = int(round(d["episodes_converged_fraction"] * int(b.validation_episodes)))
+    median = float(d["episodes_rmse_after_25s_median"])
+    return {
+        "converged": n,
+        "rmse_after_25s_median": median,
+        "score": [n, -median],
+    }

@@ -37,7 +37,7 @@ from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_sa
 from usv_marl.cli import check_finite_metrics
 from usv_marl.config import TASK_GROUP
 from usv_marl.dashboard import Stopwatch
-from usv_marl.episodes import make_train_env, pf_integral, zero_other_groups
+from usv_marl.episodes import make_train_env, pf_integral, with_stage_env, zero_other_groups
 from usv_marl.live_eval import FormationLiveEval, PFLiveEval, validate_actor
 from usv_marl.rewards import PF_REWARD_PARTS
 
@@ -71,8 +71,14 @@ class LoopState:
     best_state: dict | None = None
 
     def best_validation(self) -> dict | None:
-        """The first validation with the highest return (ties keep the earlier policy)."""
-        return max(self.validations, key=lambda v: v["return"], default=None)
+        """The first validation with the highest score (ties keep the earlier policy): the
+        return (select: best), or the held-out episodes that converge, then the lower median
+        RMSE (select: best_converged)."""
+        return max(
+            self.validations,
+            key=lambda v: tuple(v["score"] if "score" in v else [v["return"]]),
+            default=None,
+        )
 
 
 class Interrupted(RuntimeError):
@@ -195,6 +201,9 @@ class StageSetup:
     pf_heading: object = None
     prior: object = None  # the jump-start law (agents/prior.py), None: off
     critic_inputs: tuple = ()  # the critic's inputs beyond observation and action
+    # the first updates train the critic alone: after the prior's cloning, or in a transferred
+    # stage (algorithm.transfer_critic_updates)
+    critic_only_updates: int = 0
 
 
 def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
@@ -230,7 +239,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         for p in pf_actor.parameters():
             p.requires_grad_(False)
         pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
-    env = make_train_env(cfg, stage.task, stage.reward, cfg.seed, pf_heading)
+    env = make_train_env(with_stage_env(cfg, stage), stage.task, stage.reward, cfg.seed, pf_heading)
     g = TASK_GROUP[task]
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
@@ -272,6 +281,10 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
 
         prior = ObservationLaw.named(algo.prior, env.task.pf_obs_names)
         random_frames = learn_after = int(algo.prior_frames)  # the law acts, then learning starts
+    if prior is not None:
+        critic_only = int(algo.prior_critic_updates)
+    else:
+        critic_only = int(algo.transfer_critic_updates) if init is not None else 0
     return StageSetup(
         env,
         agent,
@@ -287,6 +300,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         pf_heading,
         prior,
         critic_inputs,
+        critic_only,
     )
 
 
@@ -433,13 +447,13 @@ class StageRun:
         if loop.frames < su.learn_after or len(su.rb) < su.algo.batch_size:
             return
         tic = time.perf_counter()
-        prior_updates = int(su.algo.prior_critic_updates) if su.prior is not None else 0
+        critic_only = su.critic_only_updates  # the actor waits while the critic learns
         if su.prior is not None and loop.updates == 0:  # the jump-start's behaviour cloning
             from usv_marl.agents.prior import imitate
 
             imitate(su.agent, su.rb.sample, su.prior, int(su.algo.prior_fit_updates))
         for _ in range(su.updates_per_step):
-            losses = su.agent.update(su.rb.sample(), actor=loop.updates >= prior_updates)
+            losses = su.agent.update(su.rb.sample(), actor=loop.updates >= critic_only)
             loop.updates += 1
         self.watch.add("update", time.perf_counter() - tic)
         if board is not None and self.steps % LOG_EVERY_STEPS == 0:
@@ -473,7 +487,7 @@ class StageRun:
             self.bar.set_postfix(
                 {key.split("_after")[0]: loop.last_eval[key], "ret": _mean(loop.history[-20:])}
             )
-        if stage.select == "best" and (frames >= loop.next_val or done):
+        if stage.select != "last" and (frames >= loop.next_val or done):
             loop.next_val += cfg.budget.validation_every_frames
             tic = time.perf_counter()
             v = {**validate_actor(cfg, stage, su.agent.actor, su.pf_heading), "frames": frames}
@@ -482,7 +496,11 @@ class StageRun:
             if loop.best_validation() is v:
                 loop.best_state = copy.deepcopy(su.agent.state_dict())
             if board is not None:
-                board.scalars("validation", {k: x for k, x in v.items() if k != "frames"}, frames)
+                board.scalars(
+                    "validation",
+                    {k: x for k, x in v.items() if k not in ("frames", "score")},
+                    frames,
+                )
         if board is not None and (self.steps % LOG_EVERY_STEPS == 0 or done):
             board.scalars("throughput", self.watch.interval(frames, loop.updates), frames)
 
@@ -529,7 +547,7 @@ class StageRun:
         frames, updates, task = loop.frames, loop.updates, self.task
         wall = time.perf_counter() - self.t0
         last_eval, selection = loop.last_eval, {}
-        if stage.select == "best":
+        if stage.select != "last":
             # hand on the best-validated policy (all of the agent: the next stage transfers it)
             best = loop.best_validation()
             selection = {
@@ -542,7 +560,7 @@ class StageRun:
                 last_eval = self.live(su.agent.actor)
             print(
                 f"[{stage.name}] selected the policy of {best['frames']} frames "
-                f"(validation return {best['return']:.2f})",
+                f"(validation score {best['score'] if 'score' in best else best['return']})",
                 file=sys.stderr,
             )
         metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}

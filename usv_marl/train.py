@@ -28,6 +28,7 @@ from usv_marl.agents.checkpoint import atomic_save, safe_load
 from usv_marl.cli import guarded
 from usv_marl.config import register_configs, validate_train
 from usv_marl.dashboard import LEAD, flatten, run_name
+from usv_marl.episodes import with_stage_env
 from usv_marl.provenance import git_commit
 from usv_marl.stage_loop import Interrupted
 
@@ -76,6 +77,8 @@ _ONLY_WHEN_ON = {
         "algorithm": ("prior", "prior_frames", "prior_fit_updates", "prior_critic_updates")
     },
     ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
+    ("env", "random_route"): {"env": ("random_route", "acceptance_radius")},
+    ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
 }
 
 # budget keys that only matter to a stage with select: best
@@ -86,6 +89,9 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     """A hash of everything that determines a stage's result (and nothing else)."""
     drop = dict(_NOT_FOR.get(stage.task, {}))
     st = OmegaConf.to_container(stage, resolve=True)
+    # the stage's own env changes enter as the env it trains on
+    st.pop("env", None)
+    cfg = with_stage_env(cfg, stage)
     # no validation runs: neither its keys nor select can change the stage
     if st.get("select", "last") == "last":
         st.pop("select", None)
@@ -94,6 +100,8 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
         if not cfg[group].get(switch, False):
             for k, v in keys.items():
                 drop[k] = drop.get(k, ()) + v
+    if stage.init_from is None:  # only a transferred stage waits for its critic
+        drop["algorithm"] = drop.get("algorithm", ()) + ("transfer_critic_updates",)
     groups = [
         "algorithm",
         "budget",

@@ -249,7 +249,7 @@ class FleetConfig:
                 )
             self.turn_speed = {k: float(v) for k, v in ts.items()}
         if self.random_route is not None:
-            self.random_route = _check_random_route(
+            self.random_route = check_random_route(
                 self.random_route,
                 float(self.acceptance_radius),
                 self.task,
@@ -283,7 +283,7 @@ class FleetConfig:
 RANDOM_ROUTE_KEYS = {"legs": (2, 6), "max_turn_deg": 150.0, "leg_length": (30.0, 150.0)}
 
 
-def _check_random_route(rr: dict, radius: float, task: str, offsets: list) -> dict:
+def check_random_route(rr: dict, radius: float, task: str, offsets: list) -> dict:
     """``random_route`` with its defaults filled in, or one line naming what is wrong."""
     unknown = set(rr) - set(RANDOM_ROUTE_KEYS)
     if unknown:
