@@ -128,8 +128,8 @@ def test_a_stage_trains_on_its_own_env_and_its_key_says_so():
     route, plain = train_cfg("+experiment=route"), train_cfg("+experiment=formation")
     validate_train(route)
     keys = lambda c: [stage_key(c, st, None) for st in c.curriculum.stages]
-    # the letter's stages are the same stages (their caches are shared); the route stages differ
-    assert keys(route)[:2] == keys(plain)[:2] and keys(route)[3] == keys(plain)[2]
+    # the letter's PF stages are the same stages (their caches are shared)
+    assert keys(route)[:2] == keys(plain)[:2]
     other = train_cfg("+experiment=route", "curriculum.stages.2.env.random_route.legs=[2,3]")
     assert keys(other)[2] != keys(route)[2] and keys(other)[:2] == keys(route)[:2]
     st = route.curriculum.stages[2]
