@@ -1000,16 +1000,12 @@ def validate_train(c) -> None:
             from usv_marl.episodes import merge_env
 
             e = merge_env(c.env, changes)
-            offsets = (
-                [float(f["offset"]) for f in e.formation_followers]
-                if st.task == "formation"
-                else None
-            )
-            validate_train_env(e, key, offsets)
+            validate_train_env(e, key, st.task)
 
 
-def validate_train_env(e, key: str = "env", formation_offsets: list | None = None) -> None:
-    """A training distribution (``env``, or a stage's env with its changes merged in)."""
+def validate_train_env(e, key: str = "env", task: str = "path_following") -> None:
+    """A training distribution (``env``, or a stage's env with its changes merged in) for a
+    stage of ``task`` (a formation stage's random routes must leave room for its offsets)."""
     for k in (
         "random_speed",
         "random_y_e",
@@ -1042,11 +1038,7 @@ def validate_train_env(e, key: str = "env", formation_offsets: list | None = Non
         from usv_marl.envs.fleet import check_random_route
 
         try:
-            check_random_route(
-                dict(e.random_route),
-                float(e.acceptance_radius),
-                "formation",
-                formation_offsets or [],
-            )
+            offsets = [float(f["offset"]) for f in e.formation_followers]
+            check_random_route(dict(e.random_route), float(e.acceptance_radius), task, offsets)
         except ValueError as err:
             raise ConfigError(f"{key}.{err}") from None
