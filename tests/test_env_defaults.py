@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from usv_marl.compilation import Compiled
+from usv_marl.compilation import Compiled, Traced
 from usv_marl.config import ConfigError, SimConfig
 from usv_marl.envs import usv_fleet_v0
 from usv_marl.envs.torchrl_env import UsvFleetEnv
@@ -18,13 +18,21 @@ from usv_marl.envs.torchrl_env import UsvFleetEnv
 def test_the_envs_compile_their_step_by_default(shipped_env_defaults):
     """No speed flag: both envs compile; a ``sim`` dict that leaves ``compile`` out keeps it;
     ``sim={"compile": False}`` and a SimConfig passed whole (training's, evaluation's) are
-    used as given. (Building compiles nothing yet: torch.compile is lazy.)"""
-    assert isinstance(usv_fleet_v0.parallel_env().task._step_fn, Compiled)
-    assert isinstance(UsvFleetEnv(num_envs=2).task._step_fn, Compiled)
+    used as given. (Building compiles nothing yet: both compile at the first step.) The step is
+    traced (compilation.Traced) unless the heading policy is a module, whose weights may change:
+    that one stays behind Dynamo's guards (compilation.Compiled)."""
+    assert isinstance(usv_fleet_v0.parallel_env().task._step_fn, Traced)
+    assert isinstance(UsvFleetEnv(num_envs=2).task._step_fn, Traced)
     env = usv_fleet_v0.parallel_env(sim={"dtype": "float64"})
-    assert isinstance(env.task._step_fn, Compiled) and env.task.dtype == torch.float64
-    assert not isinstance(usv_fleet_v0.parallel_env(sim={"compile": False}).task._step_fn, Compiled)
-    assert not isinstance(usv_fleet_v0.parallel_env(sim=SimConfig()).task._step_fn, Compiled)
+    assert isinstance(env.task._step_fn, Traced) and env.task.dtype == torch.float64
+    pfacn = torch.nn.Linear(6, 1)
+    env = usv_fleet_v0.parallel_env(task="formation", heading_policy=lambda e: pfacn(e.y_e))
+    assert isinstance(env.task._step_fn, Compiled)
+    for off in (
+        usv_fleet_v0.parallel_env(sim={"compile": False}),
+        usv_fleet_v0.parallel_env(sim=SimConfig()),
+    ):
+        assert not isinstance(off.task._step_fn, (Compiled, Traced))
 
 
 def _rollout(env, steps: int = 30):
@@ -66,7 +74,11 @@ def test_a_failing_compile_falls_back_to_eager_with_one_line(
 
         return broken
 
+    def no_compiler_standalone(gm, example, **options):
+        raise RuntimeError("InvalidCxxCompiler: No working C++ compiler found\n(traceback)")
+
     monkeypatch.setattr(torch, "compile", no_compiler)
+    monkeypatch.setattr(torch._inductor, "standalone_compile", no_compiler_standalone)
     env = usv_fleet_v0.parallel_env(task="formation", num_followers=2)
     with caplog.at_level(logging.WARNING, logger="usv_marl"):
         got = _rollout(env, 5)

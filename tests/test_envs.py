@@ -540,6 +540,67 @@ def test_compiled_step_matches_eager():
     assert int(comp.core.steps[0, 0]) == 25
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(
+            task="formation",
+            potential_field=True,
+            route=[[0.0, 0.0], [3.5, 0.0], [3.5, 40.0]],
+            followers=[{"offset": -1.0, "alpha_d_deg": 135.0, "start_along": -1.5}],
+            num_followers=1,
+            acceptance_radius=1.0,
+            initial_u=1.0,
+            max_steps=70,
+            turn_speed={"speed": 0.5, "before": 1.5, "after": 1.0},
+            speed_burst={"start": 0.2, "end": 0.6, "speed": 1.5},
+            action_out_of_bounds="clip",
+        ),
+        dict(
+            num_followers=1,
+            pf_integral=True,
+            random_route={"legs": [2, 3], "max_turn_deg": 90.0, "leg_length": [3.0, 4.0]},
+            acceptance_radius=1.0,
+            initial_y_e=0.0,
+            initial_u=1.0,
+            max_steps=60,
+        ),
+    ],
+    ids=["formation_route", "pf_random_route"],
+)
+def test_the_traced_step_matches_eager_and_is_one_graph(kw):
+    """The traced step (compilation.Traced, what sim.compile runs) gives the eager results
+    over episodes that switch legs, slow down near turns, clip actions and end and restart
+    (partial resets); and Dynamo compiles the same step with fullgraph=True, so no Python
+    branch in it depends on a tensor's value (what the trace relies on)."""
+    from usv_marl.compilation import Traced
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    eager = FleetTask(FleetConfig(**kw), num_envs=3)
+    comp = FleetTask(FleetConfig(**kw, sim={"compile": True}), num_envs=3)
+    assert isinstance(comp._step_fn, Traced)
+    eager.reset(seed=5), comp.reset(seed=5)
+    g = torch.Generator().manual_seed(1)
+    lo, hi = eager.act_low, eager.act_high
+    switched = ended = 0
+    for _k in range(100):
+        a = lo + (hi - lo) * (1.2 * torch.rand(3, lo.numel(), generator=g) - 0.1)
+        oe, oc = eager.step(a, checked=True), comp.step(a, checked=True)
+        for x, y in zip(oe, oc, strict=True):
+            torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4)
+        switched += int((eager.carry.leg > 0).sum())
+        done = (oe.terminated | oe.truncated).any(dim=1)
+        if bool(done.any()):
+            ended += int(done.sum())
+            eager.reset(mask=done), comp.reset(mask=done)
+    assert switched > 0 and ended > 0, (switched, ended)
+    assert comp._step_fn.traces == 1 and not comp._step_fn.fell_back
+    core = comp.core
+    args = (core.state, core.ctrl, core.steps, core.time_offset, comp.carry, comp.scen, a, True)
+    torch.compile(comp._step_pure, fullgraph=True, backend="eager")(*args)
+
+
 def test_reset_to_starts_the_given_episodes():
     """FleetTask.reset_to (what the evaluation uses) installs each episode's own pose,
     velocity, route, speed and phase of omega(t): the first observation is X_PF of that pose

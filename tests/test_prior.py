@@ -183,6 +183,10 @@ def test_a_transferred_stage_can_train_its_critic_alone_first(tmp_path):
     c0, c1 = cfg(), cfg("algorithm.transfer_critic_updates=1000")
     k = lambda c: stage_key(c, c.curriculum.stages[1], "parent")
     assert k(cfg("algorithm.transfer_critic_updates=0")) == k(c0) != k(c1)
+    anchored = cfg("algorithm.transfer_actor_anchor=1")
+    assert k(cfg("algorithm.transfer_actor_anchor=0")) == k(c0) != k(anchored)
+    k0 = lambda c: stage_key(c, c.curriculum.stages[0], None)  # pf_source does not transfer
+    assert k0(anchored) == k0(c0) == k0(c1)
     previous = torch.get_num_threads()
     try:
         plain = run_curriculum(c0, tmp_path / "a")["stages"]
@@ -195,3 +199,48 @@ def test_a_transferred_stage_can_train_its_critic_alone_first(tmp_path):
     assert any(not torch.equal(v, critic[n]) for n, v in src_critic.items())
     moved, _ = nets(plain[1]["checkpoint"])
     assert any(not torch.equal(v, moved[n]) for n, v in src_actor.items())
+
+
+def _transition_batch(n: int, seed: int) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    obs = _observations(n, seed)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 1, generator=g) - 0.5,
+            "next": TensorDict(
+                {
+                    "observation": _observations(n, seed + 1),
+                    # a reward that pulls every action to the bound 0.5, far from the start
+                    "reward": torch.rand(n, 1, generator=g),
+                    "done": torch.zeros(n, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(n, 1, dtype=torch.bool),
+                },
+                [n],
+            ),
+        },
+        [n],
+    )
+
+
+def test_an_anchored_actor_stays_near_its_source():
+    """algorithm.transfer_actor_anchor: the same updates from the same start move an anchored
+    actor's actions much less from the start's than an unanchored actor's, for every seed."""
+    test = TensorDict({"observation": _observations(256, 99)}, [256])
+    for seed in (0, 1, 2):
+        gaps = []
+        for weight in (0.0, 10.0):
+            torch.manual_seed(seed)
+            agent = ActorCriticAgent(
+                AlgorithmConfig(hidden=[32, 32], actor_lr=1e-2, critic_lr=1e-2), 6, [-0.5], [0.5]
+            )
+            with torch.no_grad():
+                start = agent.actor(test.clone())["action"]
+            if weight:
+                agent.anchor_to(weight)
+            for k in range(200):
+                agent.update(_transition_batch(64, 1000 * seed + k))
+            with torch.no_grad():
+                gaps.append(float(((agent.actor(test.clone())["action"] - start) ** 2).mean()))
+        free, anchored = gaps
+        assert anchored < 0.25 * free, (seed, free, anchored)

@@ -61,13 +61,133 @@ class Compiled:
         except Exception as err:
             out = self.eager(*args, **kwargs)  # raises the caller's own errors unchanged
             self.fell_back = True
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
-            log.warning(
-                "%s=true: torch.compile failed (%s: %s); running eager instead "
-                "(set %s=false to skip the attempt)",
-                self.setting,
-                type(err).__name__,
-                first,
-                self.setting,
-            )
+            _warn_fell_back(self.setting, err)
             return out
+
+
+def _warn_fell_back(setting: str, err: Exception) -> None:
+    first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
+    log.warning(
+        "%s=true: torch.compile failed (%s: %s); running eager instead "
+        "(set %s=false to skip the attempt)",
+        setting,
+        type(err).__name__,
+        first,
+        setting,
+    )
+
+
+class Layout:
+    """The nesting of a tree of tuples (NamedTuples included) whose leaves are tensors or
+    constants (None, bools, numbers), with ``flatten`` to the list of its tensors and
+    ``unflatten`` back, each one generated Python expression (a few microseconds, where
+    ``torch.utils._pytree`` takes tens for a step's state)."""
+
+    def __init__(self, tree) -> None:
+        self.signature = _signature(tree)
+        paths: list[str] = []
+        env: dict = {}
+
+        def rebuild(x, path: str) -> str:
+            if isinstance(x, torch.Tensor):
+                paths.append(path)
+                return f"f[{len(paths) - 1}]"
+            if isinstance(x, tuple):
+                inner = ", ".join(rebuild(v, f"{path}[{i}]") for i, v in enumerate(x))
+                if type(x) is tuple:
+                    return f"({inner},)" if x else "()"
+                env[f"T{len(env)}"] = type(x)
+                return f"T{len(env) - 1}({inner})"
+            env[f"C{len(env)}"] = x
+            return f"C{len(env) - 1}"
+
+        body = rebuild(tree, "t")
+        self.n = len(paths)
+        self.flatten = eval(f"lambda t: [{', '.join(paths)}]", {})
+        self.unflatten = eval(f"lambda f: {body}", env)
+
+
+def _signature(x):
+    """What a ``Layout`` depends on: the nesting, the constants, and each tensor's shape and dtype."""
+    if isinstance(x, torch.Tensor):
+        return (tuple(x.shape), x.dtype, x.device)
+    if isinstance(x, tuple):
+        return (type(x), tuple(_signature(v) for v in x))
+    return ("const", x)
+
+
+class Traced:
+    """``fn`` (pure, over a tree of tensors) traced once with ``make_fx`` and compiled by
+    Inductor (``torch._inductor.standalone_compile``), the graph then called directly with
+    the flat list of tensors: no Dynamo frame and no guards, so a small step's call costs
+    about half of ``Compiled``'s (``python -m usv_marl.bench --only envs``).
+
+    What Dynamo's guards would check is the caller's part of the contract:
+
+    - ``fn`` reads nothing that changes after the trace except its arguments (the config and
+      the objects it closes over are fixed: a FleetTask never changes either once built);
+    - its Python control flow does not depend on tensor values (the tests compile the same
+      steps with ``torch.compile(fullgraph=True)``, which fails where it would not hold);
+    - the caller calls ``relayout()`` whenever the arguments' nesting, constants, shapes or
+      dtypes may have changed (a FleetTask does after every reset and load); the next call
+      then compares their ``Layout`` signature with the traced ones and traces and compiles
+      again for a new one (``traces`` counts them). A call with another shape that skipped
+      ``relayout()`` fails Inductor's size asserts: an error, never a silent result.
+
+    Strides need not match: the graph is compiled for contiguous inputs and returns contiguous
+    tensors; a call with an input of other strides (the size asserts catch it) runs again on
+    contiguous copies. A failed trace or compile runs ``fn`` eagerly from then on, with
+    ``Compiled``'s one warning line naming ``setting``."""
+
+    def __init__(self, fn: Callable, setting: str) -> None:
+        use_persistent_cache()
+        self.eager = fn
+        self.setting = setting
+        self.fell_back = False
+        self.traces = 0
+        self._graphs: dict = {}  # Layout signature -> (layout in, compiled graph, layout out)
+        self._current = None
+
+    def relayout(self) -> None:
+        """The arguments may have changed their layout: the next call checks it."""
+        self._current = None
+
+    def __call__(self, *args):
+        if self.fell_back:
+            return self.eager(*args)
+        if self._current is None:
+            sig = _signature(args)
+            if sig not in self._graphs:
+                try:
+                    self._graphs[sig] = self._build(args)
+                except Exception as err:
+                    out = self.eager(*args)  # raises the caller's own errors unchanged
+                    self.fell_back = True
+                    _warn_fell_back(self.setting, err)
+                    return out
+            self._current = self._graphs[sig]
+        layout, graph, out = self._current
+        flat = layout.flatten(args)
+        try:
+            res = graph(*flat)
+        except AssertionError:  # Inductor's size asserts: some stride differs from the trace's
+            res = graph(*(x.contiguous() for x in flat))
+        return out.unflatten(res)
+
+    def _build(self, args):
+        from torch._inductor import standalone_compile
+        from torch.fx.experimental.proxy_tensor import make_fx
+
+        layout, out_layout = Layout(args), []
+
+        def flat_fn(*flat):
+            res = self.eager(*layout.unflatten(list(flat)))
+            out_layout.append(Layout(res))
+            return tuple(x.contiguous() for x in out_layout[-1].flatten(res))
+
+        example = [x.contiguous() for x in layout.flatten(args)]
+        graph = standalone_compile(
+            make_fx(flat_fn)(*example), example, dynamic_shapes="from_example_inputs"
+        )
+        self.traces += 1
+        return layout, graph, out_layout[-1]

@@ -392,6 +392,10 @@ class AlgorithmConfig:
     # so that it learns the new reward before the actor follows its gradient (not in the
     # letter; docs/training.md); 0: off, the actor learns from the first update
     transfer_critic_updates: int = 0
+    # a transferred stage's actor steps also pull it toward the source's actor, with this weight
+    # on the mean squared action gap in half-ranges against the actor loss scaled to 1
+    # (ActorCriticAgent.anchor_to; not in the letter, docs/training.md); 0: off
+    transfer_actor_anchor: float = 0.0
 
 
 @dataclass
@@ -908,6 +912,7 @@ def validate_train(c) -> None:
         "prior_fit_updates",
         "prior_critic_updates",
         "transfer_critic_updates",
+        "transfer_actor_anchor",
     ):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")

@@ -271,6 +271,8 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
                 f"train both stages with the same algorithm.critic_previous_action"
             )
         agent.loss.load_state_dict(ck["agent"]["loss"])
+        if algo.transfer_actor_anchor > 0:  # the source's actor anchors this stage's
+            agent.anchor_to(algo.transfer_actor_anchor)
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(min(algo.buffer_size, frames_total), device=cfg.device),
         batch_size=algo.batch_size,

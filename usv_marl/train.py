@@ -79,6 +79,7 @@ _ONLY_WHEN_ON = {
     ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
     ("env", "random_route"): {"env": ("random_route", "acceptance_radius")},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
+    ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
 }
 
 # budget keys that only matter to a stage with select: best
@@ -101,7 +102,10 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
             for k, v in keys.items():
                 drop[k] = drop.get(k, ()) + v
     if stage.init_from is None:  # only a transferred stage waits for its critic
-        drop["algorithm"] = drop.get("algorithm", ()) + ("transfer_critic_updates",)
+        drop["algorithm"] = drop.get("algorithm", ()) + (
+            "transfer_critic_updates",
+            "transfer_actor_anchor",
+        )
     groups = [
         "algorithm",
         "budget",

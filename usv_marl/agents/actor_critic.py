@@ -24,6 +24,7 @@ inputs, and x_e spans about 100 m while psi_e spans about 3 rad.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -306,10 +307,22 @@ class ActorCriticAgent:
         else:
             raise ValueError(f"algorithm.noise: unknown {cfg.noise!r} (known: gaussian, ou)")
         self.explore = TensorDictSequential(self.actor, self.noise)
+        # a frozen actor the actor's updates are pulled toward (anchor_to), None: off
+        self.anchor: nn.Module | None = None
+        self.anchor_weight = 0.0
         # the whole update (losses, backward, optimiser steps, target update) compiled, or eager
         self._step = (
             Compiled(self._update_step, "algorithm.compile") if cfg.compile else self._update_step
         )
+
+    def anchor_to(self, weight: float) -> None:
+        """Pull the actor toward a frozen copy of itself as it is now (a transferred stage's
+        start, ``algorithm.transfer_actor_anchor``; not in the letter, docs/training.md): each
+        actor step then minimises ``loss_actor / |loss_actor| + weight * mean(((a - a_0) /
+        half)^2)``, the TorchRL actor loss scaled to magnitude 1 (as TD3+BC scales it) plus the
+        squared distance of the action ``a`` from the anchor's ``a_0`` in half-ranges."""
+        self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.anchor_weight = float(weight)
 
     def exploration_scale(self) -> float:
         s = getattr(self.noise, "sigma", None)
@@ -338,7 +351,14 @@ class ActorCriticAgent:
         loss_critic = losses[self.algorithm.critic_loss]
         self.opt_critic.zero_grad(set_to_none=True)
         self.opt_actor.zero_grad(set_to_none=True)
-        (loss_critic + losses["loss_actor"] if actor_step else loss_critic).backward()
+        loss_actor = losses["loss_actor"]
+        if self.anchor is not None and actor_step:
+            obs = batch.select(*self.actor.in_keys)
+            half = (self.high - self.low).to(self.device) / 2
+            gap = (self.actor(obs.clone())["action"] - self.anchor(obs.clone())["action"]) / half
+            scale = loss_actor.detach().abs().clamp_min(1e-6)
+            loss_actor = loss_actor / scale + self.anchor_weight * gap.pow(2).mean()
+        (loss_critic + loss_actor if actor_step else loss_critic).backward()
         self.opt_critic.step()
         if actor_step:
             self.opt_actor.step()

@@ -39,7 +39,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from usv_marl.compilation import Compiled
+from usv_marl.compilation import Compiled, Traced
 from usv_marl.config import (
     FOLLOWER_DEFAULTS,
     TASKS,
@@ -437,12 +437,16 @@ class FleetTask:
         self.scen: Scenario | None = None
         self.carry: Carry | None = None
         self.out: Out | None = None
-        # size_asserts off: dynamo's guards already check every input's shape and strides
-        self._step_fn = (
-            Compiled(self._step_pure, "sim.compile", dynamic=False, options={"size_asserts": False})
-            if compile_
-            else self._step_pure
-        )
+        # one graph per step: traced once and called without Dynamo (compilation.Traced); a
+        # learned heading policy (a module whose weights may change) stays behind Dynamo's guards
+        # (with size_asserts off: the guards already check every input's shape and strides)
+        self._step_fn: Callable = self._step_pure
+        if compile_ and self.heading_fn is None:
+            self._step_fn = Traced(self._step_pure, "sim.compile")
+        elif compile_:
+            self._step_fn = Compiled(
+                self._step_pure, "sim.compile", dynamic=False, options={"size_asserts": False}
+            )
 
     def _t(self, x) -> Tensor:
         return torch.as_tensor(x, device=self.device, dtype=self.dtype)
@@ -561,6 +565,7 @@ class FleetTask:
             self.out = out
         else:
             self.out = _where(mask.to(self.device).reshape(E), out, self.out)
+        self._relayout()
         return self.out
 
     def reset_to(
@@ -602,6 +607,7 @@ class FleetTask:
         self.core.reset(*pose, *velocity, time_offset=time_offset)
         self.carry = self._fresh_carry()
         self.out = self._first_out()
+        self._relayout()
         return self.out
 
     def _fresh_carry(self) -> Carry:
@@ -948,6 +954,12 @@ class FleetTask:
         for k in ("scen", "carry", "out", "communication_events", "last_command"):
             if k in d:
                 setattr(self, k, _unpack(d[k], getattr(self, k, None)))
+        self._relayout()
+
+    def _relayout(self) -> None:
+        """After the state was replaced outside ``step``: a traced step checks its layout."""
+        if isinstance(self._step_fn, Traced):
+            self._step_fn.relayout()
 
     # ----------------------------------------------------------------- group views
     def group_obs(self, out: Out) -> tuple[Tensor, Tensor]:

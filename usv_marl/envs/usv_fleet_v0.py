@@ -95,6 +95,7 @@ class UsvFleetParallelEnv(ParallelEnv):
             self.task.reward_part_names("leader" if a == "leader_0" else "follower")
             for a in self.possible_agents
         ]
+        self._info_keys = [(*INFO_KEYS, *n) for n in self._part_names]
         self.agents: list[str] = []
         self._renderer = None
         self._trail: list[np.ndarray] = []
@@ -144,13 +145,17 @@ class UsvFleetParallelEnv(ParallelEnv):
                 raise ValueError(
                     f"missing action for agent {name!r} (active agents: {', '.join(self.agents)})"
                 )
-            v = _real_array(actions[name], name)
-            if v.size != 1 or v.ndim > 1:
-                raise ValueError(f"action of {name!r} must have shape (1,), got shape {v.shape}")
-            a[index[name]] = float(v.reshape(()))
-        for name in self.agents:
+            v = actions[name]
+            # the action space's own kind of sample (a float array of shape (1,)) needs no conversion
+            if not (type(v) is np.ndarray and v.shape == (1,) and v.dtype.kind == "f"):
+                v = _real_array(v, name)
+                if v.size != 1 or v.ndim > 1:
+                    raise ValueError(
+                        f"action of {name!r} must have shape (1,), got shape {v.shape}"
+                    )
+                v = v.reshape(1)
             i = index[name]
-            x, lo, hi = a[i], self._low_f[i], self._high_f[i]
+            x, lo, hi = float(v[0]), self._low_f[i], self._high_f[i]
             if clip:
                 # = np.clip(np.nan_to_num(x, nan=0), lo, hi), on Python floats
                 x = 0.0 if math.isnan(x) else min(max(x, lo), hi)
@@ -174,26 +179,27 @@ class UsvFleetParallelEnv(ParallelEnv):
         return obs, rew, term, trunc, infos
 
     def _convert(self, out, agents):
-        # whole arrays to numpy once (zero-copy on the CPU), then plain numpy/Python slicing
-        np_ = lambda x: x.numpy(force=True)[0]
-        obs_pf = np_(out.obs_pf).astype(np.float32, copy=False)
-        obs_f = np_(out.obs_f).astype(np.float32, copy=False) if self._formation else obs_pf
-        rew = np_(out.reward).tolist()
-        term = np_(out.terminated).tolist()
-        trunc = np_(out.truncated).tolist()
-        info = np_(out.info).tolist()
-        parts = np_(out.reward_parts).tolist()
+        # whole arrays to numpy or Python lists once (zero-copy on the CPU), then plain slicing
+        obs_pf = out.obs_pf[0].numpy(force=True).astype(np.float32, copy=False)
+        obs_f = (
+            out.obs_f[0].numpy(force=True).astype(np.float32, copy=False)
+            if self._formation
+            else obs_pf
+        )
+        rew, term, trunc, info, parts = (
+            x[0].tolist()
+            for x in (out.reward, out.terminated, out.truncated, out.info, out.reward_parts)
+        )
         obs, r, te, tr, inf = {}, {}, {}, {}, {}
-        index, names = self._index, self._part_names
+        index, keys = self._index, self._info_keys
         for name in agents:
             i = index[name]
-            obs[name] = obs_pf[0] if i == 0 else obs_f[i]
+            obs[name] = obs_f[i] if i else obs_pf[0]
             r[name] = rew[i]
             te[name] = term[i]
             tr[name] = trunc[i]
-            n = names[i]
-            inf[name] = dict(zip(INFO_KEYS, info[i], strict=True))
-            inf[name].update(zip(n, parts[i][: len(n)], strict=True))
+            k = keys[i]
+            inf[name] = dict(zip(k, info[i] + parts[i][: len(k) - len(INFO_KEYS)]))
         return obs, r, te, tr, inf
 
     # ----------------------------------------------------------------------- render
