@@ -8,6 +8,7 @@ against batch 1). Figure names are stable; later issues add figures.
     python -m usv_marl.bench --only core     # one group
     python -m usv_marl.bench --quick         # fewer repetitions; no compiled core or learner, no start-up runs
     python -m usv_marl.bench --only envs     # the envs beside MPE2 and VMAS (make bench installs them)
+    python -m usv_marl.bench --only roofline # the compiled core against its bandwidth and compute bounds
     python -m usv_marl.bench --only curriculum            # opt-in: pf_source + pf_target from scratch (minutes)
     python -m usv_marl.bench --only curriculum_formation  # opt-in: the whole formation curriculum
 """
@@ -39,10 +40,9 @@ def _emit(rec: dict) -> dict:
     return rec
 
 
-def time_core(
-    batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu", check_finite: bool = True
-) -> float:
-    """Closed-loop vehicle-steps/s: disturbance + RBF controller + saturation + RK4."""
+def _bench_core(batch: int, compile: bool, device: str = "cpu", check_finite: bool = True):
+    """(core, u_d, r_d): the benchmark's core of ``batch`` vessels (the default vessel,
+    controller, disturbance and uncertainty) and its commands."""
     core = make_core(
         VesselConfig(),
         ControllerConfig(),
@@ -55,6 +55,14 @@ def time_core(
     g = torch.Generator(device="cpu").manual_seed(0)
     u_d = (torch.rand(batch, generator=g) * 2.0).to(device)
     r_d = (torch.rand(batch, generator=g) - 0.5).to(device)
+    return core, u_d, r_d
+
+
+def time_core(
+    batch: int, compile: bool, min_time: float = 1.0, device: str = "cpu", check_finite: bool = True
+) -> float:
+    """Closed-loop vehicle-steps/s: disturbance + RBF controller + saturation + RK4."""
+    core, u_d, r_d = _bench_core(batch, compile, device, check_finite)
     for _ in range(3):  # warm-up (and compilation)
         core.step(u_d, r_d)
     n, el = 0, 0.0
@@ -110,6 +118,33 @@ def bench_core(quick: bool = False, device: str = "cpu") -> list[dict]:
                     }
                 )
             )
+    return out
+
+
+def bench_roofline(quick: bool = False, device: str = "cpu", batch: int = 65536) -> list[dict]:
+    """The compiled core at ``batch`` against what bounds it (usv_marl/roofline.py): the work of
+    a vehicle-step, the machine's bandwidth and elementwise rates measured in this run, and
+    the bandwidth and compute bounds they give."""
+    from usv_marl.roofline import account, machine_rates, step_work
+
+    rates = machine_rates(quick)
+    out = [_emit({"name": "machine_rates", **rates, "device": "cpu"})]
+    measured = time_core(batch, True, 0.3 if quick else 1.0, "cpu")
+    work = step_work(*_bench_core(batch, False, "cpu"))
+    out.append(
+        _emit(
+            {
+                "name": "core_roofline",
+                "batch": batch,
+                "value": measured,
+                "unit": "vehicle-steps/s (compiled core)",
+                "bytes_per_vehicle_step": work["bytes"],
+                "elementwise_ops_per_vehicle_step": work["ops"],
+                "transcendental_per_vehicle_step": work["transcendental"],
+                **account(work, rates, measured),
+            }
+        )
+    )
     return out
 
 
@@ -555,6 +590,7 @@ GROUPS = {
     "ddpg": bench_ddpg,
     "finite_check": bench_finite_check,
     "live_eval": bench_live_eval,
+    "roofline": bench_roofline,
 }
 OPT_IN = {  # minutes each: only with --only
     "curriculum": bench_curriculum,
