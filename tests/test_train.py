@@ -1,5 +1,6 @@
 """DDPG training: configs, checkpoints, transfer, and a short run that must learn."""
 
+import copy
 import os
 import subprocess
 import sys
@@ -678,40 +679,102 @@ def test_episode_bookkeeping_sums_the_reward_parts_the_env_reports():
     assert (loop.ep_parts[:, 3] < 0).all()  # the rate penalty of random commands
 
 
-@pytest.mark.slow
-def test_the_compiled_update_takes_the_eager_steps(monkeypatch):
-    """algorithm.compile=true compiles the whole update (losses, backward, both Adam steps,
-    the soft target update). TD3 runs both of its updates, the critic-only one and the one
-    with the actor step, through the code every algorithm shares (about a minute of tracing
-    each, so DDPG, the same function with an actor step every time, is left out): after the same
-    updates from the same weights, every network and target equals the eager agent's to float
-    tolerance. (Dynamo and AOTAutograd trace it as they do for Inductor; the ``aot_eager``
-    backend skips Inductor's C++ code generation, which the benchmark's compiled row runs.)"""
+def _agents(cfg, seed=5):
     from dataclasses import replace
 
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.compilation import Compiled
-    from usv_marl.config import AlgorithmConfig
 
-    real = torch.compile
-    monkeypatch.setattr(torch, "compile", lambda fn, **o: real(fn, backend="aot_eager", **o))
-    cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[32, 32])
-    agents = []
+    out = []
     for compile_ in (False, True):
-        torch.manual_seed(5)
-        agents.append(
+        torch.manual_seed(seed)
+        out.append(
             ActorCriticAgent(replace(cfg, compile=compile_), 6, [-0.5], [0.5], cfg.pf_obs_scale)
         )
-    eager, comp = agents
-    assert isinstance(comp._step, Compiled) and not isinstance(eager._step, Compiled)
-    torch.manual_seed(6)
-    batches = [_batch() for _ in range(4)]
-    for ag in agents:
-        torch.manual_seed(7)  # TD3's target smoothing noise: the same draws for both
-        outs = [ag.update(b) for b in batches]
-    assert not comp._step.fell_back
+    return out
+
+
+def _assert_same_networks(agents):
+    eager, other = agents
     for k in ("actor_network_params", "target_actor_network_params", eager.algorithm.critic_params):
         a, b = (getattr(ag.loss, k).flatten_keys() for ag in agents)
         for key in a.keys():
             torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5)
+    for oa, ob in ((eager.opt_actor, other.opt_actor), (eager.opt_critic, other.opt_critic)):
+        for sa, sb in zip(oa.state.values(), ob.state.values()):
+            torch.testing.assert_close(sa["step"], sb["step"])
+            torch.testing.assert_close(sa["exp_avg_sq"], sb["exp_avg_sq"], rtol=1e-3, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_compiled_update_takes_the_eager_steps():
+    """algorithm.compile=true traces the whole update (TorchRL loss, backward, both Adam steps,
+    the soft target update) once per kind of update and runs it as one Inductor graph. TD3
+    runs both of its graphs, the critic-only update and the one with the actor step; its
+    target smoothing noise is zero here, so that eager and compiled draw nothing that differs.
+    After the same updates from the same weights, every network, target and Adam state equals
+    the eager agent's to float tolerance: the graph reads and writes the agent's own tensors."""
+    from dataclasses import replace
+
+    from usv_marl.config import AlgorithmConfig
+
+    cfg = replace(AlgorithmConfig(), name="td3", policy_delay=2, hidden=[32, 32], target_noise=0.0)
+    agents = _agents(cfg)
+    torch.manual_seed(6)
+    batches = [_batch() for _ in range(6)]
+    for ag in agents:
+        outs = [ag.update(b) for b in batches]
+    comp = agents[1]
+    assert agents[0]._traced is None and not comp._traced.fell_back
+    assert comp._traced.traces == 2  # the critic-only graph and the actor-step graph
+    _assert_same_networks(agents)
     assert all(torch.isfinite(v).all() for v in outs[-1].values())
+    # a load replaces Adam's state tensors: the graphs then update the new ones
+    sd = copy.deepcopy(agents[0].state_dict())
+    for ag in agents:
+        ag.load_state_dict(copy.deepcopy(sd))
+        for b in batches[:2]:
+            ag.update(b)
+    _assert_same_networks(agents)
+    assert comp._traced.traces == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where", ["compile", "trace"])
+def test_a_compile_that_fails_steps_once(monkeypatch, caplog, where):
+    """The call that traces is the update itself. A compile that fails after the trace keeps
+    that step (it is not repeated eagerly); a trace that fails half-way (here: after the whole
+    step ran) puts the state back before the eager step. Either way one line names
+    algorithm.compile, the agent runs eager from then on, and its networks and Adam states are
+    the eager agent's."""
+    from dataclasses import replace
+
+    import torch._inductor
+    import torch.fx.experimental.proxy_tensor as proxy_tensor
+
+    from usv_marl.config import AlgorithmConfig
+
+    def broken(*a, **k):
+        raise RuntimeError("no C++ compiler")
+
+    def trace_that_fails(fn, **kw):
+        def run(*args):
+            fn(*args)  # the whole step, for real
+            raise RuntimeError("no C++ compiler")
+
+        return run
+
+    if where == "compile":
+        monkeypatch.setattr(torch._inductor, "standalone_compile", broken)
+    else:
+        monkeypatch.setattr(proxy_tensor, "make_fx", trace_that_fails)
+    agents = _agents(replace(AlgorithmConfig(), hidden=[16, 16]))
+    torch.manual_seed(6)
+    batches = [_batch() for _ in range(3)]
+    with caplog.at_level("WARNING", logger="usv_marl"):
+        for ag in agents:
+            for b in batches:
+                ag.update(b)
+    assert agents[1]._traced.fell_back
+    lines = [r.getMessage() for r in caplog.records if "algorithm.compile" in r.getMessage()]
+    assert len(lines) == 1 and "no C++ compiler" in lines[0]
+    _assert_same_networks(agents)

@@ -364,13 +364,16 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
             }
         )
     )
-    if not quick:  # algorithm.compile=true: the whole update (losses, backward, Adam, targets)
+    if (
+        not quick
+    ):  # algorithm.compile=true: the whole update (losses, backward, Adam, targets) as one graph
         comp = ActorCriticAgent(
             replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device
         )
         t0 = time.perf_counter()
-        comp.update(batch)
-        warm = time.perf_counter() - t0  # the first update: compilation (with this run's cache)
+        comp.update(batch)  # eager: Adam creates its state
+        comp.update(batch)  # traced and compiled (with this run's kernel cache)
+        warm = time.perf_counter() - t0  # the first two updates: the compile's cost
         ours_c, base2 = rate(comp.update), rate(plain)  # the baseline again, right after
         out.append(
             _emit(
@@ -383,6 +386,33 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                     "compile_s": warm,
                     "ratio_vs_plain_pytorch": ours_c / base2,
                     "plain_pytorch_rerun": base2,
+                    "fell_back": comp._traced.fell_back,
+                }
+            )
+        )
+        # TD3 (twin critics, a critic-only update and one with the actor step: two graphs)
+        td3 = replace(cfg, name="td3", policy_delay=2)
+        eager3 = ActorCriticAgent(td3, 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
+        comp3 = ActorCriticAgent(
+            replace(td3, compile=True), 6, [-0.5], [0.5], td3.pf_obs_scale, device
+        )
+        t0 = time.perf_counter()
+        for _ in range(4):  # eager until both Adams hold state, then each graph traced once
+            comp3.update(batch)
+        warm3 = time.perf_counter() - t0
+        e3, c3 = rate(eager3.update), rate(comp3.update)
+        out.append(
+            _emit(
+                {
+                    "name": "td3_updates_per_s",
+                    "impl": "usv_marl_torchrl_compiled",
+                    "value": c3,
+                    "unit": "updates/s",
+                    "batch": B,
+                    "compile_s": warm3,
+                    "eager": e3,
+                    "ratio_vs_eager": c3 / e3,
+                    "fell_back": comp3._traced.fell_back,
                 }
             )
         )

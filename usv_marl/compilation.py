@@ -1,7 +1,10 @@
 """``torch.compile`` for the package: a persistent compile cache and a fall-back to eager.
 
-Every compiled function of usv_marl (the envs' whole step, the core's closed loop, the
-learner's update) is a ``Compiled``:
+Every compiled function of usv_marl is one of three wrappers: ``Traced`` (the envs' whole
+step: a pure function traced once and called without Dynamo), ``TracedInPlace`` (the
+learner's update: a step that updates parameters and optimiser states in place, traced
+the same way) and ``Compiled`` (``torch.compile`` behind Dynamo's guards: the core's closed
+loop, a step with a learned heading policy). All three share:
 
 - **A persistent cache.** Inductor keeps the kernels it built in ``TORCHINDUCTOR_CACHE_DIR``,
   by default a folder under the temporary directory that a reboot or a cluster node's
@@ -11,9 +14,10 @@ learner's update) is a ``Compiled``:
   startup`` measures the first step cold and warm).
 - **A fall-back.** A compile that fails (no C++ compiler, an unsupported platform or torch
   build) runs the function eagerly instead, with one warning line that names the setting
-  which asked for the compile, never a traceback. The compiled functions are pure, so the
-  failed call is simply run again eagerly; an error the eager function raises as well is the
-  caller's own and propagates unchanged.
+  which asked for the compile, never a traceback. A pure function's failed call is simply
+  run again eagerly; an error the eager function raises as well is the caller's own and
+  propagates unchanged. An in-place step is never run twice: a trace that fails puts the
+  state back first, and a compile that fails after the trace keeps the trace's step.
 """
 
 from __future__ import annotations
@@ -191,3 +195,109 @@ class Traced:
         )
         self.traces += 1
         return layout, graph, out_layout[-1]
+
+
+def _addcdiv_scalar_tensor_(selfs, tensors1, tensors2, scalars):
+    """``aten._foreach_addcdiv_.Tensor`` (Adam's step under a trace: one scale per tensor, in a
+    tensor) as per-tensor ops, which Inductor's fake-tensor pass accepts and fuses."""
+    aten = torch.ops.aten
+    for i, (x, a, b) in enumerate(zip(selfs, tensors1, tensors2)):
+        aten.add_.Tensor(x, aten.mul.Tensor(aten.div.Tensor(a, b), aten.select.int(scalars, 0, i)))
+
+
+class TracedInPlace:
+    """``fn(td, *flags)``, a step that reads the tensors of the TensorDict ``td`` and reads and
+    updates in place a fixed set of persistent tensors (``state()``: parameters, buffers,
+    optimiser states), traced once per ``flags`` with ``make_fx`` and compiled by Inductor
+    (``torch._inductor.standalone_compile``). The graph's inputs are the persistent tensors
+    and ``td``'s leaves; its in-place writes go to the same storage as ``fn``'s would. It is
+    then called directly with those tensors: no Python between the ops, no Dynamo frame, no
+    guards (a learner's update: ``python -m usv_marl.bench --only ddpg``).
+
+    The trace is taken through the objects themselves: ``make_fx`` tracks its inputs by
+    identity, so every use inside ``fn`` of a tensor that ``state()`` returns becomes a use
+    of the graph's input. A tensor that ``fn`` reaches some other way (a copy, a ``.data``
+    alias, a cached detached view) would be baked into the graph as a constant; the build
+    refuses any such graph (and the call then falls back to eager with the one warning line
+    naming ``setting``). The trace runs ``fn`` for real, so the call that traces is itself
+    the step.
+
+    The caller's part of the contract: ``state()`` returns the same tensors, in the same order,
+    until it calls ``refresh()`` (after a load that replaces them); ``fn``'s control flow
+    depends only on ``flags`` and on shapes (a new signature of ``td``'s keys, shapes or dtypes
+    traces again); and anything ``fn`` creates lazily on its first call (an optimiser's state)
+    exists before the first traced call (``ready`` says when)."""
+
+    def __init__(
+        self,
+        fn: Callable,
+        state: Callable[[], list[torch.Tensor]],
+        setting: str,
+        prepare: Callable[[], None] | None = None,
+    ) -> None:
+        use_persistent_cache()
+        self.eager = fn
+        self.state = state
+        self.setting = setting
+        self.prepare = prepare  # called before each trace (e.g. to drop cached views)
+        self.fell_back = False
+        self.traces = 0
+        self._graphs: dict = {}
+        self.refresh()
+
+    def refresh(self) -> None:
+        """The persistent tensors may have been replaced: read ``state()`` again."""
+        self._state = list(self.state())
+        self._detached = [t.detach() for t in self._state]
+
+    def __call__(self, td, *flags):
+        if self.fell_back:
+            return self.eager(td, *flags)
+        items = tuple(td.items(True, True))
+        sig = (flags, tuple((k, v.shape, v.dtype, v.device) for k, v in items))
+        graph = self._graphs.get(sig)
+        if graph is None:
+            return self._trace(td, flags, sig, [v for _, v in items])
+        return graph(*self._detached, *(v for _, v in items))
+
+    def _trace(self, td, flags, sig, leaves):
+        """Trace (which is this call's step), then compile; a failure falls back to eager."""
+        from torch._inductor import standalone_compile
+        from torch.fx.experimental.proxy_tensor import make_fx
+
+        if self.prepare is not None:
+            self.prepare()
+        self.refresh()
+        backup = [t.clone() for t in self._detached]
+        out = []
+
+        def flat_fn(*_):  # the inputs are used through the objects themselves
+            out.append(tuple(self.eager(td, *flags)))
+            return out[-1]
+
+        decompositions = {torch.ops.aten._foreach_addcdiv_.Tensor: _addcdiv_scalar_tensor_}
+        try:
+            with torch.compiler._compile_session_context():  # step counts stay tensors
+                gm = make_fx(flat_fn, decomposition_table=decompositions)(*self._state, *leaves)
+        except Exception as err:  # the state may be half-updated: put it back, step eagerly
+            torch._foreach_copy_(self._detached, backup)
+            self.fell_back = True
+            _warn_fell_back(self.setting, err)
+            return self.eager(td, *flags)
+        result = tuple(t.detach() for t in out[-1])
+        try:
+            baked = [n.target for n in gm.graph.nodes if n.op == "get_attr"]
+            if baked:
+                raise RuntimeError(
+                    f"the traced step closes over {len(baked)} tensors that are not its "
+                    f"state (first: {baked[0]})"
+                )
+            example = [*self._detached, *leaves]
+            self._graphs[sig] = standalone_compile(
+                gm, example, dynamic_shapes="from_example_inputs"
+            )
+            self.traces += 1
+        except Exception as err:  # the step is done (the trace ran it): eager from the next
+            self.fell_back = True
+            _warn_fell_back(self.setting, err)
+        return result

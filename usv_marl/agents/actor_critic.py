@@ -42,7 +42,7 @@ from torchrl.modules import (
 )
 from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
-from usv_marl.compilation import Compiled
+from usv_marl.compilation import TracedInPlace
 from usv_marl.config import AlgorithmConfig, check_ensemble_rule
 
 
@@ -78,8 +78,8 @@ class ForeachSoftUpdate(SoftUpdate):
         src, tgt = [], []
         for key, source in self._sources.items(True, True):
             key = key if isinstance(key, tuple) else (key,)
-            src.append(source.data)
-            tgt.append(self._targets.get(("target_" + key[0], *key[1:])).data)
+            src.append(source)  # the loss's own tensors, not .data aliases: a traced update
+            tgt.append(self._targets.get(("target_" + key[0], *key[1:])))  # sees them as inputs
         self._pairs = (tgt, src)
 
     @torch.no_grad()
@@ -310,10 +310,9 @@ class ActorCriticAgent:
         # a frozen actor the actor's updates are pulled toward (anchor_to), None: off
         self.anchor: nn.Module | None = None
         self.anchor_weight = 0.0
-        # the whole update (losses, backward, optimiser steps, target update) compiled, or eager
-        self._step = (
-            Compiled(self._update_step, "algorithm.compile") if cfg.compile else self._update_step
-        )
+        # the whole update (losses, backward, optimiser steps, target update) traced and
+        # compiled once, or eager
+        self._traced = self._make_traced() if cfg.compile else None
 
     def anchor_to(self, weight: float) -> None:
         """Pull the actor toward a frozen copy of itself as it is now (a transferred stage's
@@ -323,6 +322,37 @@ class ActorCriticAgent:
         squared distance of the action ``a`` from the anchor's ``a_0`` in half-ranges."""
         self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
         self.anchor_weight = float(weight)
+        if self._traced is not None:  # the update changed: trace it again
+            self._traced = self._make_traced()
+
+    def _make_traced(self) -> TracedInPlace:
+        return TracedInPlace(
+            self._update_step, self._update_state, "algorithm.compile", self.loss._erase_cache
+        )
+
+    def _optimisers_stepped(self) -> bool:
+        """Both Adams hold a state for every trainable tensor (their groups also list the
+        networks' buffers, which never get one)."""
+        return all(
+            opt.state.get(p)
+            for opt in (self.opt_actor, self.opt_critic)
+            for g in opt.param_groups
+            for p in g["params"]
+            if p.requires_grad
+        )
+
+    def _update_state(self) -> list[Tensor]:
+        """Every tensor an update reads or writes besides the batch: the loss's parameters and
+        buffers (the target networks among them), both optimisers' states and the anchor's."""
+        state = [*self.loss.parameters(), *self.loss.buffers()]
+        for opt in (self.opt_actor, self.opt_critic):
+            for group in opt.param_groups:
+                for p in group["params"]:
+                    st = opt.state.get(p, {})  # (a read of opt.state[p] would create it)
+                    state += [st[k] for k in sorted(st) if isinstance(st[k], Tensor)]
+        if self.anchor is not None:
+            state += [*self.anchor.parameters(), *self.anchor.buffers()]
+        return state
 
     def exploration_scale(self) -> float:
         s = getattr(self.noise, "sigma", None)
@@ -335,10 +365,15 @@ class ActorCriticAgent:
         update (with ``actor`` false: no actor step, and a target update every call, while the
         critic alone learns the value of the current actor). Returns ``loss_actor``,
         ``loss_critic`` and ``q_value`` (the predicted Q values). With ``algorithm.compile`` the
-        whole of it is one compiled function (``_update_step``)."""
+        whole of it (``_update_step``) is one compiled graph, traced on the first update after
+        both optimisers have stepped (``compilation.TracedInPlace``)."""
         self.critic_steps += 1
         actor_step = actor and self.critic_steps % int(self.cfg.policy_delay) == 0
-        loss_actor, loss_critic, q_value = self._step(batch, actor_step)
+        # traced once both optimisers hold their state (Adam creates it on its first step)
+        if self._traced is not None and self._optimisers_stepped():
+            loss_actor, loss_critic, q_value = self._traced(batch, actor_step)
+        else:
+            loss_actor, loss_critic, q_value = self._update_step(batch, actor_step)
         if not actor:  # the critic's target follows it (the target actor stays the actor)
             self.target.step()
         return {"loss_actor": loss_actor, "loss_critic": loss_critic, "q_value": q_value}
@@ -382,5 +417,7 @@ class ActorCriticAgent:
             # the saved groups carry their run's kernel flags: keep this config's
             for group in opt.param_groups:
                 group.update(kernel)
+        if self._traced is not None:  # the optimisers' states are new tensors
+            self._traced.refresh()
         self.noise.load_state_dict(sd["noise"])
         self.critic_steps = int(sd.get("critic_steps", 0))
