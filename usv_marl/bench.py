@@ -364,9 +364,8 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
             }
         )
     )
-    if (
-        not quick
-    ):  # algorithm.compile=true: the whole update (losses, backward, Adam, targets) as one graph
+    # algorithm.compile=true: the whole update (losses, backward, Adam, targets) as one graph
+    if not quick:
         comp = ActorCriticAgent(
             replace(cfg, compile=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device
         )

@@ -226,7 +226,7 @@ class TracedInPlace:
     until it calls ``refresh()`` (after a load that replaces them); ``fn``'s control flow
     depends only on ``flags`` and on shapes (a new signature of ``td``'s keys, shapes or dtypes
     traces again); and anything ``fn`` creates lazily on its first call (an optimiser's state)
-    exists before the first traced call (``ready`` says when)."""
+    exists before the first call of this wrapper (the agent calls ``fn`` eagerly until then)."""
 
     def __init__(
         self,
