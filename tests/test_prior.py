@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -87,10 +88,12 @@ def test_the_critic_alone_learns_while_the_actor_stays():
     assert not all(torch.equal(a, b) for a, b in zip(target0, target1, strict=True))
 
 
-def test_a_stage_with_the_prior_starts_from_the_cloned_law(tmp_path):
+@pytest.mark.parametrize("average", [[], ["algorithm.actor_average_rate=0.01"]], ids=["", "avg"])
+def test_a_stage_with_the_prior_starts_from_the_cloned_law(tmp_path, average):
     """A tiny pf_source stage end to end: the law acts for the first 400 frames, the actor is
     fitted to it, and (prior_critic_updates above the stage's updates) only the critic learns
-    after that, so the stage's actor is the cloned law."""
+    after that, so the stage's actor is the cloned law; with an actor average, the average
+    starts at the cloned actor, so the handed-on average is the cloned law too."""
     from hydra import compose, initialize_config_dir
 
     from tests.conftest import CONF_DIR
@@ -117,6 +120,7 @@ def test_a_stage_with_the_prior_starts_from_the_cloned_law(tmp_path):
                 "progress=false",
                 "threads=1",
                 f"runs_dir={tmp_path}/runs",
+                *average,
             ],
         )
     previous = torch.get_num_threads()

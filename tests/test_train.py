@@ -30,6 +30,7 @@ def train_cfg(*overrides):
         # one key: in training algorithm.tau follows budget.tau
         (["+experiment=pf_source", "algorithm.tau=0.01"], "^algorithm.tau: follows budget.tau"),
         (["+experiment=pf_source", "algorithm.noise=brown"], "algorithm.noise"),
+        (["+experiment=pf_source", "algorithm.actor_average_rate=1"], "^algorithm.actor_average"),
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
@@ -778,3 +779,90 @@ def test_a_compile_that_fails_steps_once(monkeypatch, caplog, where):
     lines = [r.getMessage() for r in caplog.records if "algorithm.compile" in r.getMessage()]
     assert len(lines) == 1 and "no C++ compiler" in lines[0]
     _assert_same_networks(agents)
+
+
+def test_the_actor_average_is_the_polyak_average_of_the_actor_steps():
+    """With algorithm.actor_average_rate = r the average moves by r toward the actor after each
+    actor step (TD3: every second update) and survives a state_dict round trip; off, the policy
+    is the actor."""
+    from dataclasses import replace
+
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.config import AlgorithmConfig
+
+    r = 0.3
+    cfg = replace(AlgorithmConfig(name="td3", policy_delay=2), hidden=[16, 16], batch_size=8)
+    torch.manual_seed(0)
+    agent = ActorCriticAgent(replace(cfg, actor_average_rate=r), 6, [-0.5], [0.5])
+    expected = [p.detach().clone() for p in agent.actor.parameters()]
+    batch = _batch(8)
+    for i in range(5):
+        before = [p.detach().clone() for p in agent.actor.parameters()]
+        agent.update(batch)
+        actor_step = (i + 1) % 2 == 0
+        now = list(agent.actor.parameters())
+        assert any(not torch.equal(a, b) for a, b in zip(before, now)) == actor_step
+        if actor_step:
+            expected = [e + r * (p.detach() - e) for e, p in zip(expected, now)]
+        for e, a in zip(expected, agent.average.parameters()):
+            torch.testing.assert_close(a, e)
+    assert agent.policy is agent.average and not any(
+        torch.equal(a, p) for a, p in zip(agent.average.parameters(), agent.actor.parameters())
+    )
+    torch.manual_seed(1)
+    again = ActorCriticAgent(replace(cfg, actor_average_rate=r), 6, [-0.5], [0.5])
+    again.load_state_dict(agent.state_dict())
+    pairs = zip(again.average.parameters(), agent.average.parameters())
+    assert all(torch.equal(a, b) for a, b in pairs)
+    off = ActorCriticAgent(cfg, 6, [-0.5], [0.5])
+    assert off.average is None and off.policy is off.actor and "average" not in off.state_dict()
+
+
+def test_a_stage_hands_on_the_actor_average(tmp_path):
+    """With algorithm.actor_average_rate a stage exports the average as actor.pt and the online
+    actor as actor_online.pt (with its live evaluation in metrics.json), and a transferred
+    stage continues from the average: its actor and its average both start there."""
+    from usv_marl.agents.actor_critic import ActorCriticAgent
+    from usv_marl.train import run_curriculum
+
+    nets = ("actor_network_params", "target_actor_network_params")
+    cfg = train_cfg(
+        "+experiment=pf_target",
+        "budget.pf_frames=800",
+        "budget.pf_transfer_frames=400",
+        "budget.num_envs=4",
+        "budget.init_random_frames=200",
+        "budget.updates_per_step=2",
+        "live_eval.points=1",
+        "live_eval.gif=false",
+        "algorithm.hidden=[32,32]",
+        "algorithm.actor_average_rate=0.05",
+        "scenario.duration=10",
+        f"runs_dir={tmp_path}/runs",
+        "progress=false",
+    )
+    source, target = run_curriculum(cfg, tmp_path / "out")["stages"]
+    for st in (source, target):
+        d = Path(st["actor"]).parent
+        avg = torch.load(st["actor"], weights_only=True)["actor"]
+        online = torch.load(d / "actor_online.pt", weights_only=True)["actor"]
+        assert any(not torch.equal(v, online[k]) for k, v in avg.items())
+        ck = safe_load(st["checkpoint"])
+        assert all(torch.equal(v, ck["agent"]["average"][k]) for k, v in avg.items())
+        # the stage's actor and target actor are the average (what a transfer starts from)
+        ag = ActorCriticAgent(cfg.algorithm, 6, [-0.5], [0.5], cfg.algorithm.pf_obs_scale)
+        ag.loss.load_state_dict(ck["agent"]["loss"])
+        assert all(torch.equal(v, avg[k]) for k, v in ag.actor.state_dict().items())
+        a, t = (getattr(ag.loss, n).flatten_keys() for n in nets)
+        assert all(torch.equal(v, t[k]) for k, v in a.items())
+        # the online actor's live evaluation, beside the average's
+        online_eval = st["metrics"]["online_actor"]
+        assert "cross_track_rmse" in online_eval and set(online_eval) <= set(st["metrics"])
+    # the target stage's average started at the source's average: after 400 frames it is still
+    # closer to it than the target stage's online actor is
+    src = torch.load(source["actor"], weights_only=True)["actor"]
+    d = Path(target["actor"]).parent
+    tgt_avg = torch.load(target["actor"], weights_only=True)["actor"]
+    tgt_online = torch.load(d / "actor_online.pt", weights_only=True)["actor"]
+    gap = lambda a: sum(float((a[k] - src[k]).pow(2).sum()) for k in src)
+    assert 0 < gap(tgt_avg) < gap(tgt_online)

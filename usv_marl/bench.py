@@ -297,6 +297,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
             {
                 "name": "ddpg_updates_per_s",
                 "impl": "usv_marl_torchrl",
+                "config": "default",
                 "value": ours,
                 "unit": "updates/s",
                 "batch": B,
@@ -379,6 +380,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                 {
                     "name": "ddpg_updates_per_s",
                     "impl": "usv_marl_torchrl_compiled",
+                    "config": "algorithm.compile=true",
                     "value": ours_c,
                     "unit": "updates/s",
                     "batch": B,
@@ -422,41 +424,49 @@ def bench_curriculum(
     quick: bool = False, device: str = "cpu", experiment: str = "pf_target"
 ) -> list[dict]:
     """Wall-clock of a whole default-budget curriculum from scratch (``cache=false``, a fresh
-    runs_dir), per stage and in total, against the issue's goals (opt-in: minutes)."""
+    runs_dir), per stage and in total, against the issue's goals, and the same curriculum with
+    the compiled update (``algorithm.compile=true``) right after it: its ratio to the default
+    includes every compile (opt-in: minutes)."""
     import json
     import subprocess
     import sys
     import tempfile
 
     goal = {"pf_target": 300.0, "formation": 600.0}.get(experiment)
-    with tempfile.TemporaryDirectory() as d:
-        cmd = [
-            sys.executable,
-            "-m",
-            "usv_marl.train",
-            f"+experiment={experiment}",
-            "cache=false",
-            f"runs_dir={d}",
-            f"hydra.run.dir={d}/out",
-            "progress=false",
-            f"device={device}",
-            f"threads={torch.get_num_threads()}",
-        ]
-        if quick:
-            cmd += [
-                "budget.pf_frames=4000",
-                "budget.pf_transfer_frames=2000",
-                "budget.formation_frames=4000",
-                "live_eval.points=1",
+
+    def train(*extra: str) -> tuple[float, dict]:
+        with tempfile.TemporaryDirectory() as d:
+            cmd = [
+                sys.executable,
+                "-m",
+                "usv_marl.train",
+                f"+experiment={experiment}",
+                "cache=false",
+                f"runs_dir={d}",
+                f"hydra.run.dir={d}/out",
+                "progress=false",
+                f"device={device}",
+                f"threads={torch.get_num_threads()}",
+                *extra,
             ]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        total = time.perf_counter() - t0
-        summary = json.loads((Path(d) / "out" / "train_summary.json").read_text())
+            if quick:
+                cmd += [
+                    "budget.pf_frames=4000",
+                    "budget.pf_transfer_frames=2000",
+                    "budget.formation_frames=4000",
+                    "live_eval.points=1",
+                ]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            total = time.perf_counter() - t0
+            return total, json.loads((Path(d) / "out" / "train_summary.json").read_text())
+
+    total, summary = train()
     out = [
         _emit(
             {
                 "name": "curriculum_stage_wall_s",
+                "config": "default",
                 "experiment": experiment,
                 "stage": st["name"],
                 "value": st["metrics"]["wall_s"],
@@ -467,6 +477,7 @@ def bench_curriculum(
     ]
     rec = {
         "name": "curriculum_wall_s",
+        "config": "default",
         "experiment": experiment,
         "value": total,
         "unit": "s",
@@ -475,6 +486,9 @@ def bench_curriculum(
     }
     if goal and not quick:
         rec |= {"goal_s": goal, "ratio_vs_goal": total / goal}
+    if not quick:
+        compiled, _ = train("algorithm.compile=true")
+        rec |= {"compiled_update_s": compiled, "compiled_update_speedup": total / compiled}
     out.append(_emit(rec))
     return out
 

@@ -369,7 +369,7 @@ class AlgorithmConfig:
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])  # X_F (rad, rad/s)
     # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
     fused_adam: bool = False
-    compile: bool = False  # torch.compile the whole update (losses, backward, Adam, targets)
+    compile: bool = False  # the whole update (losses, backward, Adam, targets) as one graph
     policy_delay: int = 1  # critic steps per actor step and target update (TD3: 2)
     # TD3's target policy smoothing (unused by DDPG): std, fraction of the action half-range
     target_noise: float = 0.2
@@ -396,6 +396,10 @@ class AlgorithmConfig:
     # on the mean squared action gap in half-ranges against the actor loss scaled to 1
     # (ActorCriticAgent.anchor_to; not in the letter, docs/training.md); 0: off
     transfer_actor_anchor: float = 0.0
+    # a Polyak average of the actor's weights, a_bar <- a_bar + rate (a - a_bar) after each actor
+    # step, is what a stage evaluates and hands on (ActorCriticAgent.average; not in the letter,
+    # docs/training.md); the online actor still explores and learns; 0: off, the online actor
+    actor_average_rate: float = 0.0
 
 
 @dataclass
@@ -900,6 +904,11 @@ def validate_train(c) -> None:
         f"must be 'gaussian' or 'ou', got {a.noise!r}",
     )
     check(0 < a.tau <= 1, "algorithm.tau", f"must be in (0, 1], got {a.tau}")
+    check(
+        0 <= a.actor_average_rate < 1,
+        "algorithm.actor_average_rate",
+        f"must be in [0, 1), got {a.actor_average_rate}",
+    )
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
     check(
         not a.critic_previous_action or a.name == "ddpg",

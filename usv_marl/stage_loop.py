@@ -271,6 +271,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
                 f"train both stages with the same algorithm.critic_previous_action"
             )
         agent.loss.load_state_dict(ck["agent"]["loss"])
+        agent.restart_average()  # the average (if any) starts at the transferred actor
         if algo.transfer_actor_anchor > 0:  # the source's actor anchors this stage's
             agent.anchor_to(algo.transfer_actor_anchor)
     rb = TensorDictReplayBuffer(
@@ -454,6 +455,7 @@ class StageRun:
             from usv_marl.agents.prior import imitate
 
             imitate(su.agent, su.rb.sample, su.prior, int(su.algo.prior_fit_updates))
+            su.agent.restart_average()  # the average (if any) starts at the cloned actor
         for _ in range(su.updates_per_step):
             losses = su.agent.update(su.rb.sample(), actor=loop.updates >= critic_only)
             loop.updates += 1
@@ -478,7 +480,7 @@ class StageRun:
         if frames >= loop.next_eval or done:
             loop.next_eval += self.eval_every
             tic = time.perf_counter()
-            loop.last_eval = self.live(su.agent.actor)
+            loop.last_eval = self.live(su.agent.policy)
             self.watch.add("eval", time.perf_counter() - tic)
             _convenience(_log_eval, board, self.task, loop.last_eval, frames, stage.name, cfg)
             key = (
@@ -492,7 +494,7 @@ class StageRun:
         if stage.select != "last" and (frames >= loop.next_val or done):
             loop.next_val += cfg.budget.validation_every_frames
             tic = time.perf_counter()
-            v = {**validate_actor(cfg, stage, su.agent.actor, su.pf_heading), "frames": frames}
+            v = {**validate_actor(cfg, stage, su.agent.policy, su.pf_heading), "frames": frames}
             self.watch.add("eval", time.perf_counter() - tic)
             loop.validations.append(v)
             if loop.best_validation() is v:
@@ -559,12 +561,24 @@ class StageRun:
             }
             if best["frames"] != frames:
                 su.agent.load_state_dict(loop.best_state)
-                last_eval = self.live(su.agent.actor)
+                last_eval = self.live(su.agent.policy)
             print(
                 f"[{stage.name}] selected the policy of {best['frames']} frames "
                 f"(validation score {best['score'] if 'score' in best else best['return']})",
                 file=sys.stderr,
             )
+        if su.agent.average is not None:
+            # hand on the average; the online actor is kept beside it, with its live evaluation
+            about = {"stage": stage.name, "frames": selection.get("selected_frames", frames)}
+            online = actor_payload(
+                su.agent, task, su.obs_dim, su.obs_scale, {**about, "online": True}
+            )
+            atomic_save(online, stage_dir / "actor_online.pt")
+            online_eval = self.live(su.agent.actor)
+            selection["online_actor"] = {
+                k: v for k, v in online_eval.items() if isinstance(v, float)
+            }
+            su.agent.hand_on_average()
         metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
         metrics.update(selection)
         if task == "formation":

@@ -80,6 +80,7 @@ _ONLY_WHEN_ON = {
     ("env", "random_route"): {"env": ("random_route", "acceptance_radius")},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
+    ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
 }
 
 # budget keys that only matter to a stage with select: best

@@ -310,6 +310,10 @@ class ActorCriticAgent:
         # a frozen actor the actor's updates are pulled toward (anchor_to), None: off
         self.anchor: nn.Module | None = None
         self.anchor_weight = 0.0
+        # a Polyak average of the actor's weights (algorithm.actor_average_rate), None: off
+        self.average: nn.Module | None = None
+        if cfg.actor_average_rate > 0:
+            self.average = copy.deepcopy(self.actor).requires_grad_(False)
         # the whole update (losses, backward, optimiser steps, target update) traced and
         # compiled once, or eager
         self._traced = self._make_traced() if cfg.compile else None
@@ -324,6 +328,42 @@ class ActorCriticAgent:
         self.anchor_weight = float(weight)
         if self._traced is not None:  # the update changed: trace it again
             self._traced = self._make_traced()
+
+    @property
+    def policy(self) -> nn.Module:
+        """The deterministic actor a stage evaluates and hands on: the Polyak average of the
+        actor with ``algorithm.actor_average_rate`` (not in the letter; in the spirit of
+        Nikishin et al. 2018, "Improving stability in deep RL with weight averaging"), else the
+        actor itself. Exploration and the losses always use the actor."""
+        return self.actor if self.average is None else self.average
+
+    @torch.no_grad()
+    def restart_average(self) -> None:
+        """The average starts again at the actor as it is now (a transferred stage's start, or
+        the actor cloned by the jump-start)."""
+        if self.average is not None:
+            torch._foreach_copy_(list(self.average.parameters()), list(self.actor.parameters()))
+
+    @torch.no_grad()
+    def hand_on_average(self) -> None:
+        """The actor and the target actor take the average's weights (a stage's end: the next
+        stage and the exported actor continue from the average; the critics stay)."""
+        if self.average is None:
+            return
+        torch._foreach_copy_(list(self.actor.parameters()), list(self.average.parameters()))
+        actor = self.loss.actor_network_params.flatten_keys()
+        target = self.loss.target_actor_network_params.flatten_keys()
+        for k in actor.keys():
+            target[k].copy_(actor[k])
+
+    @torch.no_grad()
+    def _step_average(self) -> None:
+        """a_bar <- a_bar + rate (a - a_bar), once per actor step (TD3: every policy_delay updates)."""
+        torch._foreach_lerp_(
+            list(self.average.parameters()),
+            list(self.actor.parameters()),
+            float(self.cfg.actor_average_rate),
+        )
 
     def _make_traced(self) -> TracedInPlace:
         return TracedInPlace(
@@ -376,6 +416,8 @@ class ActorCriticAgent:
             loss_actor, loss_critic, q_value = self._update_step(batch, actor_step)
         if not actor:  # the critic's target follows it (the target actor stays the actor)
             self.target.step()
+        if actor_step and self.average is not None:
+            self._step_average()
         return {"loss_actor": loss_actor, "loss_critic": loss_critic, "q_value": q_value}
 
     def _update_step(self, batch: TensorDict, actor_step: bool):
@@ -407,6 +449,7 @@ class ActorCriticAgent:
             "opt_critic": self.opt_critic.state_dict(),
             "noise": self.noise.state_dict(),
             "critic_steps": self.critic_steps,
+            **({} if self.average is None else {"average": self.average.state_dict()}),
         }
 
     def load_state_dict(self, sd: dict) -> None:
@@ -421,3 +464,8 @@ class ActorCriticAgent:
             self._traced.refresh()
         self.noise.load_state_dict(sd["noise"])
         self.critic_steps = int(sd.get("critic_steps", 0))
+        if self.average is not None:  # a state saved without an average starts one at its actor
+            if "average" in sd:
+                self.average.load_state_dict(sd["average"])
+            else:
+                self.restart_average()
