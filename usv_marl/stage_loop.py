@@ -574,12 +574,9 @@ class StageRun:
                 su.agent, task, su.obs_dim, su.obs_scale, {**about, "online": True}
             )
             atomic_save(online, stage_dir / "actor_online.pt")
-            online_eval = self.live(su.agent.actor)
-            selection["online_actor"] = {
-                k: v for k, v in online_eval.items() if isinstance(v, float)
-            }
+            selection["online_actor"] = _public(self.live(su.agent.actor))
             su.agent.hand_on_average()
-        metrics = {k: v for k, v in (last_eval or {}).items() if not k.startswith("_")}
+        metrics = _public(last_eval) or {}
         metrics.update(selection)
         if task == "formation":
             metrics["pf_checkpoint"] = str(self.pf_checkpoint)

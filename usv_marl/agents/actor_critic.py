@@ -314,6 +314,8 @@ class ActorCriticAgent:
         self.average: nn.Module | None = None
         if cfg.actor_average_rate > 0:
             self.average = copy.deepcopy(self.actor).requires_grad_(False)
+            # (average, actor) parameter lists, held once: load_state_dict copies into them
+            self._average_pairs = (list(self.average.parameters()), list(self.actor.parameters()))
         # the whole update (losses, backward, optimiser steps, target update) traced and
         # compiled once, or eager
         self._traced = self._make_traced() if cfg.compile else None
@@ -342,7 +344,7 @@ class ActorCriticAgent:
         """The average starts again at the actor as it is now (a transferred stage's start, or
         the actor cloned by the jump-start)."""
         if self.average is not None:
-            torch._foreach_copy_(list(self.average.parameters()), list(self.actor.parameters()))
+            torch._foreach_copy_(*self._average_pairs)
 
     @torch.no_grad()
     def hand_on_average(self) -> None:
@@ -350,7 +352,8 @@ class ActorCriticAgent:
         stage and the exported actor continue from the average; the critics stay)."""
         if self.average is None:
             return
-        torch._foreach_copy_(list(self.actor.parameters()), list(self.average.parameters()))
+        average, actor_params = self._average_pairs
+        torch._foreach_copy_(actor_params, average)
         actor = self.loss.actor_network_params.flatten_keys()
         target = self.loss.target_actor_network_params.flatten_keys()
         for k in actor.keys():
@@ -359,11 +362,7 @@ class ActorCriticAgent:
     @torch.no_grad()
     def _step_average(self) -> None:
         """a_bar <- a_bar + rate (a - a_bar), once per actor step (TD3: every policy_delay updates)."""
-        torch._foreach_lerp_(
-            list(self.average.parameters()),
-            list(self.actor.parameters()),
-            float(self.cfg.actor_average_rate),
-        )
+        torch._foreach_lerp_(*self._average_pairs, float(self.cfg.actor_average_rate))
 
     def _make_traced(self) -> TracedInPlace:
         return TracedInPlace(
