@@ -31,6 +31,7 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "algorithm.tau=0.01"], "^algorithm.tau: follows budget.tau"),
         (["+experiment=pf_source", "algorithm.noise=brown"], "algorithm.noise"),
         (["+experiment=pf_source", "algorithm.actor_average_rate=1"], "^algorithm.actor_average"),
+        (["+experiment=pf_source", "algorithm.actor_rate_penalty=-1"], "^algorithm.actor_rate_pen"),
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),

@@ -400,6 +400,11 @@ class AlgorithmConfig:
     # step, is what a stage evaluates and hands on (ActorCriticAgent.average; not in the letter,
     # docs/training.md); the online actor still explores and learns; 0: off, the online actor
     actor_average_rate: float = 0.0
+    # each actor step also pays c_a ((pi(s') - pi(s)) / dt)^2, the squared rate of the actor's own
+    # command over one control period (s' the observation dt later; in the units of the target
+    # reward's c r_d_dot^2), in every stage (ActorCriticAgent; not in the letter, docs/training.md);
+    # 0: off
+    actor_rate_penalty: float = 0.0
 
 
 @dataclass
@@ -922,6 +927,7 @@ def validate_train(c) -> None:
         "prior_critic_updates",
         "transfer_critic_updates",
         "transfer_actor_anchor",
+        "actor_rate_penalty",
     ):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")

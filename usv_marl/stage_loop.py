@@ -32,7 +32,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
-from usv_marl.agents.actor_critic import PREVIOUS_ACTION, ActorCriticAgent
+from usv_marl.agents.actor_critic import NEXT_STEP_OBSERVATION, PREVIOUS_ACTION, ActorCriticAgent
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, safe_load
 from usv_marl.cli import check_finite_metrics
 from usv_marl.config import TASK_GROUP
@@ -147,11 +147,15 @@ class NStep:
     bootstrap would need gamma^k with k < n; that is n - 1 transitions per episode.
     """
 
-    def __init__(self, n: int, gamma: float, inputs=()):
+    def __init__(self, n: int, gamma: float, inputs=(), keep_next_step: bool = False):
         self.n, self.gamma, self.window = n, gamma, []
         self.inputs = ("observation", *inputs)  # what "next" holds of the step n later
+        # also keep the observation one step later as NEXT_STEP_OBSERVATION (for any n)
+        self.keep_next_step = keep_next_step
 
     def push(self, tr: TensorDict) -> TensorDict | None:
+        if self.keep_next_step:
+            tr[NEXT_STEP_OBSERVATION] = tr["next", "observation"]
         if self.n == 1:
             return tr
         self.window.append(tr)
@@ -250,8 +254,10 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     # the asymmetric critic reads the previous command (path following only: r_F has no term in it)
     prev = bool(algo.critic_previous_action) and task == "path_following"
     critic_inputs = (PREVIOUS_ACTION,) if prev else ()
-    agent = ActorCriticAgent(algo, obs_dim, low, high, obs_scale, cfg.device, prev)
-    nstep = NStep(int(b.n_step), algo.gamma, critic_inputs)
+    agent = ActorCriticAgent(
+        algo, obs_dim, low, high, obs_scale, cfg.device, prev, control_period=float(cfg.sim.dt)
+    )
+    nstep = NStep(int(b.n_step), algo.gamma, critic_inputs, algo.actor_rate_penalty > 0)
     agent.loss.make_value_estimator(gamma=algo.gamma ** int(b.n_step))
     if init is not None:  # transfer: every network parameter (actor, critic(s) and their targets)
         ck = safe_load(init)

@@ -81,6 +81,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
+    ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
 }
 
 # budget keys that only matter to a stage with select: best

@@ -45,6 +45,10 @@ from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 from usv_marl.compilation import TracedInPlace
 from usv_marl.config import AlgorithmConfig, check_ensemble_rule
 
+# a transition's observation one control period later, kept beside n-step "next" observations
+# when the actor pays for the rate of its command (algorithm.actor_rate_penalty; NStep)
+NEXT_STEP_OBSERVATION = "next_step_observation"
+
 
 def make_adam(
     params, lr: float, cfg: AlgorithmConfig, device, weight_decay: float = 0.0
@@ -257,8 +261,15 @@ class ActorCriticAgent:
         obs_scale=None,
         device="cpu",
         critic_previous_action: bool = False,
+        control_period: float | None = None,
     ):
         self.cfg = cfg
+        if cfg.actor_rate_penalty > 0 and not (control_period and control_period > 0):
+            raise ValueError(
+                "algorithm.actor_rate_penalty needs the control period (ActorCriticAgent's "
+                f"control_period, sim.dt), got {control_period!r}"
+            )
+        self.control_period = control_period
         self.algorithm = ALGORITHMS[cfg.name]
         self.device = torch.device(device)
         self.low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
@@ -328,6 +339,7 @@ class ActorCriticAgent:
         squared distance of the action ``a`` from the anchor's ``a_0`` in half-ranges."""
         self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
         self.anchor_weight = float(weight)
+        self._anchor_half = ((self.high - self.low) / 2).to(self.device)  # half-ranges
         if self._traced is not None:  # the update changed: trace it again
             self._traced = self._make_traced()
 
@@ -390,7 +402,7 @@ class ActorCriticAgent:
                     st = opt.state.get(p, {})  # (a read of opt.state[p] would create it)
                     state += [st[k] for k in sorted(st) if isinstance(st[k], Tensor)]
         if self.anchor is not None:
-            state += [*self.anchor.parameters(), *self.anchor.buffers()]
+            state += [*self.anchor.parameters(), *self.anchor.buffers(), self._anchor_half]
         return state
 
     def exploration_scale(self) -> float:
@@ -428,10 +440,12 @@ class ActorCriticAgent:
         self.opt_critic.zero_grad(set_to_none=True)
         self.opt_actor.zero_grad(set_to_none=True)
         loss_actor = losses["loss_actor"]
+        if self.cfg.actor_rate_penalty > 0 and actor_step:
+            loss_actor = loss_actor + self._rate_penalty(batch)
         if self.anchor is not None and actor_step:
             obs = batch.select(*self.actor.in_keys)
-            half = (self.high - self.low).to(self.device) / 2
-            gap = (self.actor(obs.clone())["action"] - self.anchor(obs.clone())["action"]) / half
+            a = self._act(obs[self.actor.in_keys[0]])
+            gap = (a - self.anchor(obs.clone())["action"]) / self._anchor_half
             scale = loss_actor.detach().abs().clamp_min(1e-6)
             loss_actor = loss_actor / scale + self.anchor_weight * gap.pow(2).mean()
         (loss_critic + loss_actor if actor_step else loss_critic).backward()
@@ -440,6 +454,25 @@ class ActorCriticAgent:
             self.opt_actor.step()
             self.target.step()
         return losses["loss_actor"].detach(), loss_critic.detach(), losses["pred_value"].detach()
+
+    def _rate_penalty(self, batch: TensorDict) -> Tensor:
+        """c_a mean(|(pi(s') - pi(s)) / dt|^2) over the batch, s' the observation one control
+        period after s (``algorithm.actor_rate_penalty``; not in the letter): the target
+        reward's rate term -c r_d_dot^2 for the actor's own next command, differentiated through
+        the actor. The critic cannot price that term, since X_PF does not carry the previous
+        command; here the actor sees it directly, in the reward's units, added to the TorchRL
+        actor loss (-Q). In the spirit of CAPS's temporal smoothness (Mysore et al. 2021)."""
+        obs = torch.cat((batch[self.actor.in_keys[0]], batch[NEXT_STEP_OBSERVATION]))
+        now, later = self._act(obs).chunk(2)
+        rate = (later - now) / self.control_period
+        return self.cfg.actor_rate_penalty * rate.pow(2).sum(-1).mean()
+
+    def _act(self, obs: Tensor) -> Tensor:
+        """The actor's action for a batch of observations, with the loss's own actor parameters:
+        the ones its optimiser steps, and so the state that a compiled update reads and writes."""
+        td = TensorDict({self.actor.in_keys[0]: obs}, batch_size=obs.shape[:1])
+        with self.loss.actor_network_params.to_module(self.loss.actor_network):
+            return self.loss.actor_network(td)["action"]
 
     def state_dict(self) -> dict:
         return {
