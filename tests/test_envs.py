@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from usv_marl.envs import UsvFleetEnv, default_followers, save_gif, usv_fleet_v0
-from usv_marl.rewards import PF_REWARD_PARTS
+from usv_marl.rewards import PF_REWARD_BASIS, PF_REWARD_PARTS
 
 DT = 0.05
 
@@ -58,9 +58,10 @@ def test_initial_geometry_and_info():
     assert obs["follower_0"][0] == pytest.approx(math.radians(45.0), abs=1e-5)
     assert obs["follower_1"][0] == pytest.approx(-math.radians(45.0), abs=1e-5)
     assert info["follower_0"]["alpha_e"] == pytest.approx(45.0, abs=1e-4)
-    # the info keys, then the parts of each agent's own reward (docs/envs.md, Infos)
+    # the info keys, then the parts of each agent's own reward and, path following, their
+    # unit-weight basis (docs/envs.md, Infos)
     keys = ["y_e", "alpha_e", "tau_u", "tau_r", "t", "r_d"]
-    assert list(info["leader_0"]) == [*keys, *PF_REWARD_PARTS]
+    assert list(info["leader_0"]) == [*keys, *PF_REWARD_PARTS, *PF_REWARD_BASIS]
     assert list(info["follower_0"])[len(keys) :] == ["r_alpha", "alpha_dot_penalty"]
     assert info["leader_0"]["r_d"] == 0.0
     _, _, _, _, info = env.step({a: np.ones(1, np.float32) for a in env.agents})

@@ -22,7 +22,14 @@ from usv_marl.config import (
 )
 from usv_marl.envs import usv_fleet_v0
 from usv_marl.guidance import make_guidance
-from usv_marl.rewards import PF_REWARD_PARTS, TARGET_REWARD
+from usv_marl.rewards import (
+    PF_REWARD_BASIS,
+    PF_REWARD_PARTS,
+    SOURCE_REWARD,
+    TARGET_REWARD,
+    PFRewardParams,
+    pf_reward_from_basis,
+)
 from usv_marl.rollout import BaselineGuidance, Plant, simulate_pf, simulate_route
 
 STEPS = 600  # 30 s of the letter's 60 s scenario
@@ -43,8 +50,9 @@ def _evaluation(law: str, route=None):
     )
 
 
-def _env_rewards(actions: np.ndarray, route=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    p = TARGET_REWARD
+def _env_rewards(
+    actions: np.ndarray, route=None, p=TARGET_REWARD, basis: list | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     env = usv_fleet_v0.parallel_env(
         num_followers=0,
         max_steps=STEPS,
@@ -60,6 +68,8 @@ def _env_rewards(actions: np.ndarray, route=None) -> tuple[np.ndarray, np.ndarra
         rewards.append(rew["leader_0"])
         y_e.append(float(obs["leader_0"][2]))
         parts.append([info["leader_0"][k] for k in PF_REWARD_PARTS])
+        if basis is not None:
+            basis.append([info["leader_0"][k] for k in PF_REWARD_BASIS])
         if term["leader_0"] or trunc["leader_0"]:
             break
     return np.array(rewards), np.array(y_e), np.array(parts)
@@ -80,6 +90,23 @@ def test_env_and_evaluation_give_the_same_reward_at_every_step(law):
     # which add up to its reward
     np.testing.assert_allclose(parts.sum(-1), rewards, atol=1e-5)
     assert parts[0, 3] < -1.0  # the first step's r_d_dot is r_d,0 / dt
+
+
+def test_the_unit_weight_parts_relabel_a_step_with_any_reward():
+    """The env's unit-weight parts (PF_REWARD_BASIS) of a run under the target reward give,
+    weighted, the reward of the same steps under the source reward and under a third one:
+    what algorithm.transfer_replay relies on. The first step's r_d_dot is large, and psi_e
+    passes 90 deg, so both branches and the rate term count."""
+    r_d = np.concatenate([np.full(100, 0.5), np.full(100, -0.5)])  # a hard turn and back
+    basis = []
+    target, _, _ = _env_rewards(r_d, basis=basis)
+    b = torch.tensor(basis, dtype=torch.float64)
+    assert (b[:, 2] < 0).any() and (b[:, 2] == 0).any()  # both branches of r_PF
+    for p in (TARGET_REWARD, SOURCE_REWARD, PFRewardParams(0.3, 2.0, 0.5)):
+        rewards = target if p == TARGET_REWARD else _env_rewards(r_d, p=p)[0]
+        got = pf_reward_from_basis(b, p).numpy()
+        np.testing.assert_allclose(got, rewards, rtol=1e-5, atol=1e-5)
+    assert np.abs(_env_rewards(r_d, p=SOURCE_REWARD)[0] - target).max() > 0.1
 
 
 def test_the_same_reward_along_a_route_through_a_leg_switch():

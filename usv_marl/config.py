@@ -396,6 +396,10 @@ class AlgorithmConfig:
     # on the mean squared action gap in half-ranges against the actor loss scaled to 1
     # (ActorCriticAgent.anchor_to; not in the letter, docs/training.md); 0: off
     transfer_actor_anchor: float = 0.0
+    # a transferred path-following stage starts with its source's whole replay buffer, every
+    # stored n-step reward relabelled with this stage's reward (stage_loop.carried_replay; not
+    # in the letter, docs/training.md); false: it starts with an empty buffer
+    transfer_replay: bool = False
     # a Polyak average of the actor's weights, a_bar <- a_bar + rate (a - a_bar) after each actor
     # step, is what a stage evaluates and hands on (ActorCriticAgent.average; not in the letter,
     # docs/training.md); the online actor still explores and learns; 0: off, the online actor

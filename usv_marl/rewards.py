@@ -37,6 +37,10 @@ TARGET_REWARD = PFRewardParams(0.5, 1.5, 0.02)
 # The parts of each reward, in the order of its ``parts`` tensor; they add up to the reward.
 PF_REWARD_PARTS = ("r_xe", "r_ye", "r_psi_e", "rate_penalty")
 F_REWARD_PARTS = ("r_alpha", "alpha_dot_penalty")
+# The PF reward's parts with unit weights (lambda_x = lambda_y = c = 1): every r_PF is the same
+# weighted sum of them (pf_reward_from_basis), so a stored transition can be relabelled with
+# another stage's reward (algorithm.transfer_replay)
+PF_REWARD_BASIS = ("unit_r_xe", "unit_r_ye", "unit_r_psi_e", "unit_rate_penalty")
 
 
 class PFRewardTerms(NamedTuple):
@@ -45,6 +49,8 @@ class PFRewardTerms(NamedTuple):
     # |psi_e| < 90 deg (else 0), -exp(0.1 (|psi_e|_deg - 180)) where |psi_e| >= 90 deg (else 0),
     # and -c r_d_dot^2 where |psi_e| < 90 deg (else 0)
     parts: Tensor
+    # (..., 4), PF_REWARD_BASIS: the parts with lambda_x = lambda_y = c = 1
+    basis: Tensor
 
 
 class FRewardTerms(NamedTuple):
@@ -74,7 +80,24 @@ def pf_reward(
         ),
         dim=-1,
     )
-    return PFRewardTerms(reward, parts)
+    basis = torch.stack(
+        (
+            torch.where(near, r_xe, zero),
+            torch.where(near, r_ye, zero),
+            torch.where(near, zero, r_psi),
+            torch.where(near, -r_d_dot * r_d_dot, zero),
+        ),
+        dim=-1,
+    )
+    return PFRewardTerms(reward, parts, basis)
+
+
+def pf_reward_from_basis(basis: Tensor, p: PFRewardParams) -> Tensor:
+    """r_PF of the weights ``p`` from unit-weight parts (``PFRewardTerms.basis``, (..., 4)):
+    lambda_x r_xe + lambda_y r_ye - c r_d_dot^2 where |psi_e| < 90 deg, else r_psi_e. The sum is
+    linear, so it holds for discounted n-step sums of the basis too."""
+    b = basis.unbind(-1)
+    return p.lambda_x * b[0] + p.lambda_y * b[1] + b[2] + p.c * b[3]
 
 
 def formation_reward(alpha_e: Tensor, alpha_e_dot: Tensor) -> FRewardTerms:

@@ -39,7 +39,13 @@ from usv_marl.config import TASK_GROUP
 from usv_marl.dashboard import Stopwatch
 from usv_marl.episodes import make_train_env, pf_integral, with_stage_env, zero_other_groups
 from usv_marl.live_eval import FormationLiveEval, PFLiveEval, validate_actor
-from usv_marl.rewards import PF_REWARD_PARTS
+from usv_marl.rewards import PF_REWARD_PARTS, PFRewardParams, pf_reward_from_basis
+
+# ("next", REWARD_BASIS) of a path-following transition: the n-step discounted sum of its
+# reward's unit-weight parts (rewards.PF_REWARD_BASIS), from which any r_PF follows
+REWARD_BASIS = "reward_basis"
+# a path-following stage's replay buffer, written beside stage.pt for algorithm.transfer_replay
+REPLAY_FILE = "replay.pt"
 
 
 @dataclass
@@ -123,14 +129,17 @@ class StopSignals:
             exc.previous_handler = self.previous.get(exc.signum)
 
 
-def group_transitions(td: TensorDict, g: str, inputs=()) -> TensorDict:
+def group_transitions(td: TensorDict, g: str, inputs=(), basis=()) -> TensorDict:
     """Per-agent transitions of group g, flattened over (envs, agents); ``inputs``: further
-    keys of the group (e.g. an asymmetric critic's ``PREVIOUS_ACTION``), kept now and next."""
+    keys of the group (e.g. an asymmetric critic's ``PREVIOUS_ACTION``), kept now and next;
+    ``basis``: the info keys of the reward's unit-weight parts, kept as ("next", REWARD_BASIS)."""
     nxt = td["next", g]
     now = {"observation": td[g, "observation"], "action": td[g, "action"]}
     later = {k: nxt[k] for k in ("observation", "reward", "done", "terminated")}
     for k in inputs:
         now[k], later[k] = td[g][k], nxt[k]
+    if basis:
+        later[REWARD_BASIS] = torch.stack([nxt["info", k] for k in basis], dim=-1)
     tr = TensorDict(
         {**now, "next": TensorDict(later, batch_size=nxt.batch_size)},
         batch_size=td[g].batch_size,
@@ -141,10 +150,11 @@ def group_transitions(td: TensorDict, g: str, inputs=()) -> TensorDict:
 class NStep:
     """n-step transitions from a stream of one-step ones (n = 1: the letter's DDPG).
 
-    The stored reward is sum_k gamma^k r_k up to the first episode end in the window, the
-    next observation the one n steps later (or at that end), and the loss bootstraps with
-    gamma^n. Windows that end in a truncation (the 600-step limit) are dropped: their
-    bootstrap would need gamma^k with k < n; that is n - 1 transitions per episode.
+    The stored reward is sum_k gamma^k r_k up to the first episode end in the window (and so
+    is ("next", REWARD_BASIS) where the transitions carry it), the next observation the one n
+    steps later (or at that end), and the loss bootstraps with gamma^n. Windows that end in a
+    truncation (the 600-step limit) are dropped: their bootstrap would need gamma^k with k < n;
+    that is n - 1 transitions per episode.
     """
 
     def __init__(self, n: int, gamma: float, inputs=(), keep_next_step: bool = False):
@@ -178,6 +188,9 @@ class NStep:
             p = pick.reshape(1, -1, *[1] * (later.dim() - 2))
             out["next", k] = later.gather(0, p.expand(1, *later.shape[1:]))[0]
         out["next", "reward"] = ret
+        if REWARD_BASIS in w[0]["next"].keys():
+            b = torch.stack([x["next", REWARD_BASIS] for x in w])  # (n, B, 4)
+            out["next", REWARD_BASIS] = (disc * alive * b).sum(0)
         out["next", "terminated"] = terminated
         out["next", "done"] = ended
         keep = (~ended | terminated).reshape(-1)
@@ -208,6 +221,9 @@ class StageSetup:
     # the first updates train the critic alone: after the prior's cloning, or in a transferred
     # stage (algorithm.transfer_critic_updates)
     critic_only_updates: int = 0
+    # the info keys of the reward's unit-weight parts that transitions keep (path following)
+    basis: tuple = ()
+    carried: int = 0  # transitions carried over from the source stage (algorithm.transfer_replay)
 
 
 def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
@@ -280,10 +296,19 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         agent.restart_average()  # the average (if any) starts at the transferred actor
         if algo.transfer_actor_anchor > 0:  # the source's actor anchors this stage's
             agent.anchor_to(algo.transfer_actor_anchor)
+    basis = env.task.reward_basis_names(g) if task == "path_following" else ()
+    carried = None
+    if init is not None and algo.transfer_replay and task == "path_following":
+        carried = carried_replay(init.parent / REPLAY_FILE, nstep, stage.reward, cfg.device)
+    n_carried = 0 if carried is None else carried.shape[0]
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(min(algo.buffer_size, frames_total), device=cfg.device),
+        storage=LazyTensorStorage(
+            min(algo.buffer_size, frames_total + n_carried), device=cfg.device
+        ),
         batch_size=algo.batch_size,
     )
+    if carried is not None:
+        rb.extend(carried)
     prior = None
     if algo.prior is not None and task == "path_following" and init is None:
         from usv_marl.agents.prior import ObservationLaw
@@ -310,7 +335,47 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         prior,
         critic_inputs,
         critic_only,
+        basis,
+        n_carried,
     )
+
+
+def save_replay(rb: TensorDictReplayBuffer, nstep: NStep, path: Path) -> Path:
+    """A path-following stage's replay buffer (its n-step transitions with their
+    REWARD_BASIS), for a later stage's ``algorithm.transfer_replay``."""
+    stored = rb.storage.get(torch.arange(len(rb))).exclude("index")
+    return atomic_save(
+        {"format": 1, "n_step": nstep.n, "gamma": nstep.gamma, "transitions": stored.to_dict()},
+        path,
+    )
+
+
+def carried_replay(path: Path, nstep: NStep, reward, device) -> TensorDict:
+    """The source stage's replay buffer (``save_replay``) with every stored n-step reward
+    relabelled with this stage's reward (lambda_x, lambda_y, c) from its REWARD_BASIS, exact up
+    to float rounding (rewards.pf_reward_from_basis is linear): ``algorithm.transfer_replay``."""
+    if not path.is_file():
+        raise CheckpointError(
+            f"algorithm.transfer_replay: {path} is missing (its stage was trained before stages "
+            f"kept their replay buffer); delete {path.parent} to train it again"
+        )
+    d = safe_load(path)
+    if (int(d["n_step"]), float(d["gamma"])) != (nstep.n, float(nstep.gamma)):
+        raise CheckpointError(
+            f"algorithm.transfer_replay: {path} holds {d['n_step']}-step returns at gamma "
+            f"{d['gamma']}, this stage uses {nstep.n} and {nstep.gamma}"
+        )
+    n = d["transitions"]["action"].shape[0]
+    tr = TensorDict.from_dict(d["transitions"], batch_size=[n], device=device)
+    if (NEXT_STEP_OBSERVATION in tr.keys()) != nstep.keep_next_step:
+        raise CheckpointError(
+            f"algorithm.transfer_replay: {path}'s stage and this one differ in "
+            "algorithm.actor_rate_penalty (on in one, off in the other): their transitions differ"
+        )
+    p = PFRewardParams(float(reward.lambda_x), float(reward.lambda_y), float(reward.c))
+    relabelled = pf_reward_from_basis(tr["next", REWARD_BASIS], p).unsqueeze(-1)
+    tr["next", "reward"] = relabelled.to(tr["next", "reward"].dtype)
+    return tr
 
 
 def train_stage(
@@ -438,7 +503,7 @@ class StageRun:
                 td[g] = su.agent.explore(td[g].exclude("action"))
             zero_other_groups(su.env, td, g)
         td, td_next = su.env.step_and_maybe_reset(td)
-        tr = su.nstep.push(group_transitions(td, g, su.critic_inputs))
+        tr = su.nstep.push(group_transitions(td, g, su.critic_inputs, su.basis))
         if tr is not None and tr.numel():
             su.rb.extend(tr)
         n_new = td[g].batch_size.numel()
@@ -610,6 +675,8 @@ class StageRun:
             actor_frames=selection.get("selected_frames"),
         )
         (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        if task == "path_following":  # for a later stage's algorithm.transfer_replay
+            save_replay(su.rb, su.nstep, stage_dir / REPLAY_FILE)
         self.resume_checkpoint.unlink(missing_ok=True)  # stage.pt now holds its result
         gif = (
             _convenience(_stage_gif, stage_dir, task, last_eval, cfg)

@@ -60,7 +60,7 @@ _NOT_FOR = {
             "random_path_length",
             "pf_integral",
         ),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
-        "algorithm": ("pf_int_scale", "critic_previous_action"),
+        "algorithm": ("pf_int_scale", "critic_previous_action", "transfer_replay"),
         # followers leaving only changes whom the periodic evaluation judges
         "eval_formation": ("leaves",),
         "live_eval": ("episodes", "seed"),
@@ -82,6 +82,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
     ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
+    ("algorithm", "transfer_replay"): {"algorithm": ("transfer_replay",)},
 }
 
 # budget keys that only matter to a stage with select: best
@@ -107,6 +108,7 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
         drop["algorithm"] = drop.get("algorithm", ()) + (
             "transfer_critic_updates",
             "transfer_actor_anchor",
+            "transfer_replay",
         )
     groups = [
         "algorithm",

@@ -71,6 +71,7 @@ from usv_marl.guidance import (
 from usv_marl.rewards import (
     DEG,
     F_REWARD_PARTS,
+    PF_REWARD_BASIS,
     PF_REWARD_PARTS,
     PFRewardParams,
     formation_reward,
@@ -94,6 +95,7 @@ F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
 # alpha_e in degrees; r_d: the yaw-rate command of the step that led to this state (0 at an
 # episode's start), the r_d_k-1 of the next step's rate penalty
 INFO_KEYS = ("y_e", "alpha_e", "tau_u", "tau_r", "t", "r_d")
+_PARTS_WIDTH = len(PF_REWARD_PARTS) + len(PF_REWARD_BASIS)  # the columns of Out.reward_parts
 INF = math.inf
 # Observation bounds (documented in docs/envs.md): angles are wrapped, the rest unbounded.
 PF_OBS_LOW = (-math.pi, -INF, -INF, -INF, -INF, -INF)
@@ -370,8 +372,9 @@ class Out(NamedTuple):
     terminated: Tensor  # (E, A) bool
     truncated: Tensor  # (E, A) bool
     info: Tensor  # (E, A, len(INFO_KEYS))
-    # (E, A, 4): the parts of each vehicle's reward, which add up to it: PF_REWARD_PARTS, or for a
-    # formation follower F_REWARD_PARTS in the first two columns (the others 0)
+    # (E, A, 8): the parts of each vehicle's reward, which add up to it: PF_REWARD_PARTS, then
+    # PF_REWARD_BASIS (the same parts with unit weights), or for a formation follower
+    # F_REWARD_PARTS in the first two columns (the others 0)
     reward_parts: Tensor
 
 
@@ -904,12 +907,12 @@ class FleetTask:
         if stepped is None:
             tau_u = tau_r = r_d = z
             reward = z
-            parts = torch.zeros((*z.shape, len(PF_REWARD_PARTS)), dtype=z.dtype, device=z.device)
+            parts = torch.zeros((*z.shape, _PARTS_WIDTH), dtype=z.dtype, device=z.device)
         else:
             info, r_d_dot, r_d = stepped
             tau_u, tau_r, r_d = info.tau_u, info.tau_r, r_d.to(z.dtype)
             r_pf = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, self.pf_params)
-            reward, parts = r_pf.reward, r_pf.parts
+            reward, parts = r_pf.reward, torch.cat((r_pf.parts, r_pf.basis), dim=-1)
             if self.formation:
                 r_f = formation_reward(alpha_e, alpha_e_dot)
                 f_parts = torch.nn.functional.pad(r_f.parts, (0, parts.shape[-1] - 2))
@@ -986,6 +989,12 @@ class FleetTask:
         """The names of the reward parts (``Out.reward_parts``, first columns) of an agent group:
         ``leader`` or ``follower``; the envs report them under these names."""
         return F_REWARD_PARTS if (self.formation and group == "follower") else PF_REWARD_PARTS
+
+    def reward_basis_names(self, group: str) -> tuple[str, ...]:
+        """The unit-weight parts of a path-following group's reward (``Out.reward_parts``, the
+        columns after ``PF_REWARD_PARTS``; ``rewards.pf_reward_from_basis`` relabels them);
+        none for formation followers."""
+        return () if (self.formation and group == "follower") else PF_REWARD_BASIS
 
     @property
     def obs_dims(self) -> tuple[int, int]:

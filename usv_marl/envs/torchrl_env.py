@@ -12,7 +12,8 @@ produces (groups "leader" and "follower", see docs/envs.md):
     "done" | "terminated" | "truncated"               [E, 1] bool (any agent, as the wrapper's
                                                       default done_on_any=True for parallel envs)
 
-k in INFO_KEYS (y_e, alpha_e [deg], tau_u, tau_r, t, r_d) and the parts of the group's reward.
+k in INFO_KEYS (y_e, alpha_e [deg], tau_u, tau_r, t, r_d), the parts of the group's reward and,
+for a path-following group, their unit-weight basis (rewards.PF_REWARD_BASIS).
 Everything lives on ``device``; partial resets follow the "_reset" mask (global [E, 1] or per
 group [E, n, 1]: an env is reset if any entry is set).
 """
@@ -133,9 +134,10 @@ class UsvFleetEnv(EnvBase):
 
     # ---------------------------------------------------------------------- helpers
     def _info_keys(self, g: str) -> tuple[str, ...]:
-        """The info entries of group ``g``: INFO_KEYS, then the parts of its reward (a formation
-        follower has two; the columns of ``Out.reward_parts`` after them are unused)."""
-        return INFO_KEYS + self.task.reward_part_names(g)
+        """The info entries of group ``g``: INFO_KEYS, then the parts of its reward and, for a
+        path-following group, their unit-weight basis (a formation follower has two parts; the
+        columns of ``Out.reward_parts`` after them are unused)."""
+        return INFO_KEYS + self.task.reward_part_names(g) + self.task.reward_basis_names(g)
 
     def _to_td(self, out, with_reward: bool) -> TensorDictBase:
         # Built with as few tensor ops as possible (split/unbind return all views in one call)

@@ -90,10 +90,11 @@ class UsvFleetParallelEnv(ParallelEnv):
         self._np_dtype = np.float64 if self.task.dtype == torch.float64 else np.float32
         self._low_f, self._high_f = self._low.tolist(), self._high.tolist()
         self._controlled_f = self._controlled.tolist()
-        # info of each agent: INFO_KEYS and the parts of its reward (FleetTask.reward_part_names)
+        # info of each agent: INFO_KEYS, the parts of its reward and, path following, their
+        # unit-weight basis (FleetTask.reward_part_names, reward_basis_names)
+        groups = ["leader" if a == "leader_0" else "follower" for a in self.possible_agents]
         self._part_names = [
-            self.task.reward_part_names("leader" if a == "leader_0" else "follower")
-            for a in self.possible_agents
+            self.task.reward_part_names(g) + self.task.reward_basis_names(g) for g in groups
         ]
         self._info_keys = [(*INFO_KEYS, *n) for n in self._part_names]
         self.agents: list[str] = []
