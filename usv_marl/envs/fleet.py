@@ -372,9 +372,9 @@ class Out(NamedTuple):
     terminated: Tensor  # (E, A) bool
     truncated: Tensor  # (E, A) bool
     info: Tensor  # (E, A, len(INFO_KEYS))
-    # (E, A, 8): the parts of each vehicle's reward, which add up to it: PF_REWARD_PARTS, then
-    # PF_REWARD_BASIS (the same parts with unit weights), or for a formation follower
-    # F_REWARD_PARTS in the first two columns (the others 0)
+    # (E, A, 8): PF_REWARD_PARTS (the first four, which add up to the reward), then
+    # PF_REWARD_BASIS (the same parts with unit weights, which pf_reward_from_basis weights);
+    # for a formation follower F_REWARD_PARTS in the first two columns (the others 0)
     reward_parts: Tensor
 
 
@@ -988,13 +988,18 @@ class FleetTask:
     def reward_part_names(self, group: str) -> tuple[str, ...]:
         """The names of the reward parts (``Out.reward_parts``, first columns) of an agent group:
         ``leader`` or ``follower``; the envs report them under these names."""
-        return F_REWARD_PARTS if (self.formation and group == "follower") else PF_REWARD_PARTS
+        return F_REWARD_PARTS if self._formation_group(group) else PF_REWARD_PARTS
+
+    def _formation_group(self, group: str) -> bool:
+        """Whether ``group``'s agents earn the formation reward r_F (followers of a formation
+        task), not the path-following one."""
+        return self.formation and group == "follower"
 
     def reward_basis_names(self, group: str) -> tuple[str, ...]:
         """The unit-weight parts of a path-following group's reward (``Out.reward_parts``, the
         columns after ``PF_REWARD_PARTS``; ``rewards.pf_reward_from_basis`` relabels them);
         none for formation followers."""
-        return () if (self.formation and group == "follower") else PF_REWARD_BASIS
+        return () if self._formation_group(group) else PF_REWARD_BASIS
 
     @property
     def obs_dims(self) -> tuple[int, int]:
