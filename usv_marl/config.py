@@ -473,6 +473,8 @@ class RewardConfig:
     lambda_x: float = 1.0
     lambda_y: float = 1.0
     c: float = 0.0
+    # m, the width of r_ye = exp(-0.5 (y_e / sigma_y)^2); 1: the letter's (rewards.PFRewardParams)
+    sigma_y: float = 1.0
 
 
 SELECT = ("last", "best", "best_converged")
@@ -989,6 +991,12 @@ def validate_train(c) -> None:
         key = f"curriculum.stages[{i}]"
         check(st.task in TASKS, f"{key}.task", f"must be one of {TASKS}, got {st.task!r}")
         check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
+        sigma_y = st.reward.sigma_y
+        check(
+            math.isfinite(sigma_y) and sigma_y > 0,
+            f"{key}.reward.sigma_y",
+            f"must be a finite width > 0 m, got {sigma_y}",
+        )
         check(
             st.select in SELECT,
             f"{key}.select",

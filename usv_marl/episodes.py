@@ -38,7 +38,7 @@ def merge_env(env, changes):
 
 
 def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs: int | None = None):
-    """The batched env of a stage of ``task`` with ``reward`` (lambda_x, lambda_y, c), on the
+    """The batched env of a stage of ``task`` with ``reward`` (lambda_x, lambda_y, c, sigma_y), on the
     training distribution of ``cfg.env`` (with ``env.random_route``: a random waypoint route per
     episode, its legs switched at the acceptance circle of ``env.acceptance_radius``)."""
     from usv_marl.envs import UsvFleetEnv
@@ -63,6 +63,7 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
         lambda_x=reward.lambda_x,
         lambda_y=reward.lambda_y,
         c=reward.c,
+        sigma_y=reward.sigma_y,
         sim=OmegaConf.to_object(cfg.sim),
         vessel=OmegaConf.to_object(cfg.vessel),
         controller=OmegaConf.to_object(cfg.controller),

@@ -20,14 +20,18 @@ DEG = 180.0 / math.pi
 
 @dataclass(frozen=True)
 class PFRewardParams:
-    """r_PF = lambda_x r_xe + lambda_y r_ye - c r_d_dot^2 (|psi_e| < 90 deg), else r_psi_e.
+    """r_PF = lambda_x r_xe + lambda_y r_ye - c r_d_dot^2 (|psi_e| < 90 deg), else r_psi_e,
+    with r_ye = exp(-0.5 (y_e / sigma_y)^2).
 
-    Source task: lambda_x = 1, lambda_y = 1, c = 0. Target task: 0.5, 1.5, 0.02.
+    Source task: lambda_x = 1, lambda_y = 1, c = 0. Target task: 0.5, 1.5, 0.02. The letter's
+    r_ye is exp(-0.5 y_e^2) with y_e in metres: sigma_y = 1 m (a narrower kernel is an option of
+    a stage's reward, not in the letter; docs/training.md).
     """
 
     lambda_x: float = 1.0
     lambda_y: float = 1.0
     c: float = 0.0
+    sigma_y: float = 1.0  # m, the width of r_ye
 
 
 SOURCE_REWARD = PFRewardParams(1.0, 1.0, 0.0)
@@ -65,7 +69,8 @@ def pf_reward(
     """The PFACN reward of the letter, both branches, with its parts for logging."""
     psi_deg = psi_e.abs() * DEG
     r_xe = torch.exp(-0.001 * x_e * x_e)
-    r_ye = torch.exp(-0.5 * y_e * y_e)
+    q = y_e / p.sigma_y  # exact for the letter's sigma_y = 1 m
+    r_ye = torch.exp(-0.5 * q * q)
     pen = p.c * r_d_dot * r_d_dot
     r_psi = -torch.exp(0.1 * (psi_deg - 180.0))
     near = psi_deg < 90.0

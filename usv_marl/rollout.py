@@ -136,6 +136,7 @@ def pf_task(
         lambda_x=reward.lambda_x,
         lambda_y=reward.lambda_y,
         c=reward.c,
+        sigma_y=reward.sigma_y,
         pf_integral=integral,
         **where,
         sim=to_obj(plant.sim),

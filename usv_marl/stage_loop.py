@@ -340,12 +340,19 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     )
 
 
-def save_replay(rb: TensorDictReplayBuffer, nstep: NStep, path: Path) -> Path:
+def save_replay(rb: TensorDictReplayBuffer, nstep: NStep, sigma_y: float, path: Path) -> Path:
     """A path-following stage's replay buffer (its n-step transitions with their
-    REWARD_BASIS), for a later stage's ``algorithm.transfer_replay``."""
+    REWARD_BASIS, whose unit_r_ye has the stage's width ``sigma_y``), for a later stage's
+    ``algorithm.transfer_replay``."""
     stored = rb.storage.get(torch.arange(len(rb))).exclude("index")
     return atomic_save(
-        {"format": 1, "n_step": nstep.n, "gamma": nstep.gamma, "transitions": stored.to_dict()},
+        {
+            "format": 1,
+            "n_step": nstep.n,
+            "gamma": nstep.gamma,
+            "sigma_y": float(sigma_y),
+            "transitions": stored.to_dict(),
+        },
         path,
     )
 
@@ -365,6 +372,13 @@ def carried_replay(path: Path, nstep: NStep, reward, device) -> TensorDict:
             f"algorithm.transfer_replay: {path} holds {d['n_step']}-step returns at gamma "
             f"{d['gamma']}, this stage uses {nstep.n} and {nstep.gamma}"
         )
+    # the basis's unit_r_ye has its stage's width: another width is not a weighting of it
+    had = float(d.get("sigma_y", 1.0))  # (stages before the key had the letter's 1 m)
+    if had != float(reward.sigma_y):
+        raise CheckpointError(
+            f"algorithm.transfer_replay: {path}'s r_ye has sigma_y = {had} m, this stage's "
+            f"reward.sigma_y = {reward.sigma_y} m: its rewards cannot be relabelled exactly"
+        )
     n = d["transitions"]["action"].shape[0]
     tr = TensorDict.from_dict(d["transitions"], batch_size=[n], device=device)
     if (NEXT_STEP_OBSERVATION in tr.keys()) != nstep.keep_next_step:
@@ -372,7 +386,9 @@ def carried_replay(path: Path, nstep: NStep, reward, device) -> TensorDict:
             f"algorithm.transfer_replay: {path}'s stage and this one differ in "
             "algorithm.actor_rate_penalty (on in one, off in the other): their transitions differ"
         )
-    p = PFRewardParams(float(reward.lambda_x), float(reward.lambda_y), float(reward.c))
+    p = PFRewardParams(
+        float(reward.lambda_x), float(reward.lambda_y), float(reward.c), float(reward.sigma_y)
+    )
     relabelled = pf_reward_from_basis(tr["next", REWARD_BASIS], p).unsqueeze(-1)
     tr["next", "reward"] = relabelled.to(tr["next", "reward"].dtype)
     return tr
@@ -676,7 +692,7 @@ class StageRun:
         )
         (stage_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
         if task == "path_following":  # for a later stage's algorithm.transfer_replay
-            save_replay(su.rb, su.nstep, stage_dir / REPLAY_FILE)
+            save_replay(su.rb, su.nstep, stage.reward.sigma_y, stage_dir / REPLAY_FILE)
         self.resume_checkpoint.unlink(missing_ok=True)  # stage.pt now holds its result
         gif = (
             _convenience(_stage_gif, stage_dir, task, last_eval, cfg)

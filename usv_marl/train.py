@@ -95,6 +95,9 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     st = OmegaConf.to_container(stage, resolve=True)
     # the stage's own env changes enter as the env it trains on
     st.pop("env", None)
+    # added after stages were cached: the letter's width (1 m) keeps every earlier key
+    if float(st["reward"].get("sigma_y", 1.0)) == 1.0:
+        st["reward"].pop("sigma_y", None)
     cfg = with_stage_env(cfg, stage)
     # no validation runs: neither its keys nor select can change the stage
     if st.get("select", "last") == "last":

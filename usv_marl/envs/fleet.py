@@ -149,6 +149,7 @@ class FleetConfig:
     lambda_x: float = 1.0  # r_PF parameters (source task: 1, 1, 0)
     lambda_y: float = 1.0
     c: float = 0.0
+    sigma_y: float = 1.0  # m, the width of r_ye (the letter's: 1 m)
     pf_integral: bool = False  # X_PF gets a seventh input, y_int, a banded leaky integral of y_e (not in the letter)
     # formation headings: a guidance law name, or callable(PathErrors[, y_int]) -> r_d
     heading_policy: Any = "los"
@@ -412,7 +413,9 @@ class FleetTask:
         self.heading_integral = bool(getattr(self.heading_fn, "integral", False))
         # y_int is advanced each step
         self.integral = bool(cfg.pf_integral) or self.heading_integral
-        self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c)
+        if not (math.isfinite(cfg.sigma_y) and cfg.sigma_y > 0):
+            raise ValueError(f"sigma_y: must be a finite width > 0 m, got {cfg.sigma_y}")
+        self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c, cfg.sigma_y)
         (ll, lh), (fl, fh) = cfg.action_bounds
         self.act_low = self._t([ll] + [fl] * self.N)
         self.act_high = self._t([lh] + [fh] * self.N)
