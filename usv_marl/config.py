@@ -18,6 +18,7 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
+from usv_marl.rewards import sigma_y_error
 from usv_marl.vessel import CyberShip2
 
 # how the actions of a seed ensemble of actors combine (guidance.ensemble_reduce, EnsembleActor)
@@ -991,12 +992,8 @@ def validate_train(c) -> None:
         key = f"curriculum.stages[{i}]"
         check(st.task in TASKS, f"{key}.task", f"must be one of {TASKS}, got {st.task!r}")
         check(st.name not in seen, f"{key}.name", f"{st.name!r} appears twice")
-        sigma_y = st.reward.sigma_y
-        check(
-            math.isfinite(sigma_y) and sigma_y > 0,
-            f"{key}.reward.sigma_y",
-            f"must be a finite width > 0 m, got {sigma_y}",
-        )
+        bad_width = sigma_y_error(st.reward.sigma_y)
+        check(bad_width is None, f"{key}.reward.sigma_y", str(bad_width))
         check(
             st.select in SELECT,
             f"{key}.select",

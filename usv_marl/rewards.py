@@ -34,6 +34,14 @@ class PFRewardParams:
     sigma_y: float = 1.0  # m, the width of r_ye
 
 
+def sigma_y_error(sigma_y: float) -> str | None:
+    """Why ``sigma_y`` cannot be the width of r_ye (one line), or None: the check the training
+    config and the envs share."""
+    if math.isfinite(sigma_y) and sigma_y > 0:
+        return None
+    return f"must be a finite width > 0 m, got {sigma_y}"
+
+
 SOURCE_REWARD = PFRewardParams(1.0, 1.0, 0.0)
 TARGET_REWARD = PFRewardParams(0.5, 1.5, 0.02)
 

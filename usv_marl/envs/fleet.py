@@ -77,6 +77,7 @@ from usv_marl.rewards import (
     formation_reward,
     formation_speed_command,
     pf_reward,
+    sigma_y_error,
 )
 from usv_marl.route import (
     SWITCHING,
@@ -413,8 +414,8 @@ class FleetTask:
         self.heading_integral = bool(getattr(self.heading_fn, "integral", False))
         # y_int is advanced each step
         self.integral = bool(cfg.pf_integral) or self.heading_integral
-        if not (math.isfinite(cfg.sigma_y) and cfg.sigma_y > 0):
-            raise ValueError(f"sigma_y: must be a finite width > 0 m, got {cfg.sigma_y}")
+        if (bad_width := sigma_y_error(cfg.sigma_y)) is not None:
+            raise ValueError(f"sigma_y: {bad_width}")
         self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c, cfg.sigma_y)
         (ll, lh), (fl, fh) = cfg.action_bounds
         self.act_low = self._t([ll] + [fl] * self.N)
