@@ -36,3 +36,26 @@ def compose_eval():
             return compose("evaluate", overrides=list(overrides) + ["figures=false"])
 
     return _c
+
+
+def tiny_pf_target(tmp_path, transfer_frames: int) -> list[str]:
+    """Overrides for a pf_source -> pf_target curriculum small enough for a unit test (32-32
+    networks, 4 envs, 400 source frames, no live-evaluation episodes), run in ``tmp_path``."""
+    return [
+        "+experiment=pf_target",
+        "algorithm.hidden=[32,32]",
+        "algorithm.batch_size=32",
+        "budget.num_envs=4",
+        "budget.pf_frames=400",
+        f"budget.pf_transfer_frames={transfer_frames}",
+        "budget.init_random_frames=100",
+        "budget.updates_per_step=1",
+        "budget.checkpoint_every_frames=400",
+        "live_eval.points=1",
+        "live_eval.episodes=0",
+        "live_eval.gif=false",
+        "scenario.duration=5",
+        "progress=false",
+        "threads=1",
+        f"runs_dir={tmp_path}/runs",
+    ]

@@ -150,32 +150,14 @@ def test_a_transferred_stage_can_train_its_critic_alone_first(tmp_path):
     moves. The key enters the stage hash only when it is on."""
     from hydra import compose, initialize_config_dir
 
-    from tests.conftest import CONF_DIR
+    from tests.conftest import CONF_DIR, tiny_pf_target
     from usv_marl.train import run_curriculum, stage_key
 
     def cfg(*ov):
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             return compose(
                 "train",
-                overrides=[
-                    "+experiment=pf_target",
-                    "algorithm.hidden=[32,32]",
-                    "algorithm.batch_size=32",
-                    "budget.num_envs=4",
-                    "budget.pf_frames=400",
-                    "budget.pf_transfer_frames=400",
-                    "budget.init_random_frames=100",
-                    "budget.updates_per_step=1",
-                    "budget.checkpoint_every_frames=400",
-                    "live_eval.points=1",
-                    "live_eval.episodes=0",
-                    "live_eval.gif=false",
-                    "scenario.duration=5",
-                    "progress=false",
-                    "threads=1",
-                    f"runs_dir={tmp_path}/runs",
-                    *ov,
-                ],
+                overrides=[*tiny_pf_target(tmp_path, 400), *ov],
             )
 
     def nets(path):

@@ -10,7 +10,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from tests.conftest import CONF_DIR
+from tests.conftest import CONF_DIR, tiny_pf_target
 from usv_marl.agents.checkpoint import CheckpointError
 from usv_marl.rewards import SOURCE_REWARD, TARGET_REWARD, PFRewardParams, pf_reward_from_basis
 from usv_marl.stage_loop import REPLAY_FILE, REWARD_BASIS, NStep, setup_stage
@@ -53,25 +53,7 @@ def _cfg(tmp_path, *ov):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return compose(
             "train",
-            overrides=[
-                "+experiment=pf_target",
-                "algorithm.hidden=[32,32]",
-                "algorithm.batch_size=32",
-                "budget.num_envs=4",
-                "budget.pf_frames=400",
-                "budget.pf_transfer_frames=200",
-                "budget.init_random_frames=100",
-                "budget.updates_per_step=1",
-                "budget.checkpoint_every_frames=400",
-                "live_eval.points=1",
-                "live_eval.episodes=0",
-                "live_eval.gif=false",
-                "scenario.duration=5",
-                "progress=false",
-                "threads=1",
-                f"runs_dir={tmp_path}/runs",
-                *ov,
-            ],
+            overrides=[*tiny_pf_target(tmp_path, 200), *ov],
         )
 
 

@@ -38,8 +38,8 @@ def merge_env(env, changes):
 
 
 def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs: int | None = None):
-    """The batched env of a stage of ``task`` with ``reward`` (lambda_x, lambda_y, c, sigma_y), on the
-    training distribution of ``cfg.env`` (with ``env.random_route``: a random waypoint route per
+    """The batched env of a stage of ``task`` with ``reward`` (lambda_x, lambda_y, c, sigma_y), on
+    the training distribution of ``cfg.env`` (with ``env.random_route``: a random waypoint route per
     episode, its legs switched at the acceptance circle of ``env.acceptance_radius``)."""
     from usv_marl.envs import UsvFleetEnv
 
