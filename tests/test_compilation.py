@@ -1,11 +1,13 @@
-"""usv_marl.compilation: the flat layout of a step's state and the traced step (``Traced``)."""
+"""usv_marl.compilation: the flat layout of a step's state and the traced step (``Traced``), in
+the process and as an ahead-of-time package."""
 
+import logging
 from typing import NamedTuple
 
 import pytest
 import torch
 
-from usv_marl.compilation import Layout, Traced
+from usv_marl.compilation import Layout, Traced, packages_dir
 
 
 class Inner(NamedTuple):
@@ -74,4 +76,86 @@ def test_a_shape_change_without_relayout_is_an_error_not_a_result():
     s = _tree()[0]
     f(s, True)
     with pytest.raises(AssertionError):
+        f(s._replace(inner=Inner(torch.ones(5), None)), True)
+
+
+# ------------------------------------------------------------- ahead-of-time packages
+
+
+def _other_step(s: Outer, flag: bool):
+    """_step's layout with other values: what a stale package would be for it."""
+    x = s.inner.a * 3 + s.d[0].sum()
+    return Outer(Inner(x, None), s.c + 2, (s.d[0].T,)), (x.sum() if flag else x.mean())
+
+
+def _agrees(f, fn, s, flag=True):
+    got, want = f(s, flag), fn(s, flag)
+    for x, y in zip(Layout(want).flatten(want), Layout(got).flatten(got), strict=True):
+        torch.testing.assert_close(x, y)
+
+
+@pytest.fixture
+def package_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
+    return packages_dir()
+
+
+@pytest.mark.slow
+def test_a_keyed_step_is_built_once_and_loaded_by_the_next_without_the_compiler(
+    package_cache, monkeypatch
+):
+    """The first Traced of a key builds its package; a second with the same key loads it
+    (with the compiler gone: no trace, no compile) and gives the eager results, also for a
+    transposed input; another key is another package."""
+    s = _tree()[0]
+    first = Traced(_step, "test.compile", key="k")
+    _agrees(first, _step, s)
+    assert (first.traces, first.loads) == (1, 0) and len(list(package_cache.glob("*.pt2"))) == 1
+
+    def gone(*args, **kwargs):
+        raise AssertionError("compiled although the package was in the cache")
+
+    with monkeypatch.context() as m:
+        m.setattr(torch._inductor, "aoti_compile_and_package", gone)
+        m.setattr(torch._inductor, "standalone_compile", gone)
+        m.setattr(torch.export, "export", gone)
+        second = Traced(_step, "test.compile", key="k")
+        for _ in range(3):
+            _agrees(second, _step, s)
+        t = s._replace(d=(torch.arange(6.0).reshape(3, 2).T[:, :2],))  # strides (1, 2)
+        _agrees(second, _step, t)
+    assert (second.traces, second.loads) == (0, 1) and not second.fell_back
+    _agrees(Traced(_step, "test.compile", key="other"), _step, s)
+    assert len(list(package_cache.glob("*.pt2"))) == 2
+
+
+@pytest.mark.slow
+def test_a_package_that_is_not_the_step_is_built_again_never_used(package_cache, caplog):
+    """A key that does not name what the function closes over (here: another function under
+    the same key) or a damaged file: the first call's check against the eager step finds it,
+    warns in one line and builds the package again; the results are the function's own."""
+    s = _tree()[0]
+    _agrees(Traced(_step, "test.compile", key="k"), _step, s)
+    with caplog.at_level(logging.WARNING, logger="usv_marl"):
+        stale = Traced(_other_step, "test.compile", key="k")
+        _agrees(stale, _other_step, s)
+    (rec,) = [r for r in caplog.records if r.name == "usv_marl"]
+    assert "did not give the eager step's results" in rec.getMessage()
+    assert "\n" not in rec.getMessage() and (stale.traces, stale.loads) == (1, 0)
+    (path,) = package_cache.glob("*.pt2")
+    path.write_bytes(b"not a package")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="usv_marl"):
+        damaged = Traced(_other_step, "test.compile", key="k")
+        _agrees(damaged, _other_step, s)
+    (rec,) = [r for r in caplog.records if r.name == "usv_marl"]
+    assert "could not be loaded" in rec.getMessage() and damaged.traces == 1
+
+
+@pytest.mark.slow
+def test_a_shape_change_without_relayout_is_an_error_for_a_package(package_cache):
+    f = Traced(_step, "test.compile", key="k")
+    s = _tree()[0]
+    f(s, True)
+    with pytest.raises(RuntimeError, match="unmatched"):
         f(s._replace(inner=Inner(torch.ones(5), None)), True)

@@ -49,7 +49,9 @@ def _rollout(env, steps: int = 30):
 def test_the_default_compiled_env_passes_the_api_test_and_matches_eager(shipped_env_defaults):
     """PettingZoo's parallel API test on the default (compiled) env, then the same random
     episode through it and through the eager env: observations and rewards agree to float
-    tolerance (the two paths differ only in the order of float operations)."""
+    tolerance (the two paths differ only in the order of float operations). A second env of
+    the same config loads the first one's compiled step from the cache (no trace) and runs
+    the same episode bit for bit."""
     from pettingzoo.test import parallel_api_test
 
     kw = dict(task="formation", num_followers=2, max_steps=200)
@@ -57,16 +59,23 @@ def test_the_default_compiled_env_passes_the_api_test_and_matches_eager(shipped_
     parallel_api_test(fast, num_cycles=100)
     assert not fast.task._step_fn.fell_back
     eager = usv_fleet_v0.parallel_env(**kw, sim={"compile": False})
-    for a, b in zip(_rollout(fast), _rollout(eager), strict=True):
+    got = _rollout(fast)
+    for a, b in zip(got, _rollout(eager), strict=True):
         for name in b:
             np.testing.assert_allclose(a[name], b[name], rtol=1e-4, atol=1e-4)
+    again = usv_fleet_v0.parallel_env(**kw)
+    for a, b in zip(_rollout(again), got, strict=True):
+        for name in b:
+            np.testing.assert_array_equal(a[name], b[name])
+    assert (again.task._step_fn.traces, again.task._step_fn.loads) == (0, 1)
 
 
 def test_a_failing_compile_falls_back_to_eager_with_one_line(
-    shipped_env_defaults, monkeypatch, caplog
+    shipped_env_defaults, monkeypatch, caplog, tmp_path
 ):
-    """A compile that fails (here: as with no working C++ compiler) warns once, in one line
-    that names sim.compile, and the env runs on eagerly with the eager results."""
+    """A compile that fails (here: as with no working C++ compiler, in a cache that holds no
+    package yet) warns once, in one line that names sim.compile, and the env runs on eagerly
+    with the eager results."""
 
     def no_compiler(fn, **options):
         def broken(*args, **kwargs):
@@ -74,11 +83,13 @@ def test_a_failing_compile_falls_back_to_eager_with_one_line(
 
         return broken
 
-    def no_compiler_standalone(gm, example, **options):
+    def no_compiler_standalone(gm, *example, **options):
         raise RuntimeError("InvalidCxxCompiler: No working C++ compiler found\n(traceback)")
 
     monkeypatch.setattr(torch, "compile", no_compiler)
     monkeypatch.setattr(torch._inductor, "standalone_compile", no_compiler_standalone)
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", no_compiler_standalone)
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
     env = usv_fleet_v0.parallel_env(task="formation", num_followers=2)
     with caplog.at_level(logging.WARNING, logger="usv_marl"):
         got = _rollout(env, 5)

@@ -1,17 +1,18 @@
 """``torch.compile`` for the package: a persistent compile cache and a fall-back to eager.
 
 Every compiled function of usv_marl is one of three wrappers: ``Traced`` (the envs' whole
-step: a pure function traced once and called without Dynamo), ``TracedInPlace`` (the
-learner's update: a step that updates parameters and optimiser states in place, traced
-the same way) and ``Compiled`` (``torch.compile`` behind Dynamo's guards: the core's closed
-loop, a step with a learned heading policy). All three share:
+step: a pure function traced once and called without Dynamo; on the CPU, with a ``key``,
+compiled ahead of time into a package that later processes load in milliseconds),
+``TracedInPlace`` (the learner's update: a step that updates parameters and optimiser states
+in place, traced the same way) and ``Compiled`` (``torch.compile`` behind Dynamo's guards: the
+core's closed loop, a step with a learned heading policy). All three share:
 
 - **A persistent cache.** Inductor keeps the kernels it built in ``TORCHINDUCTOR_CACHE_DIR``,
   by default a folder under the temporary directory that a reboot or a cluster node's
   clean-up wipes. Unless the user has set that variable, usv_marl points it at
   ``$XDG_CACHE_HOME/usv_marl/torchinductor`` (``~/.cache/...``), so a second process, or a
-  second day, starts from the kernels already built (``python -m usv_marl.bench --only
-  startup`` measures the first step cold and warm).
+  second day, starts from the kernels already built; ``Traced``'s packages live in the same
+  folder (``python -m usv_marl.bench --only envs`` measures the first step cold and warm).
 - **A fall-back.** A compile that fails (no C++ compiler, an unsupported platform or torch
   build) runs the function eagerly instead, with one warning line that names the setting
   which asked for the compile, never a traceback. A pure function's failed call is simply
@@ -22,8 +23,11 @@ loop, a step with a learned heading policy). All three share:
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import logging
 import os
+import platform
 from collections.abc import Callable
 from pathlib import Path
 
@@ -48,19 +52,24 @@ def use_persistent_cache() -> str:
 class Compiled:
     """``fn`` under ``torch.compile(fn, **options)``, falling back to ``fn`` itself for good
     (with one warning line naming ``setting``) the first time compiling or running the
-    compiled graph fails where the eager function does not."""
+    compiled graph fails where the eager function does not. ``torch.compile`` is set up at the
+    first call: importing Dynamo takes seconds, which an object built but never called (the
+    core of a FleetTask, whose own step is a ``Traced``) does not pay."""
 
     def __init__(self, fn: Callable, setting: str, **options) -> None:
         use_persistent_cache()
         self.eager = fn
         self.setting = setting
         self.fell_back = False
-        self._fn = torch.compile(fn, **options)
+        self._options = options
+        self._fn = None
 
     def __call__(self, *args, **kwargs):
         if self.fell_back:
             return self.eager(*args, **kwargs)
         try:
+            if self._fn is None:
+                self._fn = torch.compile(self.eager, **self._options)
             return self._fn(*args, **kwargs)
         except Exception as err:
             out = self.eager(*args, **kwargs)  # raises the caller's own errors unchanged
@@ -121,10 +130,27 @@ def _signature(x):
 
 
 class Traced:
-    """``fn`` (pure, over a tree of tensors) traced once with ``make_fx`` and compiled by
-    Inductor (``torch._inductor.standalone_compile``), the graph then called directly with
-    the flat list of tensors: no Dynamo frame and no guards, so a small step's call costs
-    about half of ``Compiled``'s (``python -m usv_marl.bench --only envs``).
+    """``fn`` (pure, over a tree of tensors) traced once and compiled by Inductor, the graph
+    then called directly with the flat list of tensors: no Dynamo frame and no guards, so a
+    small step's call costs about half of ``Compiled``'s (``python -m usv_marl.bench --only
+    envs``). How it is compiled:
+
+    - **with a ``key``, on the CPU: ahead of time.** ``torch.export`` and AOTInductor build a
+      package (a shared library) kept in the persistent cache (``packages_dir()``), named by a
+      hash of ``key``, the arguments' layout, torch's version, usv_marl's own sources, the CPU
+      and the thread count. A later process with the same hash loads it in milliseconds,
+      without importing the compiler or tracing (``python -m usv_marl.bench --only envs``,
+      ``pettingzoo_env_startup``). ``key`` names everything ``fn`` closes over (a FleetTask: its config, size,
+      device and dtype). The package checks every input's shape, stride and dtype at each call
+      (``AOTI_RUNTIME_CHECK_INPUTS``);
+    - **otherwise** (no key, or a CUDA input): ``make_fx`` and
+      ``torch._inductor.standalone_compile`` in the process, with Inductor's kernel cache.
+
+    Either way the first call of each graph is checked against ``fn`` run eagerly on the same
+    arguments (all outputs within float tolerance, the others equal). A loaded package that
+    fails the check is built again (one warning line); a graph just built that fails it runs
+    ``fn`` eagerly from then on, as a failed trace or compile does, with ``Compiled``'s one
+    warning line naming ``setting``.
 
     What Dynamo's guards would check is the caller's part of the contract:
 
@@ -135,21 +161,23 @@ class Traced:
     - the caller calls ``relayout()`` whenever the arguments' nesting, constants, shapes or
       dtypes may have changed (a FleetTask does after every reset and load); the next call
       then compares their ``Layout`` signature with the traced ones and traces and compiles
-      again for a new one (``traces`` counts them). A call with another shape that skipped
-      ``relayout()`` fails Inductor's size asserts: an error, never a silent result.
+      again for a new one (``traces`` counts the graphs built, ``loads`` the packages loaded).
+      A call with another shape that skipped ``relayout()`` fails the graph's size checks: an
+      error, never a silent result.
 
     Strides need not match: the graph is compiled for contiguous inputs and returns contiguous
-    tensors; a call with an input of other strides (the size asserts catch it) runs again on
-    contiguous copies. A failed trace or compile runs ``fn`` eagerly from then on, with
-    ``Compiled``'s one warning line naming ``setting``."""
+    tensors; a call with an input of other strides (the size checks catch it) runs again on
+    contiguous copies."""
 
-    def __init__(self, fn: Callable, setting: str) -> None:
+    def __init__(self, fn: Callable, setting: str, key: str | None = None) -> None:
         use_persistent_cache()
         self.eager = fn
         self.setting = setting
+        self.key = key
         self.fell_back = False
         self.traces = 0
-        self._graphs: dict = {}  # Layout signature -> (layout in, compiled graph, layout out)
+        self.loads = 0
+        self._graphs: dict = {}  # Layout signature -> (layout in, run(flat), layout out)
         self._current = None
 
     def relayout(self) -> None:
@@ -170,31 +198,141 @@ class Traced:
                     _warn_fell_back(self.setting, err)
                     return out
             self._current = self._graphs[sig]
-        layout, graph, out = self._current
-        flat = layout.flatten(args)
-        try:
-            res = graph(*flat)
-        except AssertionError:  # Inductor's size asserts: some stride differs from the trace's
-            res = graph(*(x.contiguous() for x in flat))
-        return out.unflatten(res)
+        layout, run, out = self._current
+        return out.unflatten(run(layout.flatten(args)))
 
     def _build(self, args):
-        from torch._inductor import standalone_compile
-        from torch.fx.experimental.proxy_tensor import make_fx
+        """(layout in, run, layout out) of a graph checked against ``fn`` on ``args``."""
+        layout = Layout(args)
+        example = [x.contiguous() for x in layout.flatten(args)]
+        want = self.eager(*args)
+        out = Layout(want)
+        want = out.flatten(want)
+        path = None
+        if self.key is not None and all(x.device.type == "cpu" for x in example):
+            path = packages_dir() / f"{self._package_name(layout.signature)}.pt2"
+            if path.is_file():
+                try:
+                    run = _load_package(path)
+                    ok, why = _same(run(example), want), "did not give the eager step's results"
+                except Exception as err:  # a damaged or foreign file
+                    ok, why = False, f"could not be loaded ({type(err).__name__})"
+                if ok:
+                    self.loads += 1
+                    return layout, run, out
+                log.warning(
+                    "%s=true: the cached step %s %s; building it again", self.setting, path, why
+                )
+                path.unlink(missing_ok=True)
+        run = self._compile(layout, example, path)
+        if not _same(run(example), want):
+            raise RuntimeError("the compiled step did not give the eager step's results")
+        self.traces += 1
+        return layout, run, out
 
-        layout, out_layout = Layout(args), []
+    def _package_name(self, signature) -> str:
+        h = hashlib.sha256(_build_digest().encode())
+        h.update(repr((self.key, signature, torch.get_num_threads())).encode())
+        return h.hexdigest()[:32]
 
+    def _compile(self, layout: Layout, example: list, path: Path | None):
         def flat_fn(*flat):
             res = self.eager(*layout.unflatten(list(flat)))
-            out_layout.append(Layout(res))
-            return tuple(x.contiguous() for x in out_layout[-1].flatten(res))
+            return tuple(x.contiguous() for x in Layout(res).flatten(res))
 
-        example = [x.contiguous() for x in layout.flatten(args)]
-        graph = standalone_compile(
-            make_fx(flat_fn)(*example), example, dynamic_shapes="from_example_inputs"
-        )
-        self.traces += 1
-        return layout, graph, out_layout[-1]
+        if path is None:
+            from torch._inductor import standalone_compile
+            from torch.fx.experimental.proxy_tensor import make_fx
+
+            graph = standalone_compile(
+                make_fx(flat_fn)(*example), example, dynamic_shapes="from_example_inputs"
+            )
+
+            def run(flat):
+                try:
+                    return graph(*flat)
+                except AssertionError:  # Inductor's size asserts: some stride differs
+                    return graph(*(x.contiguous() for x in flat))
+
+            return run
+
+        from torch._inductor import aoti_compile_and_package
+
+        class Flat(torch.nn.Module):
+            def forward(self, *flat):
+                return flat_fn(*flat)
+
+        program = torch.export.export(Flat(), tuple(example), strict=False)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+        try:
+            aoti_compile_and_package(program, package_path=str(tmp))
+            os.replace(tmp, path)  # atomic: a process beside this one loads all or nothing
+        finally:
+            tmp.unlink(missing_ok=True)
+        return _load_package(path)
+
+
+def packages_dir() -> Path:
+    """Where ``Traced`` keeps its ahead-of-time packages: inside Inductor's cache folder."""
+    return Path(use_persistent_cache()) / "usv_marl_packages"
+
+
+@functools.cache
+def _build_digest() -> str:
+    """What every package depends on besides its key and layout: torch's version, the sources
+    of usv_marl (a package built by other code is never loaded) and the CPU (its model and
+    instruction-set flags: a package built on one node of a cluster may not run on another)."""
+    h = hashlib.sha256(torch.__version__.encode())
+    root = Path(__file__).parent
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    h.update(platform.machine().encode())
+    try:
+        with open("/proc/cpuinfo") as f:  # the first processor's model name and flags
+            for line in f:
+                if not line.strip():
+                    break
+                if line.startswith(("model name", "flags")):
+                    h.update(line.encode())
+    except OSError:
+        h.update(platform.processor().encode())
+    return h.hexdigest()
+
+
+def _load_package(path: Path) -> Callable[[list], list]:
+    """run(flat) of an AOTInductor package, with its input checks on. The runner is torch's
+    own (what ``torch._inductor.aoti_load_package`` wraps), used directly: importing
+    ``torch._inductor`` takes seconds, the load milliseconds."""
+    os.environ.setdefault("AOTI_RUNTIME_CHECK_INPUTS", "1")  # read once, at the first run
+    loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+
+    def run(flat):
+        try:
+            return loader.run(flat)
+        except RuntimeError as err:  # the input checks: retry only a stride mismatch
+            if "stride" not in str(err):
+                raise
+            return loader.run([x.contiguous() for x in flat])
+
+    return run
+
+
+def _same(got, want) -> bool:
+    """Whether a compiled graph's outputs are ``fn``'s: floats to a tolerance well above one
+    step's rounding (relative 1e-4), everything else exactly."""
+    if len(got) != len(want):
+        return False
+    for a, b in zip(got, want):
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        if a.is_floating_point():
+            if not torch.allclose(a, b, rtol=1e-4, atol=1e-5, equal_nan=True):
+                return False
+        elif not torch.equal(a, b):
+            return False
+    return True
 
 
 def _addcdiv_scalar_tensor_(selfs, tensors1, tensors2, scalars):

@@ -449,7 +449,10 @@ class FleetTask:
         # (with size_asserts off: the guards already check every input's shape and strides)
         self._step_fn: Callable = self._step_pure
         if compile_ and self.heading_fn is None:
-            self._step_fn = Traced(self._step_pure, "sim.compile")
+            # what the step closes over: the config (so its package can be kept and loaded
+            # by a later process, compilation.Traced), the batch, the device and the dtype
+            key = repr((cfg, self.E, str(self.device), self.dtype))
+            self._step_fn = Traced(self._step_pure, "sim.compile", key=key)
         elif compile_:
             self._step_fn = Compiled(
                 self._step_pure, "sim.compile", dynamic=False, options={"size_asserts": False}
