@@ -159,3 +159,22 @@ def test_a_shape_change_without_relayout_is_an_error_for_a_package(package_cache
     f(s, True)
     with pytest.raises(RuntimeError, match="unmatched"):
         f(s._replace(inner=Inner(torch.ones(5), None)), True)
+
+
+def test_a_package_that_cannot_be_built_falls_back_to_the_in_process_compile(
+    package_cache, monkeypatch, caplog
+):
+    """A package that cannot be built (here: as with a cache folder it cannot write): one
+    warning line, then the step compiled in the process, with the eager results."""
+
+    def unwritable(*args, **kwargs):
+        raise PermissionError("[Errno 13] Permission denied: '/read-only/cache'\n(traceback)")
+
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", unwritable)
+    f = Traced(_step, "test.compile", key="k")
+    with caplog.at_level(logging.WARNING, logger="usv_marl"):
+        _agrees(f, _step, _tree()[0])
+    (rec,) = [r for r in caplog.records if r.name == "usv_marl"]
+    msg = rec.getMessage()
+    assert "could not build the step's package (PermissionError" in msg and "\n" not in msg
+    assert f.traces == 1 and not f.fell_back and not list(package_cache.glob("*.pt2"))

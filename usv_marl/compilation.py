@@ -146,7 +146,9 @@ class Traced:
     - **otherwise** (no key, or a CUDA input): ``make_fx`` and
       ``torch._inductor.standalone_compile`` in the process, with Inductor's kernel cache.
 
-    Either way the first call of each graph is checked against ``fn`` run eagerly on the same
+    A package that cannot be built (a cache folder it cannot write, a step that cannot be
+    exported) falls back to the in-process compile, with one warning line. Either way the
+    first call of each graph is checked against ``fn`` run eagerly on the same
     arguments (all outputs within float tolerance, the others equal). A loaded package that
     fails the check is built again (one warning line); a graph just built that fails it runs
     ``fn`` eagerly from then on, as a failed trace or compile does, with ``Compiled``'s one
@@ -224,7 +226,22 @@ class Traced:
                     "%s=true: the cached step %s %s; building it again", self.setting, path, why
                 )
                 path.unlink(missing_ok=True)
-        run = self._compile(layout, example, path)
+        try:
+            run = self._compile(layout, example, path)
+        except Exception as err:
+            if path is None:
+                raise
+            # no package (a cache folder it cannot write, a step AOTInductor cannot export):
+            # the in-process compile still runs the step without Dynamo. If that fails too
+            # (no C++ compiler), its error is the one warning line of the fall-back to eager
+            run = self._compile(layout, example, None)
+            log.warning(
+                "%s=true: could not build the step's package (%s: %s); compiled it in the "
+                "process instead",
+                self.setting,
+                type(err).__name__,
+                (str(err).strip().splitlines() or [""])[0][:160],
+            )
         if not _same(run(example), want):
             raise RuntimeError("the compiled step did not give the eager step's results")
         self.traces += 1
