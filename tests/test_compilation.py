@@ -49,6 +49,14 @@ def _step(s: Outer, flag: bool):
     return Outer(Inner(x, None), s.c + 1, (s.d[0].T,)), (x.sum() if flag else x.mean())
 
 
+def _agrees(f, fn, s, flag=True):
+    """f(s, flag) is fn(s, flag), leaf by leaf; returns it."""
+    got, want = f(s, flag), fn(s, flag)
+    for x, y in zip(Layout(want).flatten(want), Layout(got).flatten(got), strict=True):
+        torch.testing.assert_close(x, y)
+    return got
+
+
 def test_a_traced_function_gives_the_eager_results():
     """Over several calls, with a transposed (non-contiguous) input, after a relayout to new
     shapes (traced again), and for each value of a constant argument (its own graph)."""
@@ -56,10 +64,7 @@ def test_a_traced_function_gives_the_eager_results():
     s = _tree()[0]
     for flag in (True, False, True):
         for _ in range(3):
-            got, want = f(s, flag), _step(s, flag)
-            for x, y in zip(Layout(want).flatten(want), Layout(got).flatten(got), strict=True):
-                torch.testing.assert_close(x, y)
-            s = got[0]
+            s = _agrees(f, _step, s, flag)[0]
         f.relayout()
     assert f.traces == 2 and not f.fell_back
     t = s._replace(d=(torch.arange(6.0).reshape(3, 2).T[:, :2],))  # strides (1, 2)
@@ -86,12 +91,6 @@ def _other_step(s: Outer, flag: bool):
     """_step's layout with other values: what a stale package would be for it."""
     x = s.inner.a * 3 + s.d[0].sum()
     return Outer(Inner(x, None), s.c + 2, (s.d[0].T,)), (x.sum() if flag else x.mean())
-
-
-def _agrees(f, fn, s, flag=True):
-    got, want = f(s, flag), fn(s, flag)
-    for x, y in zip(Layout(want).flatten(want), Layout(got).flatten(got), strict=True):
-        torch.testing.assert_close(x, y)
 
 
 @pytest.fixture

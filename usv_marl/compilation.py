@@ -78,14 +78,18 @@ class Compiled:
             return out
 
 
+def _first_line(err: Exception) -> str:
+    """An error's message as one line for a warning: its first line, at most 160 characters."""
+    return (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
+
+
 def _warn_fell_back(setting: str, err: Exception) -> None:
-    first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
     log.warning(
         "%s=true: torch.compile failed (%s: %s); running eager instead "
         "(set %s=false to skip the attempt)",
         setting,
         type(err).__name__,
-        first,
+        _first_line(err),
         setting,
     )
 
@@ -140,16 +144,16 @@ class Traced:
       hash of ``key``, the arguments' layout, torch's version, usv_marl's own sources, the CPU
       and the thread count. A later process with the same hash loads it in milliseconds,
       without importing the compiler or tracing (``python -m usv_marl.bench --only envs``,
-      ``pettingzoo_env_startup``). ``key`` names everything ``fn`` closes over (a FleetTask: its config, size,
-      device and dtype). The package checks every input's shape, stride and dtype at each call
-      (``AOTI_RUNTIME_CHECK_INPUTS``);
+      ``pettingzoo_env_startup``). ``key`` names everything ``fn`` closes over (a FleetTask:
+      its config, size, device and dtype). The package checks every input's shape, stride and
+      dtype at each call (``AOTI_RUNTIME_CHECK_INPUTS``);
     - **otherwise** (no key, or a CUDA input): ``make_fx`` and
       ``torch._inductor.standalone_compile`` in the process, with Inductor's kernel cache.
 
     A package that cannot be built (a cache folder it cannot write, a step that cannot be
     exported) falls back to the in-process compile, with one warning line. Either way the
-    first call of each graph is checked against ``fn`` run eagerly on the same
-    arguments (all outputs within float tolerance, the others equal). A loaded package that
+    first call of each graph is checked against ``fn`` run eagerly on the same arguments (all
+    outputs within float tolerance, the others equal). A loaded package that
     fails the check is built again (one warning line); a graph just built that fails it runs
     ``fn`` eagerly from then on, as a failed trace or compile does, with ``Compiled``'s one
     warning line naming ``setting``.
@@ -213,19 +217,10 @@ class Traced:
         path = None
         if self.key is not None and all(x.device.type == "cpu" for x in example):
             path = packages_dir() / f"{self._package_name(layout.signature)}.pt2"
-            if path.is_file():
-                try:
-                    run = _load_package(path)
-                    ok, why = _same(run(example), want), "did not give the eager step's results"
-                except Exception as err:  # a damaged or foreign file
-                    ok, why = False, f"could not be loaded ({type(err).__name__})"
-                if ok:
-                    self.loads += 1
-                    return layout, run, out
-                log.warning(
-                    "%s=true: the cached step %s %s; building it again", self.setting, path, why
-                )
-                path.unlink(missing_ok=True)
+            run = self._cached(path, example, want)
+            if run is not None:
+                self.loads += 1
+                return layout, run, out
         try:
             run = self._compile(layout, example, path)
         except Exception as err:
@@ -240,12 +235,28 @@ class Traced:
                 "process instead",
                 self.setting,
                 type(err).__name__,
-                (str(err).strip().splitlines() or [""])[0][:160],
+                _first_line(err),
             )
         if not _same(run(example), want):
             raise RuntimeError("the compiled step did not give the eager step's results")
         self.traces += 1
         return layout, run, out
+
+    def _cached(self, path: Path, example: list, want: list):
+        """run(flat) of the package at ``path`` if there is one and it gives ``want`` on
+        ``example``; a damaged or stale one is deleted (one warning line), and None returned."""
+        if not path.is_file():
+            return None
+        try:
+            run = _load_package(path)
+            if _same(run(example), want):
+                return run
+            why = "did not give the eager step's results"
+        except Exception as err:  # a damaged or foreign file
+            why = f"could not be loaded ({type(err).__name__})"
+        log.warning("%s=true: the cached step %s %s; building it again", self.setting, path, why)
+        path.unlink(missing_ok=True)
+        return None
 
     def _package_name(self, signature) -> str:
         h = hashlib.sha256(_build_digest().encode())
