@@ -596,7 +596,8 @@ def test_the_traced_step_matches_eager_and_is_one_graph(kw):
             ended += int(done.sum())
             eager.reset(mask=done), comp.reset(mask=done)
     assert switched > 0 and ended > 0, (switched, ended)
-    assert comp._step_fn.traces == 1 and not comp._step_fn.fell_back
+    # one graph for the whole run, built here or loaded from a package an earlier process built
+    assert comp._step_fn.traces + comp._step_fn.loads == 1 and not comp._step_fn.fell_back
     core = comp.core
     args = (core.state, core.ctrl, core.steps, core.time_offset, comp.carry, comp.scen, a, True)
     torch.compile(comp._step_pure, fullgraph=True, backend="eager")(*args)

@@ -221,22 +221,28 @@ class Traced:
             if run is not None:
                 self.loads += 1
                 return layout, run, out
-        try:
-            run = self._compile(layout, example, path)
-        except Exception as err:
-            if path is None:
-                raise
-            # no package (a cache folder it cannot write, a step AOTInductor cannot export):
-            # the in-process compile still runs the step without Dynamo. If that fails too
-            # (no C++ compiler), its error is the one warning line of the fall-back to eager
+        run = None
+        if path is not None:
+            try:
+                run = self._compile(layout, example, path)
+                if not _same(run(example), want):
+                    raise RuntimeError("the package did not give the eager step's results")
+            except Exception as err:
+                # no usable package (a cache folder it cannot write, a step AOTInductor cannot
+                # export or runs otherwise): the in-process compile still runs the step without
+                # Dynamo. If that fails too (no C++ compiler), its error is the one warning line
+                # of the fall-back to eager
+                path.unlink(missing_ok=True)
+                run = self._compile(layout, example, None)
+                log.warning(
+                    "%s=true: could not build the step's package (%s: %s); compiled it in the "
+                    "process instead",
+                    self.setting,
+                    type(err).__name__,
+                    _first_line(err),
+                )
+        if run is None:
             run = self._compile(layout, example, None)
-            log.warning(
-                "%s=true: could not build the step's package (%s: %s); compiled it in the "
-                "process instead",
-                self.setting,
-                type(err).__name__,
-                _first_line(err),
-            )
         if not _same(run(example), want):
             raise RuntimeError("the compiled step did not give the eager step's results")
         self.traces += 1
