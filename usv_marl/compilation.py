@@ -150,13 +150,13 @@ class Traced:
     - **otherwise** (no key, or a CUDA input): ``make_fx`` and
       ``torch._inductor.standalone_compile`` in the process, with Inductor's kernel cache.
 
-    A package that cannot be built (a cache folder it cannot write, a step that cannot be
-    exported) falls back to the in-process compile, with one warning line. Either way the
-    first call of each graph is checked against ``fn`` run eagerly on the same arguments (all
-    outputs within float tolerance, the others equal). A loaded package that
-    fails the check is built again (one warning line); a graph just built that fails it runs
-    ``fn`` eagerly from then on, as a failed trace or compile does, with ``Compiled``'s one
-    warning line naming ``setting``.
+    The first call of each graph is checked against ``fn`` run eagerly on the same arguments
+    (all outputs within float tolerance, the others equal). A loaded package that fails the
+    check is built again (one warning line). A package that cannot be built (a cache folder it
+    cannot write, a step that cannot be exported) or that fails the check falls back to the
+    in-process compile, with one warning line. An in-process graph that fails it runs ``fn``
+    eagerly from then on, as a failed trace or compile does, with ``Compiled``'s one warning
+    line naming ``setting``.
 
     What Dynamo's guards would check is the caller's part of the contract:
 
