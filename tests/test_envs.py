@@ -575,8 +575,12 @@ def test_the_traced_step_matches_eager_and_is_one_graph(kw):
     over episodes that switch legs, slow down near turns, clip actions and end and restart
     (partial resets); and Dynamo compiles the same step with fullgraph=True, so no Python
     branch in it depends on a tensor's value (what the trace relies on)."""
-    from usv_marl.compilation import Traced
+    from usv_marl.compilation import Layout, Traced
     from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    def step_args(task, a):
+        c = task.core
+        return (c.state, c.ctrl, c.steps, c.time_offset, task.carry, task.scen, a, True)
 
     eager = FleetTask(FleetConfig(**kw), num_envs=3)
     comp = FleetTask(FleetConfig(**kw, sim={"compile": True}), num_envs=3)
@@ -598,9 +602,14 @@ def test_the_traced_step_matches_eager_and_is_one_graph(kw):
     assert switched > 0 and ended > 0, (switched, ended)
     # one graph for the whole run, built here or loaded from a package an earlier process built
     assert comp._step_fn.traces + comp._step_fn.loads == 1 and not comp._step_fn.fell_back
-    core = comp.core
-    args = (core.state, core.ctrl, core.steps, core.time_offset, comp.carry, comp.scen, a, True)
-    torch.compile(comp._step_pure, fullgraph=True, backend="eager")(*args)
+    torch.compile(comp._step_pure, fullgraph=True, backend="eager")(*step_args(comp, a))
+    # every input is contiguous after a full reset and after partial ones, as the package's
+    # stride checks want (a view would be copied again at every call)
+    fresh = FleetTask(FleetConfig(**kw), num_envs=3)
+    fresh.reset(seed=5)
+    for task in (comp, fresh):
+        args = step_args(task, a)
+        assert all(x.is_contiguous() for x in Layout(args).flatten(args))
 
 
 def test_reset_to_starts_the_given_episodes():

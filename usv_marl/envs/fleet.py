@@ -340,6 +340,13 @@ def _flag(v, cls):
     return _as(v, cls)
 
 
+def _first_leg(waypoints: Tensor) -> tuple[Tensor, Tensor]:
+    """(start, end) of every route's first leg, (E, A, 2) each, as contiguous tensors: the
+    packaged step checks its inputs' strides (``compilation.Traced``), and views into
+    ``waypoints`` would fail that check at every call."""
+    return waypoints[:, :, 0].contiguous(), waypoints[:, :, 1].contiguous()
+
+
 class Scenario(NamedTuple):
     """Per-episode constants, shape (E, A) unless noted."""
 
@@ -506,7 +513,7 @@ class FleetTask:
         e0 = s0 + torch.stack((c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]), dim=-1)
         if cfg.routed:
             waypoints, last_leg = self._routes(th, cast)
-            start, end = waypoints[:, :, 0], waypoints[:, :, 1]
+            start, end = _first_leg(waypoints)
         else:
             start, end = offset_path(
                 s0[:, None, :].expand(E, A, 2),
@@ -600,7 +607,7 @@ class FleetTask:
         E, A = self.E, self.A
         full = lambda a, shape: self._t(a).expand(shape).clone()
         waypoints = full(waypoints, (E, A, *self._t(waypoints).shape[-2:]))
-        start, end = waypoints[:, :, 0], waypoints[:, :, 1]
+        start, end = _first_leg(waypoints)
         speed = full(speed, (E,))
         self.scen = Scenario(
             start,
