@@ -11,7 +11,9 @@ from test_prior import _observations
 from test_train import train_cfg
 
 from usv_marl.agents.actor_critic import NEXT_STEP_OBSERVATION, ActorCriticAgent
+from usv_marl.agents.prior import ObservationLaw
 from usv_marl.config import AlgorithmConfig
+from usv_marl.geometry import PF_OBSERVATION
 from usv_marl.stage_loop import NStep, group_transitions
 
 DT = 0.05  # s, the control period
@@ -128,10 +130,11 @@ def test_the_penalty_enters_the_stage_key_only_when_it_is_on():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("term", ["rate_penalty", "anchor"])
+@pytest.mark.parametrize("term", ["rate_penalty", "anchor", "prior_pull"])
 def test_the_compiled_update_keeps_the_actor_loss_terms(term):
     """algorithm.compile=true traces the actor loss's extra terms (the rate penalty, the
-    transfer anchor) with the rest of the update, without falling back to eager: the actor
+    transfer anchor, the pull toward the prior's law) with the rest of the update, without
+    falling back to eager: the actor
     parameters they read are the loss's, the graph's state. After the same updates every
     network and Adam state equals the eager agent's to float tolerance."""
     from test_train import _assert_same_networks
@@ -146,6 +149,8 @@ def test_the_compiled_update_keeps_the_actor_loss_terms(term):
         )
         if term == "anchor":
             ag.anchor_to(1.0)
+        if term == "prior_pull":
+            ag.pull_to(ObservationLaw.named("clos", PF_OBSERVATION), 1.0, 3.0)
         agents.append(ag)
     batches = [_stepped_batch(64, k) for k in range(5)]
     for ag in agents:

@@ -230,3 +230,94 @@ def test_an_anchored_actor_stays_near_its_source():
                 gaps.append(float(((agent.actor(test.clone())["action"] - start) ** 2).mean()))
         free, anchored = gaps
         assert anchored < 0.25 * free, (seed, free, anchored)
+
+
+def test_the_pull_holds_the_actor_at_the_law_far_from_the_path():
+    """algorithm.prior_pull: the same updates from the same start leave a pulled actor's actions
+    far from the path (|y_e| >= 8 m, w >= 0.97) much nearer the law's than a free actor's, for
+    every seed."""
+    law = ObservationLaw.named("clos", PF_OBSERVATION)
+    test = _observations(4096, 99)
+    far = test[test[:, PF_OBSERVATION.index("y_e")].abs() >= 8.0]
+    for seed in (0, 1, 2):
+        gaps = []
+        for weight in (0.0, 1.0):
+            torch.manual_seed(seed)
+            agent = ActorCriticAgent(
+                AlgorithmConfig(hidden=[32, 32], actor_lr=1e-2, critic_lr=1e-2), 6, [-0.5], [0.5]
+            )
+            if weight:
+                agent.pull_to(law, weight, 3.0)
+            for k in range(200):
+                agent.update(_transition_batch(64, 1000 * seed + k))
+            with torch.no_grad():
+                a = agent.actor(TensorDict({"observation": far}, [len(far)]))["action"]
+            gaps.append(float(((a - law(far)) ** 2).mean()))
+        free, pulled = gaps
+        assert pulled < 0.25 * free, (seed, free, pulled)
+
+
+def test_the_pull_weighs_the_gap_by_the_distance_from_the_path():
+    """The pull's term is weight * mean(w ((a - law) / half)^2) with w = 1 - exp(-y_e^2 / (2
+    width^2)): exactly nil on the path (the critic alone shapes the actor there), and the whole
+    squared gap times 1 - exp(-2) at two widths off."""
+    torch.manual_seed(0)
+    agent = ActorCriticAgent(AlgorithmConfig(hidden=[32, 32]), 6, [-0.5], [0.5])
+    law = ObservationLaw.named("clos", PF_OBSERVATION)
+    agent.pull_to(law, 2.0, 3.0)
+    obs = _observations(256, 5)
+    col = PF_OBSERVATION.index("y_e")
+    for y_e, w in ((0.0, 0.0), (6.0, 1 - math.exp(-2.0)), (-6.0, 1 - math.exp(-2.0))):
+        o = obs.clone()
+        o[:, col] = y_e
+        (term,) = agent._behaviour_terms(TensorDict({"observation": o}, [256]))
+        with torch.no_grad():
+            a = agent.actor(TensorDict({"observation": o}, [256]))["action"]
+        want = 2.0 * w * float((((a - law(o)) / 0.5) ** 2).mean())
+        assert float(term) == pytest.approx(want, rel=1e-5, abs=0.0)
+
+
+def test_the_pull_runs_in_both_path_following_stages(tmp_path, monkeypatch):
+    """algorithm.prior_pull pulls pf_source's actor (trained from scratch, after the
+    jump-start) and pf_target's (transferred) toward the prior's law, with the configured
+    weight and width; it enters the stage keys only when it is on."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR, tiny_pf_target
+    from usv_marl.train import run_curriculum, stage_key
+
+    def cfg(*ov):
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            return compose(
+                "train",
+                overrides=[*tiny_pf_target(tmp_path, 200), "algorithm.prior=clos", *ov],
+            )
+
+    off, on = cfg(), cfg("algorithm.prior_pull=0.5", "algorithm.prior_pull_width=2")
+    for i, parent in ((0, None), (1, "parent")):
+        k = lambda c, i=i, parent=parent: stage_key(c, c.curriculum.stages[i], parent)
+        assert k(cfg("algorithm.prior_pull=0", "algorithm.prior_pull_width=2")) == k(off) != k(on)
+    pulls = []
+    real = ActorCriticAgent.pull_to
+    monkeypatch.setattr(
+        ActorCriticAgent,
+        "pull_to",
+        lambda self, law, w, width: (
+            pulls.append((law.names, w, width)) or real(self, law, w, width)
+        ),
+    )
+    previous = torch.get_num_threads()
+    try:
+        run_curriculum(
+            cfg(
+                "algorithm.prior_pull=0.5",
+                "algorithm.prior_pull_width=2",
+                "algorithm.prior_frames=100",
+                "algorithm.prior_fit_updates=10",
+                "algorithm.prior_critic_updates=10",
+            ),
+            tmp_path / "a",
+        )
+    finally:
+        torch.set_num_threads(previous)
+    assert pulls == [(PF_OBSERVATION, 0.5, 2.0)] * 2

@@ -56,6 +56,12 @@ def train_cfg(*overrides):
             "algorithm.policy_delay",
         ),
         (["+experiment=pf_source", "algorithm.prior=los"], "^algorithm.prior: must be null"),
+        (["+experiment=pf_source", "algorithm.prior_pull=1"], "^algorithm.prior_pull: pulls "),
+        (["+experiment=pf_source", "algorithm.prior_pull=-1"], "^algorithm.prior_pull: must be"),
+        (
+            ["+experiment=pf_source", "algorithm.prior=clos", "algorithm.prior_pull_width=0"],
+            "^algorithm.prior_pull_width: must be > 0",
+        ),
         (
             ["+experiment=pf_source", "algorithm=td3", "algorithm.critic_previous_action=true"],
             "^algorithm.critic_previous_action: needs algorithm=ddpg",

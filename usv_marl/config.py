@@ -397,6 +397,13 @@ class AlgorithmConfig:
     # on the mean squared action gap in half-ranges against the actor loss scaled to 1
     # (ActorCriticAgent.anchor_to; not in the letter, docs/training.md); 0: off
     transfer_actor_anchor: float = 0.0
+    # a pull toward the prior's law where the reward has no slope (not in the letter;
+    # docs/training.md): every actor step of a path-following stage, the source and the
+    # transferred ones, minimises the actor loss scaled to 1 plus prior_pull * mean(w ((a -
+    # law(X_PF)) / half)^2), w = 1 - exp(-y_e^2 / (2 prior_pull_width^2)): nil on the path, 1
+    # far from it (ActorCriticAgent.pull_to); needs algorithm.prior; 0: off
+    prior_pull: float = 0.0
+    prior_pull_width: float = 3.0  # m
     # a transferred path-following stage starts with its source's whole replay buffer, every
     # stored n-step reward relabelled with this stage's reward (stage_loop.carried_replay; not
     # in the letter, docs/training.md); false: it starts with an empty buffer
@@ -923,6 +930,17 @@ def validate_train(c) -> None:
     )
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
     check(
+        a.prior_pull <= 0 or a.prior is not None,
+        "algorithm.prior_pull",
+        f"pulls toward algorithm.prior's law, which is null: set algorithm.prior=clos "
+        f"(got prior_pull={a.prior_pull})",
+    )
+    check(
+        a.prior_pull_width > 0,
+        "algorithm.prior_pull_width",
+        f"must be > 0 (m), got {a.prior_pull_width}",
+    )
+    check(
         not a.critic_previous_action or a.name == "ddpg",
         "algorithm.critic_previous_action",
         f"needs algorithm=ddpg (TorchRL's TD3Loss gives its critics the actor's inputs only), "
@@ -934,6 +952,7 @@ def validate_train(c) -> None:
         "prior_critic_updates",
         "transfer_critic_updates",
         "transfer_actor_anchor",
+        "prior_pull",
         "actor_rate_penalty",
     ):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")

@@ -310,11 +310,15 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     if carried is not None:
         rb.extend(carried)
     prior = None
-    if algo.prior is not None and task == "path_following" and init is None:
+    if algo.prior is not None and task == "path_following":
         from usv_marl.agents.prior import ObservationLaw
 
-        prior = ObservationLaw.named(algo.prior, env.task.pf_obs_names)
-        random_frames = learn_after = int(algo.prior_frames)  # the law acts, then learning starts
+        law = ObservationLaw.named(algo.prior, env.task.pf_obs_names)
+        if init is None:  # the jump-start: the law acts, then learning starts
+            prior = law
+            random_frames = learn_after = int(algo.prior_frames)
+        if algo.prior_pull > 0:  # the pull, in every path-following stage
+            agent.pull_to(law, algo.prior_pull, algo.prior_pull_width)
     if prior is not None:
         critic_only = int(algo.prior_critic_updates)
     else:

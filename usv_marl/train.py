@@ -83,6 +83,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
     ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
     ("algorithm", "transfer_replay"): {"algorithm": ("transfer_replay",)},
+    ("algorithm", "prior_pull"): {"algorithm": ("prior_pull", "prior_pull_width")},
 }
 
 # budget keys that only matter to a stage with select: best

@@ -44,6 +44,7 @@ from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
 from usv_marl.compilation import TracedInPlace
 from usv_marl.config import AlgorithmConfig, check_ensemble_rule
+from usv_marl.geometry import observed_errors
 
 # a transition's observation one control period later, kept beside n-step "next" observations
 # when the actor pays for the rate of its command (algorithm.actor_rate_penalty; NStep)
@@ -321,6 +322,9 @@ class ActorCriticAgent:
         # a frozen actor the actor's updates are pulled toward (anchor_to), None: off
         self.anchor: nn.Module | None = None
         self.anchor_weight = 0.0
+        # (law, weight, width) of the pull toward a classical law (pull_to), None: off
+        self.pull: tuple | None = None
+        self._half = ((self.high - self.low) / 2).to(self.device)  # the action's half-ranges
         # a Polyak average of the actor's weights (algorithm.actor_average_rate), None: off
         self.average: nn.Module | None = None
         if cfg.actor_average_rate > 0:
@@ -339,7 +343,20 @@ class ActorCriticAgent:
         squared distance of the action ``a`` from the anchor's ``a_0`` in half-ranges."""
         self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
         self.anchor_weight = float(weight)
-        self._anchor_half = ((self.high - self.low) / 2).to(self.device)  # half-ranges
+        if self._traced is not None:  # the update changed: trace it again
+            self._traced = self._make_traced()
+
+    def pull_to(self, law, weight: float, width: float) -> None:
+        """Pull the actor toward a classical law far from the path (``algorithm.prior_pull``;
+        not in the letter, docs/training.md): each actor step then minimises ``loss_actor /
+        |loss_actor| + weight * mean(w ((a - law(X_PF)) / half)^2)``, with ``w = 1 - exp(-y_e^2
+        / (2 width^2))``, the action's gap to the law in half-ranges, weighted by how far the
+        observation is from the path. ``law`` is an ``agents.prior.ObservationLaw`` (it reads
+        y_e by name). 10-15 m off the path the reward pays nothing at any heading, so there the
+        critic's action gradient is noise and the law holds the approach; near the path (w -> 0)
+        the critic alone shapes the actor, as TD3+BC's behaviour term would if weighted by
+        state (Fujimoto and Gu 2021)."""
+        self.pull = (law, float(weight), float(width))
         if self._traced is not None:  # the update changed: trace it again
             self._traced = self._make_traced()
 
@@ -402,8 +419,8 @@ class ActorCriticAgent:
                     st = opt.state.get(p, {})  # (a read of opt.state[p] would create it)
                     state += [st[k] for k in sorted(st) if isinstance(st[k], Tensor)]
         if self.anchor is not None:
-            state += [*self.anchor.parameters(), *self.anchor.buffers(), self._anchor_half]
-        return state
+            state += [*self.anchor.parameters(), *self.anchor.buffers()]
+        return [*state, self._half]
 
     def exploration_scale(self) -> float:
         s = getattr(self.noise, "sigma", None)
@@ -442,18 +459,35 @@ class ActorCriticAgent:
         loss_actor = losses["loss_actor"]
         if self.cfg.actor_rate_penalty > 0 and actor_step:
             loss_actor = loss_actor + self._rate_penalty(batch)
-        if self.anchor is not None and actor_step:
-            obs = batch.select(*self.actor.in_keys)
-            a = self._act(obs[self.actor.in_keys[0]])
-            gap = (a - self.anchor(obs.clone())["action"]) / self._anchor_half
+        behaviour = self._behaviour_terms(batch) if actor_step else []
+        if behaviour:  # the actor loss scaled to magnitude 1 (as TD3+BC scales it), plus them
             scale = loss_actor.detach().abs().clamp_min(1e-6)
-            loss_actor = loss_actor / scale + self.anchor_weight * gap.pow(2).mean()
+            loss_actor = loss_actor / scale + sum(behaviour)
         (loss_critic + loss_actor if actor_step else loss_critic).backward()
         self.opt_critic.step()
         if actor_step:
             self.opt_actor.step()
             self.target.step()
         return losses["loss_actor"].detach(), loss_critic.detach(), losses["pred_value"].detach()
+
+    def _behaviour_terms(self, batch: TensorDict) -> list[Tensor]:
+        """The actor-loss terms that pull the action toward another policy's, each a mean
+        squared gap in half-ranges: the anchor's (anchor_to) and the law's far from the path
+        (pull_to); none when both are off."""
+        terms = []
+        obs = batch[self.actor.in_keys[0]]
+        if self.anchor is not None or self.pull is not None:
+            a = self._act(obs)
+        if self.anchor is not None:
+            a_0 = self.anchor(batch.select(*self.actor.in_keys).clone())["action"]
+            terms.append(self.anchor_weight * ((a - a_0) / self._half).pow(2).mean())
+        if self.pull is not None:
+            law, weight, width = self.pull
+            y_e = observed_errors(obs, law.names).y_e.unsqueeze(-1)
+            w = 1 - torch.exp(-0.5 * (y_e / width) ** 2)
+            gap = (a - law(obs).to(a.dtype)) / self._half
+            terms.append(weight * (w * gap.pow(2)).mean())
+        return terms
 
     def _rate_penalty(self, batch: TensorDict) -> Tensor:
         """c_a mean(|(pi(s') - pi(s)) / dt|^2) over the batch, s' the observation one control
