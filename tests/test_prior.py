@@ -274,7 +274,7 @@ def test_the_pull_weighs_the_gap_by_the_distance_from_the_path():
         with torch.no_grad():
             a = agent.actor(TensorDict({"observation": o}, [256]))["action"]
         want = 2.0 * w * float((((a - law(o)) / 0.5) ** 2).mean())
-        assert float(term) == pytest.approx(want, rel=1e-5, abs=0.0)
+        assert float(term.detach()) == pytest.approx(want, rel=1e-5, abs=0.0)
 
 
 def test_the_pull_runs_in_both_path_following_stages(tmp_path, monkeypatch):
