@@ -30,8 +30,13 @@ format: install
 	$(PY) -m ruff check --fix .
 	$(PY) -m ruff format .
 
+# Two worker processes (pytest-xdist; tests/conftest.py groups the tests that share a module
+# fixture and starts the two learning runs first). TEST_WORKERS=0 runs it in this process.
+# OMP_WAIT_POLICY=PASSIVE: an idle OpenMP thread sleeps instead of spinning on a core the
+# other worker needs (it changes speed only, never a result).
+TEST_WORKERS ?= 2
 test: lint
-	$(PY) -m pytest -q
+	OMP_WAIT_POLICY=PASSIVE $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 # The anchors (MPE2, VMAS) come with the .[bench] extra.
 bench: install

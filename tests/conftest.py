@@ -1,7 +1,12 @@
+import os
+
 import pytest
 import torch
 
-torch.set_num_threads(2)
+# One process runs on two threads. Under `make test` two worker processes share the two cores,
+# one thread each (two threads each oversubscribe them: a test ran 3-20x slower). A test that
+# needs a thread count sets it (the learning runs of tests/test_train.py run on one and on two).
+torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)
 
 
 # The envs compile their step by default (usv_marl.envs.fleet.ENV_SIM_DEFAULTS), which takes
@@ -59,3 +64,30 @@ def tiny_pf_target(tmp_path, transfer_frames: int) -> list[str]:
         "threads=1",
         f"runs_dir={tmp_path}/runs",
     ]
+
+
+# `make test` runs the suite on two processes (pytest-xdist, `-n 2 --dist loadgroup
+# --no-loadscope-reorder`). A test that takes a module-scoped fixture joins that fixture's
+# group, so the fixture is built once, on one worker (a test that asks for one by
+# request.getfixturevalue marks its group itself). The groups of the two learning runs of
+# tests/test_train.py, each a few minutes, go first, one to each worker.
+FIRST = ("test_train.short_run", "test_train.short_run_one_thread")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        groups = sorted(
+            f"{item.path.stem}.{name}"
+            for name, fixturedefs in (defs.name2fixturedefs.items() if defs else ())
+            if fixturedefs[-1].scope == "module"
+        )
+        if groups and not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group("+".join(groups)))
+    first = {g: i for i, g in enumerate(FIRST)}
+
+    def rank(item):
+        mark = item.get_closest_marker("xdist_group")
+        return first.get(mark.args[0] if mark else None, len(first))
+
+    items.sort(key=rank)  # stable: the rest keep their order

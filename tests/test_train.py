@@ -260,7 +260,13 @@ def short_run_one_thread(tmp_path_factory):
     return _short_run(tmp_path_factory, 1, 1)
 
 
-@pytest.mark.parametrize("run", ["short_run", "short_run_one_thread"])
+@pytest.mark.parametrize(
+    "run",
+    [
+        pytest.param(r, marks=pytest.mark.xdist_group(f"test_train.{r}"))
+        for r in ("short_run", "short_run_one_thread")
+    ],
+)
 def test_short_training_run_learns(run, request):
     _cfg, _d, before, summary = request.getfixturevalue(run)
     after = summary["stages"][0]["metrics"]
