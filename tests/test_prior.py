@@ -209,6 +209,14 @@ def _transition_batch(n: int, seed: int) -> TensorDict:
     )
 
 
+def _small_agent(seed: int) -> ActorCriticAgent:
+    """A 32-32 PF agent with fast learning rates, its networks drawn from ``seed``."""
+    torch.manual_seed(seed)
+    return ActorCriticAgent(
+        AlgorithmConfig(hidden=[32, 32], actor_lr=1e-2, critic_lr=1e-2), 6, [-0.5], [0.5]
+    )
+
+
 def test_an_anchored_actor_stays_near_its_source():
     """algorithm.transfer_actor_anchor: the same updates from the same start move an anchored
     actor's actions much less from the start's than an unanchored actor's, for every seed."""
@@ -216,10 +224,7 @@ def test_an_anchored_actor_stays_near_its_source():
     for seed in (0, 1, 2):
         gaps = []
         for weight in (0.0, 10.0):
-            torch.manual_seed(seed)
-            agent = ActorCriticAgent(
-                AlgorithmConfig(hidden=[32, 32], actor_lr=1e-2, critic_lr=1e-2), 6, [-0.5], [0.5]
-            )
+            agent = _small_agent(seed)
             with torch.no_grad():
                 start = agent.actor(test.clone())["action"]
             if weight:
@@ -242,10 +247,7 @@ def test_the_pull_holds_the_actor_at_the_law_far_from_the_path():
     for seed in (0, 1, 2):
         gaps = []
         for weight in (0.0, 1.0):
-            torch.manual_seed(seed)
-            agent = ActorCriticAgent(
-                AlgorithmConfig(hidden=[32, 32], actor_lr=1e-2, critic_lr=1e-2), 6, [-0.5], [0.5]
-            )
+            agent = _small_agent(seed)
             if weight:
                 agent.pull_to(law, weight, 3.0)
             for k in range(200):
