@@ -80,6 +80,7 @@ reproduce-formation: install
 # (2 and 4 followers), with the shipped policies (docs/model.md "Waypoint routes").
 reproduce-routes: install
 	$(PY) experiments/reproduce_routes.py --out experiments/results/routes
+	$(PY) experiments/survey_bound.py --out experiments/results/routes
 
 # Everything end to end over 3 seeds: the curriculum per seed (one after the other; --jobs N runs N
 # at once on joblib; stages cached under runs/),
