@@ -45,6 +45,7 @@ def case(overrides: list[str], free: bool) -> dict:
         float(sc.speed),
         u_max,
         float(sc.route.acceptance_radius),
+        switching=str(sc.route.switching),
         free=free,
         dt=float(cfg.sim.dt),
     )

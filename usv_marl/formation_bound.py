@@ -10,7 +10,7 @@ saturation tau_u_max the CyberShip II reaches ``CyberShip2.steady_surge_speed(ta
 ``ideal_survey`` takes every other limitation away. The vessels are points that hold their
 routes exactly and turn instantly at the waypoints: no sway, no turning radius, no current, no
 acceleration limit. The leader runs its route at u_c and switches legs at its acceptance
-circle (``route.leg_ended``, as in the simulation). Follower i runs its offset route
+circle, or by ``switching`` (``route.leg_ended``, as in the simulation). Follower i runs its offset route
 (``route.offset_route``) at any speed in [0, u_max], chosen each control period to close on
 its target: the point of its route (near it) nearest to where the rigid formation puts it, the
 leader's position plus the nominal vector at alpha_d relative to the leader's current leg.
@@ -28,8 +28,15 @@ import numpy as np
 import torch
 
 from usv_marl.formation import survey_metrics
-from usv_marl.geometry import bearing_errors
-from usv_marl.route import as_waypoints, leg_ended, offset_route, route_duration, turn_angles
+from usv_marl.geometry import bearing_errors, path_errors
+from usv_marl.route import (
+    as_waypoints,
+    current_leg,
+    leg_ended,
+    offset_route,
+    route_duration,
+    turn_angles,
+)
 from usv_marl.vessel import VesselState
 
 
@@ -76,6 +83,7 @@ def ideal_survey(
     u_c: float,
     u_max: float,
     radius: float,
+    switching: str = "circle",
     turn_speed: dict | None = None,
     free: bool = False,
     dt: float = 0.05,
@@ -100,22 +108,16 @@ def ideal_survey(
     rows = {"t": [], "leg": [], "completed": [], "alpha_e": [], "leader": [], "followers": []}
     for k in range(T):
         p_l = _at(*lead, s_l)
-        end = wp[leg_l + 1].numpy()
-        if not done and leg_ended(
-            torch.tensor(p_l[0]),
-            torch.tensor(p_l[1]),
-            torch.tensor(0.0),
-            torch.tensor(end),
-            radius,
-            "circle",
-        ):
+        leader = _state(p_l[0], p_l[1])
+        legs = current_leg(wp, torch.tensor(leg_l))
+        x_e = path_errors(leader, legs.end, legs.gamma_p).x_e
+        if not done and leg_ended(leader.x, leader.y, x_e, legs.end, radius, switching):
             if leg_l < n_wp - 2:
                 leg_l += 1
             else:
                 done = True
-        a, b = wp[leg_l].numpy(), wp[leg_l + 1].numpy()
-        gamma_p = torch.tensor(math.atan2(b[1] - a[1], b[0] - a[0]), dtype=torch.float64)
-        leader = _state(p_l[0], p_l[1])
+        legs = current_leg(wp, torch.tensor(leg_l))
+        a, b, gamma_p = legs.start.numpy(), legs.end.numpy(), legs.gamma_p
         alpha_e, xy_f = [], []
         for i, (s_i, xy_i) in enumerate(routes):
             p_f = xy_free[i] if free else _at(s_i, xy_i, s_f[i])
