@@ -84,16 +84,13 @@ def ideal_survey(
     u_max: float,
     radius: float,
     switching: str = "circle",
-    turn_speed: dict | None = None,
     free: bool = False,
     dt: float = 0.05,
     step: float = 0.05,
     window: float = 30.0,
 ) -> dict:
     """The idealised survey above: ``survey_metrics`` of the run, plus ``series`` (t, the
-    leader's xy and each follower's xy and alpha_e in rad) and ``u_max``. ``turn_speed``
-    ({speed, before, after}, as ``scenario.turn_speed``): the leader's speed from ``before`` m
-    before each inner waypoint to ``after`` m after it. The target is looked for within
+    leader's xy and each follower's xy and alpha_e in rad) and ``u_max``. The target is looked for within
     ``window`` m of arc length of the follower (not on a parallel leg of the survey)."""
     wp = as_waypoints(waypoints, dtype=torch.float64)
     lead = _polyline(wp.numpy(), step)
@@ -117,7 +114,7 @@ def ideal_survey(
             else:
                 done = True
         legs = current_leg(wp, torch.tensor(leg_l))
-        a, b, gamma_p = legs.start.numpy(), legs.end.numpy(), legs.gamma_p
+        gamma_p = legs.gamma_p
         alpha_e, xy_f = [], []
         for i, (s_i, xy_i) in enumerate(routes):
             p_f = xy_free[i] if free else _at(s_i, xy_i, s_f[i])
@@ -147,15 +144,7 @@ def ideal_survey(
         rows["followers"].append(xy_f)
         if done:
             break
-        u = u_c
-        if turn_speed is not None:
-            length = float(np.hypot(*(b - a)))
-            d = float(np.dot(p_l - a, (b - a) / length))  # along the current leg
-            near = (length - d < turn_speed["before"] and leg_l < n_wp - 2) or (
-                d < turn_speed["after"] and leg_l > 0
-            )
-            u = float(turn_speed["speed"]) if near else u_c
-        s_l += u * dt
+        s_l += u_c * dt
     s = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
     s["y_e"] = np.zeros((len(s["t"]), 1 + len(offsets)))  # on their routes exactly
     m = survey_metrics(s, dt, turn_angles(wp).numpy())
