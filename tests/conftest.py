@@ -91,3 +91,20 @@ def pytest_collection_modifyitems(config, items):
         return first.get(mark.args[0] if mark else None, len(first))
 
     items.sort(key=rank)  # stable: the rest keep their order
+
+
+@pytest.fixture
+def evaluate_fails(compose_eval, tmp_path, capsys):
+    """evaluate_fails(*overrides) -> (exit code, stderr) of ``python -m usv_marl.evaluate``'s
+    run with those overrides, in this process: the composed config run under ``cli.guarded``,
+    as the command's main runs it (tests/test_evaluate.py checks that path end to end)."""
+    from usv_marl.cli import guarded
+    from usv_marl.evaluate import run
+
+    def _f(*overrides):
+        cfg = compose_eval(*overrides)
+        with pytest.raises(SystemExit) as e:
+            guarded("usv_marl.evaluate", lambda: run(cfg, tmp_path), tmp_path)
+        return e.value.code, capsys.readouterr().err
+
+    return _f

@@ -78,19 +78,10 @@ def test_public_overrides(tmp_path):
     assert s["y_e"][0] == pytest.approx(6.0, abs=1e-5) and abs(s["u"][-1] - 1.2) < 0.05
 
 
+# the command end to end: a bad value (one line, exit 2) and Hydra's own unknown-option errors
 @pytest.mark.parametrize(
     "override,key",
-    [
-        ("sim.dt=-0.05", "sim.dt"),
-        ("scenario.duration=-1", "scenario.duration"),
-        ("scenario.path.end=[0,0]", "scenario.path"),
-        ("scenario.initial_pose=[0,nan,0]", "scenario.initial_pose"),
-        ("vessel.tau_u_max=-3", "vessel.tau_u_max"),
-        ("controller.nodes=0", "controller.nodes"),
-        ("scenario.measurement_noise.y_e_std=-0.1", "scenario.measurement_noise.y_e_std"),
-        ("guidance=nope", "guidance"),
-        ("scenario=nope", "scenario"),
-    ],
+    [("sim.dt=-0.05", "sim.dt"), ("guidance=nope", "guidance"), ("scenario=nope", "scenario")],
 )
 def test_bad_input_is_one_clear_line(override, key, tmp_path):
     p = cli(override, f"hydra.run.dir={tmp_path}")
@@ -100,7 +91,27 @@ def test_bad_input_is_one_clear_line(override, key, tmp_path):
     if override.startswith(("guidance=", "scenario=")):
         assert "Available options" in p.stderr  # Hydra lists the known ones
     else:
+        assert p.returncode == 2
         assert len([ln for ln in p.stderr.splitlines() if ln.strip()]) == 1, p.stderr
+
+
+# every other bad value, through the same guarded run in this process (seconds, not a new
+# interpreter each)
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("scenario.duration=-1", "scenario.duration"),
+        ("scenario.path.end=[0,0]", "scenario.path"),
+        ("scenario.initial_pose=[0,nan,0]", "scenario.initial_pose"),
+        ("vessel.tau_u_max=-3", "vessel.tau_u_max"),
+        ("controller.nodes=0", "controller.nodes"),
+        ("scenario.measurement_noise.y_e_std=-0.1", "scenario.measurement_noise.y_e_std"),
+    ],
+)
+def test_bad_value_is_one_line_naming_the_key(override, key, evaluate_fails):
+    code, err = evaluate_fails(override)
+    assert code == 2 and err.startswith(f"usv_marl.evaluate: invalid config: {key}:"), err
+    assert len(err.strip().splitlines()) == 1, err
 
 
 @pytest.fixture(scope="module")
@@ -291,3 +302,15 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     )
     # (seed 11: ILOS settles at 22.3 and 31.5 s and ends 0.97 m off in the third)
     assert summ["converged"] == 2
+
+
+def test_the_evaluate_command_imports_no_learning_library_before_it_needs_one():
+    """A baseline run, or a bad setting, never loads TorchRL or tensordict (seconds of import:
+    usv_marl.agents loads them on first use)."""
+    code = (
+        "import sys, usv_marl.evaluate; "
+        "print(sorted(m for m in ('torchrl', 'tensordict') if m in sys.modules))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert p.returncode == 0 and p.stdout.strip() == "[]", p.stdout + p.stderr

@@ -96,10 +96,15 @@ def cli(*args):
         ("scenario.leaves=[{follower: 0, t: -1}]", "scenario.leaves[0].t"),
     ],
 )
-def test_bad_formation_input_is_one_line(override, key, tmp_path):
-    p = cli("scenario=paper_formation", override, f"hydra.run.dir={tmp_path}")
+def test_bad_formation_input_is_one_line(override, key, evaluate_fails):
+    code, err = evaluate_fails("scenario=paper_formation", override)
+    assert code == 2 and key in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_bad_formation_input_from_the_command_line(tmp_path):
+    p = cli("scenario=paper_formation", "scenario.followers=[]", f"hydra.run.dir={tmp_path}")
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert key in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert "scenario.followers" in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
 @pytest.fixture(scope="module")
