@@ -5,8 +5,9 @@
 Writes ``ideal_survey.md`` and ``ideal_survey.json``: per follower, the formation kept fraction
 and the turn recoveries of followers that hold their routes exactly, turn instantly and are
 limited only by the thrust-limited top speed, on ``scenario=survey`` with 2 and with 4
-followers (the cases of ``make reproduce-routes``); then the same with followers free to leave
-their routes (straight at their desired points). The simulated fleet's figures are in
+followers (the cases of ``make reproduce-routes``); then on routes whose outside corners are cut
+(``scenario.follower_corner_cut``, 15 m); then with followers free to leave their routes
+(straight at their desired points). The simulated fleet's figures are in
 ``report.md`` beside it.
 """
 
@@ -32,6 +33,9 @@ FOUR = (  # as experiments/reproduce_routes.py
 )
 
 
+CUT = "scenario.follower_corner_cut=15"
+
+
 def case(overrides: list[str], free: bool) -> dict:
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("evaluate", overrides=["scenario=survey", *overrides])
@@ -47,6 +51,7 @@ def case(overrides: list[str], free: bool) -> dict:
         float(sc.route.acceptance_radius),
         switching=str(sc.route.switching),
         free=free,
+        cut=float(sc.follower_corner_cut),
         dt=float(cfg.sim.dt),
     )
     m.pop("series")
@@ -65,6 +70,8 @@ def main(argv=None) -> None:
     res = {
         "2 followers, on their routes": case([], False),
         "4 followers, on their routes": case(four, False),
+        "2 followers, outside corners cut by 15 m": case([CUT], False),
+        "4 followers, outside corners cut by 15 m": case([*four, CUT], False),
         "2 followers, free": case([], True),
         "4 followers, free": case(four, True),
     }
@@ -83,7 +90,9 @@ def main(argv=None) -> None:
         f"top speed under the surge saturation, {next(iter(res.values()))['u_max']:.3f} m/s, "
         "closing on the point of its route nearest to where the rigid formation puts it, or "
         "waiting where that point is behind it (as docs/model.md has them: on their offset "
-        "routes). *Free* followers leave their routes and go straight at that point, at the "
+        "routes). With their *outside corners cut*, each follower's route has every corner on the "
+        "outside of a turn replaced by a chord from 15 m before to 15 m after it "
+        "(`scenario.follower_corner_cut=15`). *Free* followers leave their routes and go straight at that point, at the "
         "same top speed: they cut the corners. Metrics as in `report.md` (kept: |alpha_e| < "
         "2 deg; recovery: regained and held 5 s after each leader switch).",
         "",

@@ -83,3 +83,20 @@ def test_a_free_follower_cuts_the_corner_but_no_faster_than_an_intercept(one_tur
         m["followers"][1]["formation_kept_fraction"]
         > route_m["followers"][1]["formation_kept_fraction"]
     )
+
+
+@pytest.mark.parametrize("cut", [5.0, 10.0])
+def test_a_cut_outer_corner_shortens_the_catch_up_by_what_it_saves(one_turn, cut):
+    """With the outer corner cut by c (``route.cut_outer_corners``), the outer follower has
+    (2 - sqrt 2) c less to run: back after (2 D - (2 - sqrt 2) c - D tan 2 deg) / (u_max - u_c).
+    The inner follower's corner is kept, and so is its recovery."""
+    route_m, u_max = one_turn
+    m = ideal_survey(
+        [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]], [D, -D], [90.0, -90.0], U_C, u_max, R, cut=cut
+    )
+    tol = D * math.tan(math.radians(2.0))
+    inner, outer = (f["turn_recovery_s"][0] for f in m["followers"])
+    assert outer == pytest.approx(
+        (2 * D - (2 - math.sqrt(2)) * cut - tol) / (u_max - U_C), abs=0.15
+    )
+    assert inner == route_m["followers"][0]["turn_recovery_s"][0]

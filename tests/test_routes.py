@@ -287,3 +287,70 @@ def test_random_route_too_sharp_for_the_formation_is_one_line():
         FleetConfig(route=[[0, 0], [50, 0]], random_route={})
     with pytest.raises(ValueError, match=r"^route.waypoints\[1\]: equals waypoint 0"):
         FleetConfig(route=[[0, 0], [0, 0]])
+
+
+def test_outer_corners_are_cut_by_a_chord_and_inner_ones_kept():
+    from usv_marl.route import cut_outer_corners, route_length
+
+    wp = as_waypoints(lawnmower(4, 150.0, 40.0), dtype=F64)  # turns: +90, +90, -90, -90, +90, +90
+    last = torch.tensor(6)
+    for off in (10.0, -10.0):
+        base = offset_route(wp, off)
+        cut, n = cut_outer_corners(base, torch.tensor(off, dtype=F64), last, 15.0)
+        # the follower is outside a turn to starboard when it is to port (offset < 0)
+        outer = [k for k, a in enumerate(turn_angles(wp).tolist(), 1) if a * off < 0]
+        assert len(outer) == (2 if off > 0 else 4)
+        assert int(n) == 6 + len(outer) and cut.shape == (14, 2)
+        pts = cut[: int(n) + 2]
+        kept = [p.tolist() for p in pts]
+        for k in range(1, 7):
+            p = base[k]
+            if k in outer:  # gone, replaced by two points 15 m from it on its two legs
+                assert p.tolist() not in kept
+                d = (pts - p).norm(dim=-1)
+                assert int((torch.isclose(d, torch.tensor(15.0, dtype=F64))).sum()) >= 2
+            else:
+                assert p.tolist() in kept
+        # each cut 90 deg corner: two 45 deg turns, and (2 - sqrt 2) 15 m less to run
+        turns = turn_angles(pts).abs()
+        assert torch.allclose(
+            torch.sort(turns).values,
+            torch.tensor(
+                [math.pi / 4] * 2 * len(outer) + [math.pi / 2] * (6 - len(outer)), dtype=F64
+            ),
+            atol=1e-9,
+        )
+        saved = route_length(base.tolist()) - route_length(pts.tolist())
+        assert saved == pytest.approx(len(outer) * (2 - math.sqrt(2)) * 15.0, abs=1e-6)
+        # the unused tail continues the last leg
+        tail = cut[int(n) + 1 :]
+        assert torch.allclose(
+            turn_angles(cut[int(n) :]), torch.zeros(tail.shape[0] - 1, dtype=F64), atol=1e-9
+        )
+    # the leader (offset 0) and a cut of 0 keep the route as it is
+    same, n = cut_outer_corners(wp, torch.tensor(0.0, dtype=F64), last, 15.0)
+    assert int(n) == 6 and torch.equal(same[:8], wp)
+    assert cut_outer_corners(wp, torch.tensor(-10.0, dtype=F64), last, 0.0)[0] is wp
+
+
+def test_the_envs_fly_the_cut_route_and_a_bad_cut_is_one_line(compose_eval, tmp_path):
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+    from usv_marl.evaluate import run
+
+    cfg = FleetConfig(task="formation", route=lawnmower(4, 150.0, 40.0), follower_corner_cut=15.0)
+    task = FleetTask(cfg)
+    task.reset()
+    assert task.scen.last_leg[0].tolist() == [6, 8, 10]  # 2 and 4 outer corners cut
+    # follower 1's first leg ends 15 m before its corner (160, -10): it switches there
+    assert task.scen.waypoints[0, 2, 1].tolist() == pytest.approx([145.0, -10.0], abs=1e-4)
+    for override, key in (
+        ("scenario.follower_corner_cut=-1", "scenario.follower_corner_cut: must be"),
+        ("scenario.follower_corner_cut=30", "scenario.follower_corner_cut: 30 m leaves leg"),
+    ):
+        with pytest.raises(ConfigError) as err:
+            run(compose_eval("scenario=survey", override), tmp_path)
+        assert str(err.value).startswith(key) and "\n" not in str(err.value), err.value
+    with pytest.raises(
+        ValueError, match=r"^follower_corner_cut: cuts the corners of a fixed route"
+    ):
+        FleetConfig(task="formation", random_route={"max_turn_deg": 90}, follower_corner_cut=5.0)

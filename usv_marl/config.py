@@ -310,6 +310,9 @@ class SurveyScenarioConfig:
     name: str = MISSING
     task: str = MISSING
     route: RouteConfig = MISSING
+    # m: each follower cuts its corners on the outside of a turn by a chord from this far
+    # before to this far after them (0: it flies its offset route's corners)
+    follower_corner_cut: float = MISSING
     speed: float = MISSING  # u_c, m/s
     duration: float | None = MISSING  # s; None: long enough for the route
     followers: list[FollowerSlot] = MISSING
@@ -803,6 +806,25 @@ def validate_formation_scenario(c) -> None:
             )
         except ValueError as err:
             raise ConfigError(str(err)) from None
+        cut = c.get("follower_corner_cut", 0.0)
+        check(
+            _finite(cut) and cut >= 0,
+            "scenario.follower_corner_cut",
+            f"must be a finite number >= 0 m, got {cut}",
+        )
+        if cut > 0:
+            from usv_marl.route import check_cut_routes
+
+            try:
+                check_cut_routes(
+                    c.route.waypoints,
+                    float(c.route.acceptance_radius),
+                    [float(f.offset) for f in c.followers],
+                    float(cut),
+                    "scenario.follower_corner_cut",
+                )
+            except ValueError as err:
+                raise ConfigError(str(err)) from None
     check(
         len(c.followers) > 0,
         "scenario.followers",

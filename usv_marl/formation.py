@@ -29,6 +29,7 @@ def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
             "route": [[float(a) for a in p] for p in route.waypoints],
             "acceptance_radius": float(route.acceptance_radius),
             "switching": str(route.switching),
+            "follower_corner_cut": float(sc.follower_corner_cut),
             "turn_speed": {k: float(ts[k]) for k in ("speed", "before", "after")}
             if ts is not None and ts.enabled
             else None,

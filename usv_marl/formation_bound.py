@@ -32,6 +32,7 @@ from usv_marl.geometry import bearing_errors, path_errors
 from usv_marl.route import (
     as_waypoints,
     current_leg,
+    cut_outer_corners,
     leg_ended,
     offset_route,
     route_duration,
@@ -85,16 +86,25 @@ def ideal_survey(
     radius: float,
     switching: str = "circle",
     free: bool = False,
+    cut: float = 0.0,
     dt: float = 0.05,
     step: float = 0.05,
     window: float = 30.0,
 ) -> dict:
     """The idealised survey above: ``survey_metrics`` of the run, plus ``series`` (t, the
     leader's xy and each follower's xy and alpha_e in rad) and ``u_max``. The target is looked for within
-    ``window`` m of arc length of the follower (not on a parallel leg of the survey)."""
+    ``window`` m of arc length of the follower (not on a parallel leg of the survey). With
+    ``cut`` > 0 the followers' routes have their outside corners cut (``route.cut_outer_corners``,
+    the simulation's ``scenario.follower_corner_cut``)."""
     wp = as_waypoints(waypoints, dtype=torch.float64)
     lead = _polyline(wp.numpy(), step)
-    routes = [_polyline(offset_route(wp, float(o)).numpy(), step) for o in offsets]
+    last = torch.tensor(wp.shape[0] - 2)
+
+    def route(o: float) -> np.ndarray:
+        r, n = cut_outer_corners(offset_route(wp, o), torch.tensor(o, dtype=wp.dtype), last, cut)
+        return r[: int(n) + 2].numpy()
+
+    routes = [_polyline(route(float(o)), step) for o in offsets]
     alpha_d = torch.tensor([math.radians(a) for a in alpha_d_deg], dtype=torch.float64)
     n_wp = wp.shape[0]
     s_l, leg_l, done = 0.0, 0, False

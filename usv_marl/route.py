@@ -149,6 +149,64 @@ def offset_route(waypoints: Tensor, offset: Tensor | float) -> Tensor:
     return waypoints + off * torch.cat((first, inner, last), dim=-2)
 
 
+def cut_outer_corners(
+    waypoints: Tensor, offset: Tensor, last_leg: Tensor, cut: float
+) -> tuple[Tensor, Tensor]:
+    """A follower's route (``waypoints`` (..., W, 2), its offset route) with every corner on the
+    outside of a turn cut by a chord: p_k is replaced by p_k - cut u_in and p_k + cut u_out
+    (u_in, u_out the unit directions of the legs into and out of it), two 45 deg turns for a
+    90 deg one. A corner is on the outside when the follower is offset to port of a turn to
+    starboard or the other way round (sign(offset) x turn < 0). ``offset`` (...) and
+    ``last_leg`` (...) are the follower's. Returns (waypoints (..., 2 W - 2, 2), last leg (...)):
+    the points left unused at the end continue the last leg, as padded routes do."""
+    W = waypoints.shape[-2]
+    if W < 3 or cut <= 0:
+        return waypoints, last_leg
+    p_in, p, p_out = waypoints[..., :-2, :], waypoints[..., 1:-1, :], waypoints[..., 2:, :]
+    u_in = p - p_in
+    u_in = u_in / u_in.norm(dim=-1, keepdim=True)
+    u_out = p_out - p
+    u_out = u_out / u_out.norm(dim=-1, keepdim=True)
+    turn = turn_angles(waypoints)  # (..., W - 2), > 0: to starboard
+    k = torch.arange(1, W - 1, device=waypoints.device)
+    real = k <= last_leg[..., None]  # corners of the route, not of its padding
+    outer = real & (turn.abs() > 1e-3) & (turn * offset[..., None] < 0)
+    a = torch.where(outer[..., None], p - cut * u_in, p)
+    b = p + cut * u_out
+    # p_0, a_1, b_1, ..., a_W-2, b_W-2, p_W-1; a b_k is kept where its corner is cut
+    mid = torch.stack((a, b), dim=-2).flatten(-3, -2)
+    pts = torch.cat((waypoints[..., :1, :], mid, waypoints[..., -1:, :]), dim=-2)
+    keep = torch.ones(pts.shape[:-1], dtype=torch.bool, device=pts.device)
+    keep[..., 2:-1:2] = outer
+    count = keep.sum(-1, keepdim=True)  # (..., 1)
+    order = torch.argsort((~keep).to(torch.int8), dim=-1, stable=True)
+    pts = pts.gather(-2, order[..., None].expand(*order.shape, 2))
+    j = torch.arange(pts.shape[-2], device=pts.device)
+    last = pts.gather(-2, (count - 1)[..., None].expand(*count.shape, 2))
+    prev = pts.gather(-2, (count - 2)[..., None].expand(*count.shape, 2))
+    beyond = (j - count + 1).clamp_min(0).to(pts.dtype)[..., None]  # steps past the last point
+    pts = torch.where((j >= count)[..., None], last + beyond * (last - prev), pts)
+    return pts, last_leg + outer.sum(-1)
+
+
+def check_cut_routes(points, radius: float, offsets: list, cut: float, key: str) -> None:
+    """Raise ``ValueError`` (one line naming ``key``) unless every leg of every follower's cut
+    route (``cut_outer_corners`` of its offset route) is at least 2 R long."""
+    wp = torch.tensor([[float(a) for a in p] for p in points], dtype=torch.float64)
+    last = torch.tensor(wp.shape[0] - 2)
+    for i, off in enumerate(offsets):
+        r, n = cut_outer_corners(
+            offset_route(wp, float(off)), torch.tensor(float(off), dtype=torch.float64), last, cut
+        )
+        lengths = leg_lengths(r[: int(n) + 2])
+        k = int(lengths.argmin())
+        if float(lengths[k]) < 2 * radius:
+            raise ValueError(
+                f"{key}: {cut:g} m leaves leg {k} of follower {i}'s route {float(lengths[k]):.3g} m long, "
+                f"less than twice the acceptance radius ({radius:g} m): use a smaller cut"
+            )
+
+
 def lawnmower(
     legs: int, length: float, spacing: float, start=(0.0, 0.0), first_turn: float = 1.0
 ) -> list[list[float]]:

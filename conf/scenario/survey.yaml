@@ -2,7 +2,8 @@
 # flies a lawnmower of 4 legs of 150 m, 40 m apart (the first one north, turns to starboard
 # first), joined by 40 m crossing legs; u_c = 1 m/s; two followers abeam at +-10 m
 # (alpha_d +-90 deg, relative to the leader's current leg), each on the leader's route moved
-# by its offset, starting 10 m ahead / behind as in paper_formation; disturbance on.
+# by its offset with its corners on the outside of a turn cut by 15 m (follower_corner_cut),
+# starting 10 m ahead / behind as in paper_formation; disturbance on.
 defaults:
   - survey_scenario_schema
   - _self_
@@ -12,6 +13,7 @@ route:
   waypoints: [[0.0, 0.0], [150.0, 0.0], [150.0, 40.0], [0.0, 40.0], [0.0, 80.0], [150.0, 80.0], [150.0, 120.0], [0.0, 120.0]]
   acceptance_radius: 5.0
   switching: circle
+follower_corner_cut: 15.0           # m: each follower cuts its corners on the outside of a turn by a chord from 15 m before to 15 m after them (0: off)
 speed: 1.0
 duration: null                      # s; null: 1.2 x route length / speed + 30 s
 followers:

@@ -83,9 +83,11 @@ from usv_marl.route import (
     SWITCHING,
     Legs,
     advance,
+    check_cut_routes,
     check_offset_routes,
     check_waypoints,
     current_leg,
+    cut_outer_corners,
     leg_ended,
     offset_route,
     random_routes,
@@ -175,6 +177,9 @@ class FleetConfig:
     # R, m: a leg ends inside the circle of radius R around its end (or x_e >= -R)
     acceptance_radius: float = 5.0
     switching: str = "circle"  # circle | along_track
+    # formation on a fixed route: each follower's corners on the outside of a turn are cut by a
+    # chord from this far (m) before to this far after them (route.cut_outer_corners); 0: off
+    follower_corner_cut: float = 0.0
     # a random route per episode: {"legs": [lo, hi], "max_turn_deg": deg, "leg_length": [lo, hi] m}
     # (path following: every vehicle draws its own; formation: the leader's, the followers offset from it)
     random_route: dict | None = None
@@ -243,6 +248,22 @@ class FleetConfig:
             )
             if self.random_route is not None:
                 raise ValueError("route and random_route: set one of them, not both")
+        cut = self.follower_corner_cut
+        if not (isinstance(cut, (int, float)) and math.isfinite(float(cut)) and cut >= 0):
+            raise ValueError(f"follower_corner_cut must be a finite number >= 0 m, got {cut}")
+        self.follower_corner_cut = float(cut)
+        if cut > 0:
+            if self.route is None:
+                raise ValueError(
+                    "follower_corner_cut: cuts the corners of a fixed route (route), not of random_route or a path"
+                )
+            check_cut_routes(
+                self.route,
+                float(self.acceptance_radius),
+                [float(f.get("offset", 0.0)) for f in self.followers],
+                float(cut),
+                "follower_corner_cut",
+            )
         if self.turn_speed is not None:
             ts = dict(self.turn_speed)
             if set(ts) != {"speed", "before", "after"} or any(
@@ -690,9 +711,11 @@ class FleetTask:
             g = path_angle(lead[:, :, 0], lead[:, :, 1])
             n_ = torch.stack((-torch.sin(g), torch.cos(g)), dim=-1)
             return lead + (self.offsets[None, :, None] * n_)[:, :, None, :], last
-        return offset_route(
+        routes = offset_route(
             lead[:, None].expand(E, A, *lead.shape[1:]), self.offsets.expand(E, A)
-        ), last
+        )
+        # the leader (offset 0) has no outer corners and keeps its own
+        return cut_outer_corners(routes, self.offsets.expand(E, A), last, cfg.follower_corner_cut)
 
     def legs(self) -> Legs:
         """Every vehicle's leg in force now, (E, A) (its one segment when the task has no
