@@ -5,9 +5,9 @@
 Writes ``ideal_survey.md`` and ``ideal_survey.json``: per follower, the formation kept fraction
 and the turn recoveries of followers that hold their routes exactly, turn instantly and are
 limited only by the thrust-limited top speed, on ``scenario=survey`` with 2 and with 4
-followers (the cases of ``make reproduce-routes``); then on routes whose outside corners are cut
-(``scenario.follower_corner_cut``, 15 m); then with followers free to leave their routes
-(straight at their desired points). The simulated fleet's figures are in
+followers (the cases of ``make reproduce-routes``): on their offset routes
+(``scenario.follower_corner_cut=0``), on the survey's default routes (outside corners cut by
+15 m), and free to leave their routes (straight at their desired points). The simulated fleet's figures are in
 ``report.md`` beside it.
 """
 
@@ -33,7 +33,7 @@ FOUR = (  # as experiments/reproduce_routes.py
 )
 
 
-CUT = "scenario.follower_corner_cut=15"
+UNCUT = "scenario.follower_corner_cut=0"  # the survey's default cuts them by 15 m
 
 
 def case(overrides: list[str], free: bool) -> dict:
@@ -68,10 +68,10 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     four = [f"scenario.followers={FOUR}"]
     res = {
-        "2 followers, on their routes": case([], False),
-        "4 followers, on their routes": case(four, False),
-        "2 followers, outside corners cut by 15 m": case([CUT], False),
-        "4 followers, outside corners cut by 15 m": case([*four, CUT], False),
+        "2 followers, on their offset routes": case([UNCUT], False),
+        "4 followers, on their offset routes": case([*four, UNCUT], False),
+        "2 followers, outside corners cut by 15 m (the default)": case([], False),
+        "4 followers, outside corners cut by 15 m (the default)": case(four, False),
         "2 followers, free": case([], True),
         "4 followers, free": case(four, True),
     }
@@ -92,7 +92,7 @@ def main(argv=None) -> None:
         "waiting where that point is behind it (as docs/model.md has them: on their offset "
         "routes). With their *outside corners cut*, each follower's route has every corner on the "
         "outside of a turn replaced by a chord from 15 m before to 15 m after it "
-        "(`scenario.follower_corner_cut=15`). *Free* followers leave their routes and go straight at that point, at the "
+        "(`scenario.follower_corner_cut`, 15 m by default). *Free* followers leave their routes and go straight at that point, at the "
         "same top speed: they cut the corners. Metrics as in `report.md` (kept: |alpha_e| < "
         "2 deg; recovery: regained and held 5 s after each leader switch).",
         "",
