@@ -192,7 +192,7 @@ def cut_outer_corners(
 def check_cut_routes(points, radius: float, offsets: list, cut: float, key: str) -> None:
     """Raise ``ValueError`` (one line naming ``key``) unless every leg of every follower's cut
     route (``cut_outer_corners`` of its offset route) is at least 2 R long."""
-    wp = torch.tensor([[float(a) for a in p] for p in points], dtype=torch.float64)
+    wp = as_waypoints(points, dtype=torch.float64)
     last = torch.tensor(wp.shape[0] - 2)
     for i, off in enumerate(offsets):
         r, n = cut_outer_corners(
