@@ -130,27 +130,24 @@ def test_the_penalty_enters_the_stage_key_only_when_it_is_on():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("term", ["rate_penalty", "anchor", "prior_pull"])
-def test_the_compiled_update_keeps_the_actor_loss_terms(term):
+def test_the_compiled_update_keeps_the_actor_loss_terms():
     """algorithm.compile=true traces the actor loss's extra terms (the rate penalty, the
-    transfer anchor, the pull toward the prior's law) with the rest of the update, without
-    falling back to eager: the actor
-    parameters they read are the loss's, the graph's state. After the same updates every
-    network and Adam state equals the eager agent's to float tolerance."""
+    transfer anchor, the pull toward the prior's law), all three on in one update, with the
+    rest of the update, without falling back to eager: the actor parameters they read are the
+    loss's, the graph's state. After the same updates every network and Adam state equals the
+    eager agent's to float tolerance (one compile for the three: a term the graph dropped or
+    froze would move the compiled agent's actor away from the eager one's)."""
     from test_train import _assert_same_networks
 
-    penalty = 20.0 if term == "rate_penalty" else 0.0
-    cfg = AlgorithmConfig(hidden=[32, 32], actor_rate_penalty=penalty)
+    cfg = AlgorithmConfig(hidden=[32, 32], actor_rate_penalty=20.0)
     agents = []
     for compile_ in (False, True):
         torch.manual_seed(5)
         ag = ActorCriticAgent(
             replace(cfg, compile=compile_), 6, [-0.5], [0.5], cfg.pf_obs_scale, control_period=DT
         )
-        if term == "anchor":
-            ag.anchor_to(1.0)
-        if term == "prior_pull":
-            ag.pull_to(ObservationLaw.named("clos", PF_OBSERVATION), 1.0, 3.0)
+        ag.anchor_to(1.0)
+        ag.pull_to(ObservationLaw.named("clos", PF_OBSERVATION), 1.0, 3.0)
         agents.append(ag)
     batches = [_stepped_batch(64, k) for k in range(5)]
     for ag in agents:

@@ -2,6 +2,7 @@
 the process and as an ahead-of-time package."""
 
 import logging
+import shutil
 from typing import NamedTuple
 
 import pytest
@@ -99,17 +100,38 @@ def package_cache(tmp_path, monkeypatch):
     return packages_dir()
 
 
+@pytest.fixture(scope="module")
+def built_package(tmp_path_factory):
+    """An Inductor cache folder in which the first ``Traced`` of ``_step`` under key "k" built
+    its package (one build for the module's tests); returns (folder, that Traced)."""
+    cache = tmp_path_factory.mktemp("inductor")
+    with pytest.MonkeyPatch.context() as m:
+        m.setenv("TORCHINDUCTOR_CACHE_DIR", str(cache))
+        first = Traced(_step, "test.compile", key="k")
+        _agrees(first, _step, _tree()[0])
+    return cache, first
+
+
+@pytest.fixture
+def cache_with_package(built_package, tmp_path, monkeypatch):
+    """A copy of ``built_package``'s folder as this test's Inductor cache; returns its packages'
+    folder."""
+    cache = tmp_path / "inductor"
+    shutil.copytree(built_package[0], cache)
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(cache))
+    return packages_dir()
+
+
 @pytest.mark.slow
 def test_a_keyed_step_is_built_once_and_loaded_by_the_next_without_the_compiler(
-    package_cache, monkeypatch
+    built_package, cache_with_package, monkeypatch
 ):
     """The first Traced of a key builds its package; a second with the same key loads it
     (with the compiler gone: no trace, no compile) and gives the eager results, also for a
     transposed input; another key is another package."""
-    s = _tree()[0]
-    first = Traced(_step, "test.compile", key="k")
-    _agrees(first, _step, s)
-    assert (first.traces, first.loads) == (1, 0) and len(list(package_cache.glob("*.pt2"))) == 1
+    s, first = _tree()[0], built_package[1]
+    assert (first.traces, first.loads) == (1, 0) and not first.fell_back
+    assert len(list(cache_with_package.glob("*.pt2"))) == 1
 
     def gone(*args, **kwargs):
         raise AssertionError("compiled although the package was in the cache")
@@ -125,23 +147,23 @@ def test_a_keyed_step_is_built_once_and_loaded_by_the_next_without_the_compiler(
         _agrees(second, _step, t)
     assert (second.traces, second.loads) == (0, 1) and not second.fell_back
     _agrees(Traced(_step, "test.compile", key="other"), _step, s)
-    assert len(list(package_cache.glob("*.pt2"))) == 2
+    assert len(list(cache_with_package.glob("*.pt2"))) == 2
 
 
 @pytest.mark.slow
-def test_a_package_that_is_not_the_step_is_built_again_never_used(package_cache, caplog):
+def test_a_package_that_is_not_the_step_is_built_again_never_used(cache_with_package, caplog):
     """A key that does not name what the function closes over (here: another function under
-    the same key) or a damaged file: the first call's check against the eager step finds it,
-    warns in one line and builds the package again; the results are the function's own."""
+    the same key as ``_step``'s package) or a damaged file: the first call's check against the
+    eager step finds it, warns in one line and builds the package again; the results are the
+    function's own."""
     s = _tree()[0]
-    _agrees(Traced(_step, "test.compile", key="k"), _step, s)
     with caplog.at_level(logging.WARNING, logger="usv_marl"):
         stale = Traced(_other_step, "test.compile", key="k")
         _agrees(stale, _other_step, s)
     (rec,) = [r for r in caplog.records if r.name == "usv_marl"]
     assert "did not give the eager step's results" in rec.getMessage()
     assert "\n" not in rec.getMessage() and (stale.traces, stale.loads) == (1, 0)
-    (path,) = package_cache.glob("*.pt2")
+    (path,) = cache_with_package.glob("*.pt2")
     path.write_bytes(b"not a package")
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="usv_marl"):
@@ -152,10 +174,11 @@ def test_a_package_that_is_not_the_step_is_built_again_never_used(package_cache,
 
 
 @pytest.mark.slow
-def test_a_shape_change_without_relayout_is_an_error_for_a_package(package_cache):
-    f = Traced(_step, "test.compile", key="k")
+def test_a_shape_change_without_relayout_is_an_error_for_a_package(cache_with_package):
+    f = Traced(_step, "test.compile", key="k")  # loads the package
     s = _tree()[0]
     f(s, True)
+    assert f.loads == 1
     with pytest.raises(RuntimeError, match="unmatched"):
         f(s._replace(inner=Inner(torch.ones(5), None)), True)
 

@@ -156,6 +156,8 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
         "budget.checkpoint_every_frames=100000",
         "algorithm.hidden=[16,16]",
         "scenario.duration=30",
+        "budget.validation_episodes=4",
+        "env.max_steps=200",
     ]
     pretrained.main(
         [
