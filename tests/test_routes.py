@@ -190,11 +190,20 @@ def test_bad_route_is_one_line_naming_the_key(override, key, compose_eval, tmp_p
     assert msg.startswith(key + ":") and "\n" not in msg, msg
 
 
-def test_bad_survey_route_names_the_key(compose_eval, tmp_path):
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("scenario.route.acceptance_radius=-1", "scenario.route.acceptance_radius"),
+        ("scenario.follower_turn_speed.speed=-1", "scenario.follower_turn_speed.speed"),
+        ("scenario.turn_speed.after=nan", "scenario.turn_speed.after"),
+    ],
+)
+def test_bad_survey_value_names_the_key(override, key, compose_eval, tmp_path):
     from usv_marl.evaluate import run
 
-    with pytest.raises(ConfigError, match=r"^scenario.route.acceptance_radius:"):
-        run(compose_eval("scenario=survey", "scenario.route.acceptance_radius=-1"), tmp_path)
+    enable = f"{key.rsplit('.', 1)[0]}.enabled=true" if "turn_speed" in key else "seed=0"
+    with pytest.raises(ConfigError, match=rf"^{key}:"):
+        run(compose_eval("scenario=survey", override, enable), tmp_path)
 
 
 def test_survey_metrics_on_a_known_series():
@@ -354,3 +363,111 @@ def test_the_envs_fly_the_cut_route_and_a_bad_cut_is_one_line(compose_eval, tmp_
         ValueError, match=r"^follower_corner_cut: cuts the corners of a fixed route"
     ):
         FleetConfig(task="formation", random_route={"max_turn_deg": 90}, follower_corner_cut=5.0)
+
+
+def test_the_speed_caps_near_turns_act_in_their_windows_only():
+    """turn_speed sets the leader's u_c, and follower_turn_speed caps each follower's u_d,
+    within `before` m of the end of a leg that is not the route's last and `after` m of the
+    start of one that is not the first; elsewhere the commands are untouched."""
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    route = [[0.0, 0.0], [50.0, 0.0], [50.0, 50.0]]
+    task = FleetTask(
+        FleetConfig(
+            task="formation",
+            num_followers=1,
+            followers=[{"offset": 0.0, "alpha_d_deg": 135.0, "start_along": 0.0}],
+            route=route,
+            acceptance_radius=5.0,
+            turn_speed={"speed": 0.4, "before": 6.0, "after": 3.0},
+            follower_turn_speed={"speed": 0.7, "before": 6.0, "after": 3.0},
+            disturbance=False,
+            uncertainty=False,
+            max_steps=10,
+        ),
+        num_envs=4,
+    )
+    # env 0: mid-leg; env 1: 5 m before the corner; env 2: 8 m before it; env 3: inside the
+    # corner's circle, so on the second leg from the second step, 2 m from its start
+    x = torch.tensor([[20.0, 10.0], [45.0, 45.0], [42.0, 42.0], [50.0, 50.0]])
+    y = torch.tensor([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [2.0, 2.0]])
+    psi = torch.tensor([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [math.pi / 2, math.pi / 2]])
+    task.reset_to((x, y, psi), torch.tensor(route), 1, 1.0, velocity=(0.5, 0.0, 0.0))
+    action = torch.tensor([[0.0, 2.0]] * 4)
+    task.step(action)
+    u_d = task.last_command
+    torch.testing.assert_close(u_d[:3, 0], torch.tensor([1.0, 0.4, 1.0]))
+    torch.testing.assert_close(u_d[:3, 1], torch.tensor([2.0, 0.7, 2.0]))
+    task.step(action)
+    assert task.carry.leg[3].tolist() == [1, 1]
+    torch.testing.assert_close(task.last_command[3], torch.tensor([0.4, 0.7]))
+    with pytest.raises(ValueError, match="follower_turn_speed must be"):
+        FleetConfig(task="formation", route=route, follower_turn_speed={"speed": -1.0})
+
+
+def test_a_follower_off_the_leaders_leg_direction_projects_its_speed_correction():
+    """follower_speed_projection: on a leg at angle d to the leader's current leg a follower's
+    u_d is u_c + (u_d' - u_c) cos d (clamped to [0, u_max]); on a parallel leg it is the FACN's
+    u_d' itself. Three followers on legs at 0, 60 and 90 deg to the leader's; then at 180 deg."""
+    from usv_marl.envs.fleet import FleetConfig, FleetTask
+
+    lead = [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]]
+    slots = [{"offset": 0.0, "alpha_d_deg": a, "start_along": 0.0} for a in (90.0, -90.0, 135.0)]
+
+    def task(on):
+        return FleetTask(
+            FleetConfig(
+                task="formation",
+                num_followers=3,
+                followers=slots,
+                route=lead,
+                follower_speed_projection=on,
+                disturbance=False,
+                uncertainty=False,
+                max_steps=10,
+            ),
+            num_envs=2,
+        )
+
+    c60, s60 = math.cos(math.radians(60.0)), math.sin(math.radians(60.0))
+    routes = torch.tensor(
+        [
+            lead,
+            [[0.0, 20.0], [100.0, 20.0], [100.0, 120.0]],  # parallel
+            [[0.0, -20.0], [100.0 * c60, -20.0 + 100.0 * s60], [0.0, 200.0]],  # 60 deg
+            [[10.0, -40.0], [10.0, 60.0], [110.0, 60.0]],  # 90 deg
+        ]
+    )
+    x = torch.tensor([[10.0, 10.0, 5.0 * c60, 10.0]] * 2)
+    y = torch.tensor([[0.0, 20.0, -20.0 + 5.0 * s60, -30.0]] * 2)
+    psi = torch.tensor([[0.0, 0.0, math.radians(60.0), math.pi / 2]] * 2)
+    action = torch.tensor([[0.0, 1.8, 1.8, 1.8], [0.0, 0.2, 0.2, 0.2]])
+    u_d = {}
+    for on in (False, True):
+        t = task(on)
+        t.reset_to((x, y, psi), routes, 1, 1.0, velocity=(1.0, 0.0, 0.0))
+        t.step(action)
+        u_d[on] = t.last_command
+    torch.testing.assert_close(u_d[False][:, 1:], action[:, 1:])
+    want = torch.tensor([[1.8, 1.0 + 0.8 * 0.5, 1.0], [0.2, 1.0 - 0.8 * 0.5, 1.0]])
+    torch.testing.assert_close(u_d[True][:, 1:], want)
+    # a leg against the leader's: the correction's sign flips (2 u_c - u_d', clamped at 0)
+    back = routes.clone()
+    back[1] = torch.tensor([[100.0, 20.0], [0.0, 20.0], [0.0, 120.0]])
+    t = task(True)
+    t.reset_to(
+        (
+            x,
+            y,
+            psi.index_put(
+                (torch.tensor([0, 1]), torch.tensor([1, 1])), torch.tensor([math.pi, math.pi])
+            ),
+        ),
+        back,
+        1,
+        1.0,
+    )
+    t.step(action)
+    torch.testing.assert_close(t.last_command[:, 1], torch.tensor([0.2, 1.8]))
+    with pytest.raises(ValueError, match="follower_speed_projection must be true or false"):
+        FleetConfig(task="formation", route=lead, follower_speed_projection=1)

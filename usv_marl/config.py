@@ -292,9 +292,10 @@ class FormationScenarioConfig:
 
 @dataclass
 class TurnSpeedConfig:
-    """With ``enabled``, the leader's speed near each turn of its route: ``speed`` (m/s) within
+    """With ``enabled``, a speed near each turn of a vessel's route: ``speed`` (m/s) within
     ``before`` m of the end of every leg but the last and ``after`` m of the start of every leg
-    but the first."""
+    but the first (``turn_speed``: the leader's u_c there; ``follower_turn_speed``: the cap on
+    each follower's u_d there, on its own route)."""
 
     enabled: bool = MISSING
     speed: float = MISSING
@@ -313,11 +314,15 @@ class SurveyScenarioConfig:
     # m: each follower cuts its corners on the outside of a turn by a chord from this far
     # before to this far after them (0: it flies its offset route's corners)
     follower_corner_cut: float = MISSING
+    # each follower's speed correction projected on its own leg where that leg and the
+    # leader's differ (u_d = u_c + (u_d' - u_c) cos(gamma_f - gamma_L))
+    follower_speed_projection: bool = MISSING
     speed: float = MISSING  # u_c, m/s
     duration: float | None = MISSING  # s; None: long enough for the route
     followers: list[FollowerSlot] = MISSING
     leader_burst: BurstConfig | None = MISSING
     turn_speed: TurnSpeedConfig = MISSING
+    follower_turn_speed: TurnSpeedConfig = MISSING
     leaves: list[FollowerLeave] = MISSING
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
@@ -786,14 +791,15 @@ def _validate_route_or_path(c) -> None:
 def validate_formation_scenario(c) -> None:
     _validate_route_or_path(c)
     _check_duration_and_speed(c)
-    ts = c.get("turn_speed")
-    if ts is not None and ts.enabled:
-        for k in ("speed", "before", "after"):
-            check(
-                _finite(ts[k]) and ts[k] >= 0,
-                f"scenario.turn_speed.{k}",
-                f"must be a finite number >= 0, got {ts[k]}",
-            )
+    for name in ("turn_speed", "follower_turn_speed"):
+        ts = c.get(name)
+        if ts is not None and ts.enabled:
+            for k in ("speed", "before", "after"):
+                check(
+                    _finite(ts[k]) and ts[k] >= 0,
+                    f"scenario.{name}.{k}",
+                    f"must be a finite number >= 0, got {ts[k]}",
+                )
     if c.get("route") is not None:
         from usv_marl.route import check_offset_routes
 

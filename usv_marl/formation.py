@@ -24,15 +24,21 @@ def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
     route = sc.get("route")
     # the survey: the leader's route, the followers on it moved by their offsets
     if route is not None:
-        ts = sc.get("turn_speed")
+
+        def window(name):
+            ts = sc.get(name)
+            if ts is None or not ts.enabled:
+                return None
+            return {k: float(ts[k]) for k in ("speed", "before", "after")}
+
         where = {
             "route": [[float(a) for a in p] for p in route.waypoints],
             "acceptance_radius": float(route.acceptance_radius),
             "switching": str(route.switching),
             "follower_corner_cut": float(sc.follower_corner_cut),
-            "turn_speed": {k: float(ts[k]) for k in ("speed", "before", "after")}
-            if ts is not None and ts.enabled
-            else None,
+            "follower_speed_projection": bool(sc.follower_speed_projection),
+            "turn_speed": window("turn_speed"),
+            "follower_turn_speed": window("follower_turn_speed"),
         }
     else:
         where = {"path_start": tuple(sc.path.start), "path_end": tuple(sc.path.end)}

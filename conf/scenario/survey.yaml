@@ -14,6 +14,7 @@ route:
   acceptance_radius: 5.0
   switching: circle
 follower_corner_cut: 15.0           # m: each follower cuts its corners on the outside of a turn by a chord from 15 m before to 15 m after them (0: off)
+follower_speed_projection: false    # true: each follower's speed correction projected on its own leg where it and the leader's differ
 speed: 1.0
 duration: null                      # s; null: 1.2 x route length / speed + 30 s
 followers:
@@ -25,6 +26,11 @@ turn_speed:                         # with enabled: the leader's speed near each
   speed: 0.5                        # m/s
   before: 10.0                      # m before each inner waypoint
   after: 20.0                       # m after it
+follower_turn_speed:                # with enabled: each follower's u_d is capped near each turn of its own route
+  enabled: false
+  speed: 1.5                        # m/s (the top of the PFACN's training speeds)
+  before: 10.0                      # m before each of its inner waypoints
+  after: 5.0                        # m after it
 leaves: []
 # disturbance, uncertainty: their schemas' defaults (omega(t) and Delta on at scale 1, phase
 # 0; usv_marl/config.py), overridable as scenario.disturbance.enabled=false, ...

@@ -187,6 +187,12 @@ class FleetConfig:
     # {"speed": m/s, "before": m, "after": m} (within `before` m of the end of a leg that is not
     # the last, and `after` m of the start of one that is not the first)
     turn_speed: dict | None = None
+    # formation on a route: each follower's u_d is capped at "speed" near each turn of its own
+    # route, {"speed": m/s, "before": m, "after": m} (the window of turn_speed, on its own legs)
+    follower_turn_speed: dict | None = None
+    # formation on a route: each follower's speed correction is projected on its own leg,
+    # u_d = u_c + (u_d' - u_c) cos(gamma_f - gamma_L) where its leg and the leader's differ
+    follower_speed_projection: bool = False
     # SimConfig or dict; keys left out take ENV_SIM_DEFAULTS, then SimConfig's defaults
     sim: Any = None
     vessel: Any = None  # VesselConfig or dict
@@ -264,15 +270,20 @@ class FleetConfig:
                 float(cut),
                 "follower_corner_cut",
             )
-        if self.turn_speed is not None:
-            ts = dict(self.turn_speed)
+        if not isinstance(self.follower_speed_projection, bool):
+            raise ValueError(
+                f"follower_speed_projection must be true or false, got {self.follower_speed_projection!r}"
+            )
+        for name in ("turn_speed", "follower_turn_speed"):
+            ts = getattr(self, name)
+            if ts is None:
+                continue
+            ts = dict(ts)
             if set(ts) != {"speed", "before", "after"} or any(
                 not float(v) >= 0 for v in ts.values()
             ):
-                raise ValueError(
-                    f"turn_speed must be {{speed, before, after}}, each >= 0, got {ts}"
-                )
-            self.turn_speed = {k: float(v) for k, v in ts.items()}
+                raise ValueError(f"{name} must be {{speed, before, after}}, each >= 0, got {ts}")
+            setattr(self, name, {k: float(v) for k, v in ts.items()})
         if self.random_route is not None:
             self.random_route = check_random_route(
                 self.random_route,
@@ -852,18 +863,25 @@ class FleetTask:
                 u_c = torch.where(burst, torch.full_like(u_c, float(b["speed"])), u_c)
             # the leader slows near each turn of its route
             if cfg.turn_speed is not None and cfg.routed:
-                ts, x_e = cfg.turn_speed, errs.x_e[:, 0]
-                length = (legs.end - legs.start)[:, 0].norm(dim=-1)
-                leg0 = carry.leg[:, 0]
-                near = ((-x_e < ts["before"]) & (leg0 < scen.last_leg[:, 0])) | (
-                    (length + x_e < ts["after"]) & (leg0 > 0)
-                )
+                ts = cfg.turn_speed
+                near = _near_turn(errs.x_e, legs, carry.leg, scen.last_leg, ts)[:, 0]
                 u_c = torch.where(near, torch.full_like(u_c, ts["speed"]), u_c)
             u_d = action
             # followers use the u_c they received at t = 0, not the leader's speed now
             if cfg.potential_field:
                 be = bearing_errors(_agent(st, 0), st, scen.alpha_d, legs.gamma_p[:, :1])
                 u_d = formation_speed_command(be.alpha_e, u_d, scen.u_c_known)
+            # on a leg that is not parallel to the leader's, only the part of the speed
+            # correction along the leader's leg moves the follower's bearing
+            if cfg.follower_speed_projection and cfg.routed:
+                c = torch.cos(legs.gamma_p - legs.gamma_p[:, :1])
+                projected = scen.u_c_known + (u_d - scen.u_c_known) * c
+                u_d = torch.where(c < 1.0 - 1e-6, projected.clamp(0.0, cfg.u_max), u_d)
+            # each follower runs no faster than the cap near each turn of its own route
+            if cfg.follower_turn_speed is not None and cfg.routed:
+                fts = cfg.follower_turn_speed
+                near = _near_turn(errs.x_e, legs, carry.leg, scen.last_leg, fts)
+                u_d = torch.where(near, u_d.clamp(max=fts["speed"]), u_d)
             if not cfg.leader_controlled:
                 u_d = torch.cat((u_c[:, None], u_d[:, 1:]), dim=1)
         else:
@@ -1056,6 +1074,16 @@ class FleetTask:
     @property
     def time(self) -> Tensor:
         return self.core.t
+
+
+def _near_turn(x_e: Tensor, legs: Legs, leg: Tensor, last_leg: Tensor, window: dict) -> Tensor:
+    """(E, A) whether each vehicle is within ``window["before"]`` m of the end of a leg that is
+    not its route's last, or within ``window["after"]`` m of the start of one that is not its
+    first (x_e < 0 is the along-track distance to the leg's end)."""
+    length = (legs.end - legs.start).norm(dim=-1)
+    return ((-x_e < window["before"]) & (leg < last_leg)) | (
+        (length + x_e < window["after"]) & (leg > 0)
+    )
 
 
 def _agent(st: VesselState, i: int) -> VesselState:
