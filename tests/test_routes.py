@@ -403,6 +403,15 @@ def test_the_speed_caps_near_turns_act_in_their_windows_only():
     torch.testing.assert_close(task.last_command[3], torch.tensor([0.4, 0.7]))
     with pytest.raises(ValueError, match="follower_turn_speed must be"):
         FleetConfig(task="formation", route=route, follower_turn_speed={"speed": -1.0})
+    # on one segment, or in path following, there is no turn: one line, not a silent no-op
+    window = {"speed": 0.5, "before": 1.0, "after": 1.0}
+    for bad in (
+        dict(task="formation", turn_speed=window),
+        dict(task="formation", follower_speed_projection=True),
+        dict(task="path_following", route=route, follower_turn_speed=window),
+    ):
+        with pytest.raises(ValueError, match="acts on the formation task on a route"):
+            FleetConfig(**bad)
 
 
 def test_a_follower_off_the_leaders_leg_direction_projects_its_speed_correction():

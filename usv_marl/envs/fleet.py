@@ -284,6 +284,16 @@ class FleetConfig:
             ):
                 raise ValueError(f"{name} must be {{speed, before, after}}, each >= 0, got {ts}")
             setattr(self, name, {k: float(v) for k, v in ts.items()})
+        # the route options act on the formation task's routes only: elsewhere they would be
+        # silently ignored
+        routed = self.route is not None or self.random_route is not None
+        for name in ("turn_speed", "follower_turn_speed", "follower_speed_projection"):
+            if getattr(self, name) not in (None, False) and not (
+                self.task == "formation" and routed
+            ):
+                raise ValueError(
+                    f"{name}: acts on the formation task on a route (route or random_route)"
+                )
         if self.random_route is not None:
             self.random_route = check_random_route(
                 self.random_route,
