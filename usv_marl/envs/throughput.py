@@ -19,8 +19,9 @@ with: ``"config": "default"`` for the envs as a user gets them (``parallel_env(.
   parallel API, and VMAS's ``simple_spread`` agent-steps/s at 1 and 4096 envs on the CPU.
   Our default rows then carry ``ratio_vs_<anchor>``.
 
-Every steady row is the best of ``rounds`` (3) measurements, taken in turn with every other
-row's, so that a drift of the host's speed during the run does not skew the ratios.
+Every steady row is the best of ``rounds`` (5) measurements, taken in turn with every other
+row's, so that a drift of the host's speed during the run does not skew the ratios; a
+measurement at 4096 envs is 300 steps (at least 0.5 s for either env).
 """
 
 from __future__ import annotations
@@ -265,7 +266,7 @@ def anchor_runners() -> tuple[list, list[dict]]:
     try:
         import vmas  # noqa: F401
 
-        runners += [(vmas_runner(1), 1000), (vmas_runner(4096), 100)]
+        runners += [(vmas_runner(1), 1000), (vmas_runner(4096), 300)]
     except ImportError:
         missing.append(
             {"name": "anchor_vmas_agent_steps_per_s", "skipped": 'pip install -e ".[bench]"'}
@@ -297,7 +298,7 @@ def bench_envs(
     quick: bool = False,
     startup: bool = True,
     with_anchors: bool = True,
-    rounds: int = 3,
+    rounds: int = 5,
 ) -> list[dict]:
     """Every row above. Each env is built (and compiled) once; then every row, ours and the
     anchors, is measured once per round, in turn, and keeps its best round, so that a host
@@ -311,7 +312,7 @@ def bench_envs(
     for c in configs:
         for e in sizes:
             runners.append(
-                (torchrl_runner(e, c, device), 1000 if e <= 1 else (300 if e <= 256 else 100))
+                (torchrl_runner(e, c, device), 1000 if e <= 1 else 300)
             )
     best: list[dict | None] = [None] * len(runners)
     for _ in range(rounds):
