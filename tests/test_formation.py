@@ -198,6 +198,14 @@ def test_follower2_can_reach_its_slot_by_20s_at_full_thrust():
     )
     inside = np.flatnonzero(np.abs(s["alpha_e"][:, 1]) * 180 / math.pi < 1.0)
     assert inside.size and s["t"][inside[0]] < 20.0, s["t"][inside[0]] if inside.size else None
+    # the series records what saturates: "at the thrust limit" is tau_u = tau_u_max, held
+    # while Follower2 is behind; r_d and tau_r stay inside their bounds for every vehicle
+    T = len(s["t"])
+    assert all(s[k].shape == (T, 3) for k in ("v", "r", "r_d", "tau_u", "tau_r"))
+    catching_up = s["t"] < 10.0
+    assert np.allclose(s["tau_u"][catching_up, 2], cfg.vessel.tau_u_max)
+    assert np.abs(s["tau_r"]).max() <= cfg.vessel.tau_r_max + 1e-6
+    assert np.abs(s["r_d"]).max() <= cfg.guidance.r_max + 1e-6
 
 
 def test_a_follower_that_leaves_leaves_the_rest_in_formation(tmp_path):

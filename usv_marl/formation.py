@@ -88,7 +88,7 @@ def simulate_formation(
     arrays (T, A) for vehicles, (T, N) for followers.
     With ``frames_every`` > 0, an RGB frame of the fleet is appended to ``frames`` every
     that many steps (for a GIF)."""
-    from usv_marl.envs.fleet import FleetTask
+    from usv_marl.envs.fleet import INFO_KEYS, FleetTask
 
     task = FleetTask(fleet_config(sc, *plant, heading, potential), num_envs=1)
     out = task.reset()
@@ -105,8 +105,13 @@ def simulate_formation(
             "y",
             "psi",
             "u",
+            "v",
+            "r",
             "u_d",
             "u_drl",
+            "r_d",
+            "tau_u",
+            "tau_r",
             "alpha_e",
             "alpha_e_dot",
             "y_e",
@@ -133,8 +138,14 @@ def simulate_formation(
             ("y", s.y[0]),
             ("psi", s.psi[0]),
             ("u", s.u[0]),
+            ("v", s.v[0]),
+            ("r", s.r[0]),
             ("u_d", u_d[0][1:]),
             ("u_drl", u_drl[0]),
+            # every vehicle's r_d and applied torques over [t, t + dt) (out.info, INFO_KEYS)
+            ("r_d", out.info[0, :, INFO_KEYS.index("r_d")]),
+            ("tau_u", out.info[0, :, INFO_KEYS.index("tau_u")]),
+            ("tau_r", out.info[0, :, INFO_KEYS.index("tau_r")]),
             ("alpha_e", obs_f[0, :, 0]),
             ("alpha_e_dot", obs_f[0, :, 1]),
             ("y_e", out.info[0, :, 0]),

@@ -311,9 +311,7 @@ def bench_envs(
         runners.append((pettingzoo_runner(c), pz_steps if c == DEFAULT else pz_steps // 5))
     for c in configs:
         for e in sizes:
-            runners.append(
-                (torchrl_runner(e, c, device), 1000 if e <= 1 else 300)
-            )
+            runners.append((torchrl_runner(e, c, device), 1000 if e <= 1 else 300))
     best: list[dict | None] = [None] * len(runners)
     for _ in range(rounds):
         for i, (run, steps) in enumerate(runners):
