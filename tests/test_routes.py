@@ -463,19 +463,10 @@ def test_a_follower_off_the_leaders_leg_direction_projects_its_speed_correction(
     # a leg against the leader's: the correction's sign flips (2 u_c - u_d', clamped at 0)
     back = routes.clone()
     back[1] = torch.tensor([[100.0, 20.0], [0.0, 20.0], [0.0, 120.0]])
+    psi_back = psi.clone()
+    psi_back[:, 1] = math.pi  # follower 1 runs its reversed leg
     t = task(True)
-    t.reset_to(
-        (
-            x,
-            y,
-            psi.index_put(
-                (torch.tensor([0, 1]), torch.tensor([1, 1])), torch.tensor([math.pi, math.pi])
-            ),
-        ),
-        back,
-        1,
-        1.0,
-    )
+    t.reset_to((x, y, psi_back), back, 1, 1.0)
     t.step(action)
     torch.testing.assert_close(t.last_command[:, 1], torch.tensor([0.2, 1.8]))
     with pytest.raises(ValueError, match="follower_speed_projection must be true or false"):

@@ -148,7 +148,7 @@ def simulate_formation(
             ("tau_r", out.info[0, :, INFO_KEYS.index("tau_r")]),
             ("alpha_e", obs_f[0, :, 0]),
             ("alpha_e_dot", obs_f[0, :, 1]),
-            ("y_e", out.info[0, :, 0]),
+            ("y_e", out.info[0, :, INFO_KEYS.index("y_e")]),
             ("leg", leg),
             ("completed", completed),
         ):

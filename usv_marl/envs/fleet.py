@@ -871,8 +871,9 @@ class FleetTask:
                 b = cfg.speed_burst
                 burst = (tl >= float(b["start"])) & (tl < float(b["end"]))
                 u_c = torch.where(burst, torch.full_like(u_c, float(b["speed"])), u_c)
-            # the leader slows near each turn of its route
-            if cfg.turn_speed is not None and cfg.routed:
+            # the leader slows near each turn of its route (the route options are set only on
+            # a formation route: FleetConfig checks it)
+            if cfg.turn_speed is not None:
                 ts = cfg.turn_speed
                 near = _near_turn(errs.x_e, legs, carry.leg, scen.last_leg, ts)[:, 0]
                 u_c = torch.where(near, torch.full_like(u_c, ts["speed"]), u_c)
@@ -883,12 +884,12 @@ class FleetTask:
                 u_d = formation_speed_command(be.alpha_e, u_d, scen.u_c_known)
             # on a leg that is not parallel to the leader's, only the part of the speed
             # correction along the leader's leg moves the follower's bearing
-            if cfg.follower_speed_projection and cfg.routed:
+            if cfg.follower_speed_projection:
                 c = torch.cos(legs.gamma_p - legs.gamma_p[:, :1])
                 projected = scen.u_c_known + (u_d - scen.u_c_known) * c
                 u_d = torch.where(c < 1.0 - 1e-6, projected.clamp(0.0, cfg.u_max), u_d)
             # each follower runs no faster than the cap near each turn of its own route
-            if cfg.follower_turn_speed is not None and cfg.routed:
+            if cfg.follower_turn_speed is not None:
                 fts = cfg.follower_turn_speed
                 near = _near_turn(errs.x_e, legs, carry.leg, scen.last_leg, fts)
                 u_d = torch.where(near, u_d.clamp(max=fts["speed"]), u_d)
