@@ -434,6 +434,72 @@ def test_partial_reset():
     )
 
 
+def _assert_same_td(a, b, where):
+    ka = sorted(a.keys(True, True), key=str)
+    kb = sorted(b.keys(True, True), key=str)
+    assert ka == kb, where
+    for k in ka:
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, (where, k)
+        assert torch.equal(a[k], b[k]), (where, k)
+
+
+@pytest.mark.parametrize("task", ["formation", "path_following"])
+def test_step_and_maybe_reset_matches_envbase(task):
+    """UsvFleetEnv's own step_and_maybe_reset gives EnvBase's keys and values, entry by entry,
+    through full and partial resets (episodes of random length, a follower that leaves), with
+    a policy's extra entries (in a group and at the root) in the tensordict."""
+    from torchrl.envs import EnvBase
+
+    kw = dict(
+        num_envs=6,
+        task=task,
+        num_followers=2,
+        max_steps=9,
+        random_y_e=(-2, 2),
+        corridor=10.5,  # some episodes end early at the corridor: partial resets
+        action_out_of_bounds="clip",
+    )
+    ours, ref = UsvFleetEnv(seed=3, **kw), UsvFleetEnv(seed=3, **kw)
+    td_a, td_b = ours.reset(), ref.reset()
+    g = torch.Generator().manual_seed(0)
+    resets = {"partial": 0, "all": 0}
+    for k in range(40):
+        for e in (ours, ref):
+            if k == 4:  # two envs lose a follower: a partial reset
+                e.remove_agent("follower_1", env_mask=torch.tensor([1, 0, 0, 0, 1, 0]).bool())
+            if k == 20:  # every env does: a full reset
+                e.remove_agent("follower_0")
+        act = ours.full_action_spec.rand()
+        for grp in ours.groups:
+            a = torch.rand(act[grp, "action"].shape, generator=g) * 2.0 - 0.5
+            act[grp, "action"] = a
+            act[grp, "loc"] = a + 1.0  # a policy's output beside the action
+        act["collector", "traj_ids"] = torch.arange(6) + k
+        td_a.update(act.clone())
+        td_b.update(act.clone())
+        step_a, td_a = ours.step_and_maybe_reset(td_a)
+        step_b, td_b = EnvBase._step_and_maybe_reset(ref, td_b)
+        _assert_same_td(step_a, step_b, f"step {k}")
+        _assert_same_td(td_a, td_b, f"next root {k}")
+        done = step_a["next", "done"].reshape(-1)
+        if bool(done.all()):
+            resets["all"] += 1
+        elif bool(done.any()):
+            resets["partial"] += 1
+    assert resets["partial"] >= 2 and resets["all"] >= 1, resets
+
+
+def test_step_and_maybe_reset_generic_inputs_take_envbase_path():
+    """A tensordict the own path does not cover (here a preset "next") gives EnvBase's result."""
+    env = UsvFleetEnv(num_envs=2, task="formation", num_followers=1, seed=0)
+    td = env.reset()
+    td.update(env.full_action_spec.zero())
+    td["next"] = td.select(*[k for k in td.keys() if k != "next"]).empty()
+    step, root = env.step_and_maybe_reset(td)
+    assert ("next", "leader", "observation") in step.keys(True)
+    assert root["leader", "observation"].shape == (2, 1, 6)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA")
 def test_cuda():
     from torchrl.envs.utils import check_env_specs

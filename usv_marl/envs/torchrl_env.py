@@ -16,12 +16,19 @@ k in INFO_KEYS (y_e, alpha_e [deg], tau_u, tau_r, t, r_d), the parts of the grou
 for a path-following group, their unit-weight basis (rewards.PF_REWARD_BASIS).
 Everything lives on ``device``; partial resets follow the "_reset" mask (global [E, 1] or per
 group [E, n, 1]: an env is reset if any entry is set).
+
+``step_and_maybe_reset`` (the loop of TorchRL's collectors and of usv_marl's training) runs
+a path of its own for this fixed key layout: the step, TorchRL's ``step_mdp`` and the partial
+reset of the envs that are done, with the same keys and values as ``EnvBase``'s generic path
+(tested entry by entry) and without its per-key bookkeeping. Inputs that path does not cover
+(a preset "next", partial steps "_step", a lazily stacked or foreign-device tensordict, post-step
+hooks) take the generic path.
 """
 
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, is_tensor_collection
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
@@ -36,6 +43,13 @@ _INTEGER_DTYPES = (
     torch.int32,
     torch.int64,
 )  # converted to float
+
+
+_DONE_KEYS = ("done", "terminated", "truncated")
+# entries step_mdp does not carry from the root of a step's tensordict to the next one (the
+# observations, info and dones come from "next" instead; actions and other entries stay)
+_ROOT_DROP = frozenset(("next", "_reset", *_DONE_KEYS))
+_GROUP_DROP = frozenset(("reward", "_reset", "observation", "info", *_DONE_KEYS))
 
 
 class UsvFleetEnv(EnvBase):
@@ -232,6 +246,84 @@ class UsvFleetEnv(EnvBase):
         a = torch.cat(parts, dim=1).squeeze(-1)
         out = self.task.step(a)
         return self._to_td(out, with_reward=True)
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase):
+        """``EnvBase``'s step, ``step_mdp`` and partial reset for this env's key layout (the
+        module doc): the same keys and values, a fraction of the cost at a large batch."""
+        if not self._fast_path_covers(tensordict):
+            return super()._step_and_maybe_reset(tensordict)
+        nxt = self._step(tensordict)
+        tensordict._set_str("next", nxt, validated=True, inplace=False, non_blocking=False)
+        root = self._next_root(tensordict, nxt)
+        done = nxt._get_str("done", None).reshape(self.num_envs)
+        if bool(done.any()):  # the one host sync, as in EnvBase.maybe_reset
+            fresh = self._to_td(self.task.reset(done), with_reward=False)
+            # FleetTask.reset returns every env's outputs (the stepped ones where not reset)
+            for g, _ in self._group_bs:
+                d = root._get_str(g, None)
+                f = fresh._get_str(g, None)
+                for k in ("observation", "info", *_DONE_KEYS):
+                    d._set_str(k, f._get_str(k, None), validated=True, inplace=False)
+            for k in _DONE_KEYS:
+                root._set_str(k, fresh._get_str(k, None), validated=True, inplace=False)
+            if not bool(done.all()):
+                # EnvBase's partial reset pads the entries a reset does not return (the
+                # actions, a policy's outputs) with zeros in the envs it resets
+                keep = ~done
+                for key in self._other_keys(root):
+                    v = root.get(key)
+                    m = keep.reshape(-1, *([1] * (v.dim() - 1)))
+                    root.set(key, torch.where(m, v, torch.zeros((), dtype=v.dtype)))
+        return tensordict, root
+
+    def _fast_path_covers(self, td: TensorDictBase) -> bool:
+        return (
+            type(td) is TensorDict
+            and td.device == self.device
+            and td.batch_size == self._batch_size_E
+            and "next" not in td.keys()
+            and "_step" not in td.keys()
+            and self._post_step_mdp_hooks is None
+            and not self.__dict__.get("_torchrl_native_autoreset", False)
+        )
+
+    def _next_root(self, td: TensorDictBase, nxt: TensorDictBase) -> TensorDictBase:
+        """``step_mdp(td)`` as EnvBase runs it (actions kept): every entry of the root but
+        "next", the rewards, the dones and "_reset", then the observations, info and dones of
+        ``nxt``."""
+        new, dev = TensorDict._new_unsafe, self.device
+        src = {}
+        for key, val in td.items():
+            if key in _ROOT_DROP or key in self.groups:
+                continue
+            src[key] = val.copy() if is_tensor_collection(val) else val
+        for g, bs in self._group_bs:
+            n = nxt._get_str(g, None)
+            old = td._get_str(g, None)
+            d = {}
+            if old is not None:
+                for k, v in old.items():
+                    if k not in _GROUP_DROP:
+                        d[k] = v.copy() if is_tensor_collection(v) else v
+            info = n._get_str("info", None)
+            d["observation"] = n._get_str("observation", None)
+            d["info"] = new(dict(info.items()), batch_size=bs, device=dev, nested=False)
+            for k in _DONE_KEYS:
+                d[k] = n._get_str(k, None)
+            src[g] = new(d, batch_size=bs, device=dev, nested=False)
+        for k in _DONE_KEYS:
+            src[k] = nxt._get_str(k, None)
+        return new(src, batch_size=self._batch_size_E, device=dev, nested=False)
+
+    def _other_keys(self, root: TensorDictBase) -> list:
+        """The leaves of ``root`` a reset does not return (actions, a policy's outputs)."""
+        keys = []
+        for key in root.keys(include_nested=True, leaves_only=True):
+            k = (key,) if isinstance(key, str) else key
+            if k[-1] in _DONE_KEYS or (len(k) >= 2 and k[1] in ("observation", "info")):
+                continue
+            keys.append(key)
+        return keys
 
     def _set_seed(self, seed: int | None):
         self.task.seed(seed)
