@@ -77,6 +77,23 @@ def test_a_traced_function_gives_the_eager_results():
     assert f.traces == 3
 
 
+def test_a_traced_function_returns_its_outputs_dense_as_built():
+    """A graph returns an output that is a permutation of contiguous (columns stacked as
+    planes, then moved last) as it was built, and copies only an output that is not dense."""
+
+    def planes(x):
+        cols = torch.stack((x, 2.0 * x, x + 1.0), dim=0).permute(1, 2, 0)  # (E, A, 3) of planes
+        return cols, cols[:, :1, :]  # the second is not dense
+
+    f = Traced(planes, "test.compile")
+    x = torch.rand(8, 3)
+    cols, sliced = f(x)
+    torch.testing.assert_close(cols, planes(x)[0])
+    torch.testing.assert_close(sliced, planes(x)[1])
+    assert not cols.is_contiguous() and cols.permute(2, 0, 1).is_contiguous()
+    assert sliced.is_contiguous()
+
+
 def test_a_shape_change_without_relayout_is_an_error_not_a_result():
     f = Traced(_step, "test.compile")
     s = _tree()[0]

@@ -662,6 +662,11 @@ def test_the_traced_step_matches_eager_and_is_one_graph(kw):
             torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-4)
         switched += int((eager.carry.leg > 0).sum())
         done = (oe.terminated | oe.truncated).any(dim=1)
+        assert torch.equal(oc.ended[:, 0], done) and torch.equal(
+            oc.ended[:, 1], oe.terminated.any(1)
+        )
+        # the table is written column by column: each info entry of the envs is one plane
+        assert oc.table.permute(2, 0, 1).is_contiguous()
         if bool(done.any()):
             ended += int(done.sum())
             eager.reset(mask=done), comp.reset(mask=done)

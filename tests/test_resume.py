@@ -211,6 +211,37 @@ def test_env_state_round_trip_continues_identically():
         assert torch.equal(x, y)
 
 
+def test_env_state_saved_before_out_table_loads():
+    """An env state saved when the outputs had separate info and reward_parts (and no episode
+    flags) loads: the same outputs and the same next step as the state saved now."""
+    from usv_marl.envs.torchrl_env import UsvFleetEnv
+
+    a = UsvFleetEnv(num_envs=3, task="formation", num_followers=2, seed=5)
+    td = a.reset()
+    td.update(a.full_action_spec.zero())
+    for _ in range(5):
+        _, td = a.step_and_maybe_reset(td)
+    saved = a.task.state_dict()
+    old = dict(saved["out"])
+    old["info"], old["reward_parts"] = old["table"][..., :6].clone(), old["table"][..., 6:].clone()
+    del old["table"], old["ended"]
+    outs = []
+    for state in (saved, {**saved, "out": old}):
+        b = UsvFleetEnv(num_envs=3, task="formation", num_followers=2, seed=9)
+        b.reset()
+        b.task.load_state_dict(state)
+        before = b.task.out
+        t = td.clone()
+        _, t = b.step_and_maybe_reset(t)
+        outs.append((before.table, before.ended, t["follower", "observation"], t["leader", "info"]))
+    for x, y in zip(*outs):
+        if isinstance(x, torch.Tensor):
+            assert torch.equal(x, y)
+        else:
+            for k in x.keys(True, True):
+                assert torch.equal(x[k], y[k]), k
+
+
 def test_corrupted_resume_checkpoint_is_one_clear_error(tmp_path):
     from usv_marl.stage_loop import restore_checkpoint
 

@@ -171,9 +171,9 @@ class Traced:
       A call with another shape that skipped ``relayout()`` fails the graph's size checks: an
       error, never a silent result.
 
-    Strides need not match: the graph is compiled for contiguous inputs and returns contiguous
-    tensors; a call with an input of other strides (the size checks catch it) runs again on
-    contiguous copies."""
+    Strides need not match: the graph is compiled for contiguous inputs and returns dense
+    tensors (contiguous, or a permutation of contiguous as ``fn`` built them); a call with an
+    input of other strides (the size checks catch it) runs again on contiguous copies."""
 
     def __init__(self, fn: Callable, setting: str, key: str | None = None) -> None:
         use_persistent_cache()
@@ -272,7 +272,7 @@ class Traced:
     def _compile(self, layout: Layout, example: list, path: Path | None):
         def flat_fn(*flat):
             res = self.eager(*layout.unflatten(list(flat)))
-            return tuple(x.contiguous() for x in Layout(res).flatten(res))
+            return tuple(_dense(x) for x in Layout(res).flatten(res))
 
         if path is None:
             from torch._inductor import standalone_compile
@@ -305,6 +305,15 @@ class Traced:
         finally:
             tmp.unlink(missing_ok=True)
         return _load_package(path)
+
+
+def _dense(x: torch.Tensor) -> torch.Tensor:
+    """``x`` itself if its elements fill its storage in some order of its dimensions (contiguous,
+    or a permutation of contiguous, such as ``Out.table``'s column planes), else a contiguous copy."""
+    if x.is_contiguous():
+        return x
+    order = sorted(range(x.dim()), key=x.stride, reverse=True)
+    return x if x.permute(order).is_contiguous() else x.contiguous()
 
 
 def packages_dir() -> Path:

@@ -422,11 +422,25 @@ class Out(NamedTuple):
     reward: Tensor  # (E, A)
     terminated: Tensor  # (E, A) bool
     truncated: Tensor  # (E, A) bool
-    info: Tensor  # (E, A, len(INFO_KEYS))
-    # (E, A, 8): PF_REWARD_PARTS (the first four, which add up to the reward), then
-    # PF_REWARD_BASIS (the same parts with unit weights, which pf_reward_from_basis weights);
-    # for a formation follower F_REWARD_PARTS in the first two columns (the others 0)
-    reward_parts: Tensor
+    # (E, A, len(INFO_KEYS) + 8): the info (INFO_KEYS), then the reward parts: PF_REWARD_PARTS
+    # (the first four, which add up to the reward) and PF_REWARD_BASIS (the same parts with unit
+    # weights, which pf_reward_from_basis weights); for a formation follower F_REWARD_PARTS in
+    # the first two part columns (the others 0). Stored column by column (each column one
+    # contiguous (E, A) plane): the envs' info entries are views of it
+    table: Tensor
+    # (E, 3) bool: some agent of the episode is done (terminated or truncated), terminated,
+    # truncated (the envs' episode-level flags)
+    ended: Tensor
+
+    @property
+    def info(self) -> Tensor:
+        """(E, A, len(INFO_KEYS))"""
+        return self.table[..., : len(INFO_KEYS)]
+
+    @property
+    def reward_parts(self) -> Tensor:
+        """(E, A, 8)"""
+        return self.table[..., len(INFO_KEYS) :]
 
 
 class FleetTask:
@@ -942,7 +956,10 @@ class FleetTask:
         terminated = ep_term | leaving | ~carry.active
         truncated = (steps >= cfg.max_steps)[:, None] & ~terminated
         new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving, y_int, leg, completed)
-        return new_carry, out._replace(terminated=terminated, truncated=truncated)
+        ended = torch.stack(
+            ((terminated | truncated).any(1), terminated.any(1), truncated.any(1)), dim=-1
+        )
+        return new_carry, out._replace(terminated=terminated, truncated=truncated, ended=ended)
 
     def _observe(
         self,
@@ -973,21 +990,25 @@ class FleetTask:
         if stepped is None:
             tau_u = tau_r = r_d = z
             reward = z
-            parts = torch.zeros((*z.shape, _PARTS_WIDTH), dtype=z.dtype, device=z.device)
+            parts = [z] * _PARTS_WIDTH
         else:
             info, r_d_dot, r_d = stepped
             tau_u, tau_r, r_d = info.tau_u, info.tau_r, r_d.to(z.dtype)
             r_pf = pf_reward(e.x_e, e.y_e, e.psi_e, r_d_dot, self.pf_params)
-            reward, parts = r_pf.reward, torch.cat((r_pf.parts, r_pf.basis), dim=-1)
+            reward = r_pf.reward
+            parts = [*r_pf.parts.unbind(-1), *r_pf.basis.unbind(-1)]
             if self.formation:
                 r_f = formation_reward(alpha_e, alpha_e_dot)
-                f_parts = torch.nn.functional.pad(r_f.parts, (0, parts.shape[-1] - 2))
+                f_parts = [*r_f.parts.unbind(-1)] + [z] * (_PARTS_WIDTH - 2)
                 reward = torch.where(is_f, r_f.reward, reward)
-                parts = torch.where(is_f[..., None], f_parts, parts)
+                parts = [torch.where(is_f, f, p) for f, p in zip(f_parts, parts, strict=True)]
             reward = torch.where(active, reward, z)
-            parts = torch.where(active[..., None], parts, torch.zeros_like(parts))
-        info_t = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t, r_d), dim=-1)
-        return Out(obs_pf, obs_f, reward, z.bool(), z.bool(), info_t, parts), e, y_int
+            parts = [torch.where(active, p, z) for p in parts]
+        # one plane per column (see Out.table)
+        table = torch.stack((e.y_e, alpha_e * DEG, tau_u, tau_r, t, r_d, *parts), dim=0)
+        none = torch.zeros((z.shape[0], 3), dtype=torch.bool, device=z.device)
+        out = Out(obs_pf, obs_f, reward, z.bool(), z.bool(), table.permute(1, 2, 0), none)
+        return out, e, y_int
 
     # ------------------------------------------------------------ save and restore
     def state_dict(self) -> dict:
@@ -1117,11 +1138,15 @@ def _pack(x):
 
 
 # fields added after env states were first saved: a state saved without them keeps the live value
-_ADDED_FIELDS = {"y_int", "leg", "completed", "waypoints", "last_leg"}
+_ADDED_FIELDS = {"y_int", "leg", "completed", "waypoints", "last_leg", "ended"}
 
 
 def _unpack(d, like):
     """Inverse of ``_pack``, using a live value of the same structure as the template."""
+    if isinstance(like, Out) and "table" not in d and "info" in d:  # saved before Out.table
+        d = {k: v for k, v in d.items() if k not in ("info", "reward_parts")} | {
+            "table": torch.cat((d["info"], d["reward_parts"]), dim=-1)
+        }
     if isinstance(like, tuple) and hasattr(like, "_fields"):
         d = {**{f: getattr(like, f) for f in _ADDED_FIELDS & set(like._fields) - set(d)}, **d}
         missing = set(like._fields) - set(d)

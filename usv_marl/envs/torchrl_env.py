@@ -161,7 +161,7 @@ class UsvFleetEnv(EnvBase):
         new = TensorDict._new_unsafe
         obs = self.task.group_obs(out)
         f32 = torch.float32
-        info = torch.cat((out.info, out.reward_parts), dim=-1)
+        info = out.table
         info = info if info.dtype == f32 else info.float()
         term = out.terminated.unsqueeze(-1)
         trunc = out.truncated.unsqueeze(-1)
@@ -193,9 +193,8 @@ class UsvFleetEnv(EnvBase):
             if with_reward:
                 d["reward"] = parts[4][j]
             src[g] = new(d, batch_size=bs, device=dev, nested=False)
-        src["done"] = done.any(dim=1)
-        src["terminated"] = term.any(dim=1)
-        src["truncated"] = trunc.any(dim=1)
+        for j, k in enumerate(_DONE_KEYS):  # (E, 1) views of out.ended
+            src[k] = out.ended[:, j : j + 1]
         return new(src, batch_size=self._batch_size_E, device=dev, nested=False)
 
     def _reset_mask(self, tensordict: TensorDictBase | None):

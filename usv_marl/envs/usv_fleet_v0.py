@@ -187,9 +187,8 @@ class UsvFleetParallelEnv(ParallelEnv):
             if self._formation
             else obs_pf
         )
-        rew, term, trunc, info, parts = (
-            x[0].tolist()
-            for x in (out.reward, out.terminated, out.truncated, out.info, out.reward_parts)
+        rew, term, trunc, table = (
+            x[0].tolist() for x in (out.reward, out.terminated, out.truncated, out.table)
         )
         obs, r, te, tr, inf = {}, {}, {}, {}, {}
         index, keys = self._index, self._info_keys
@@ -200,7 +199,7 @@ class UsvFleetParallelEnv(ParallelEnv):
             te[name] = term[i]
             tr[name] = trunc[i]
             k = keys[i]
-            inf[name] = dict(zip(k, info[i] + parts[i][: len(k) - len(INFO_KEYS)]))
+            inf[name] = dict(zip(k, table[i][: len(k)]))  # INFO_KEYS, then its reward parts
         return obs, r, te, tr, inf
 
     # ----------------------------------------------------------------------- render
