@@ -269,8 +269,11 @@ class UsvFleetEnv(EnvBase):
                 # EnvBase's partial reset pads the entries a reset does not return (the
                 # actions, a policy's outputs) with zeros in the envs it resets
                 keep = ~done
-                for key in self._other_keys(root):
+                returned = set(fresh.keys(include_nested=True, leaves_only=True))
+                for key in list(root.keys(include_nested=True, leaves_only=True)):
                     v = root.get(key)
+                    if key in returned or not isinstance(v, torch.Tensor):
+                        continue
                     m = keep.reshape(-1, *([1] * (v.dim() - 1)))
                     root.set(key, torch.where(m, v, torch.zeros((), dtype=v.dtype)))
         return tensordict, root
@@ -313,16 +316,6 @@ class UsvFleetEnv(EnvBase):
         for k in _DONE_KEYS:
             src[k] = nxt._get_str(k, None)
         return new(src, batch_size=self._batch_size_E, device=dev, nested=False)
-
-    def _other_keys(self, root: TensorDictBase) -> list:
-        """The leaves of ``root`` a reset does not return (actions, a policy's outputs)."""
-        keys = []
-        for key in root.keys(include_nested=True, leaves_only=True):
-            k = (key,) if isinstance(key, str) else key
-            if k[-1] in _DONE_KEYS or (len(k) >= 2 and k[1] in ("observation", "info")):
-                continue
-            keys.append(key)
-        return keys
 
     def _set_seed(self, seed: int | None):
         self.task.seed(seed)
