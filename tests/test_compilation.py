@@ -217,3 +217,67 @@ def test_a_package_that_cannot_be_built_falls_back_to_the_in_process_compile(
     msg = rec.getMessage()
     assert "could not build the step's package (PermissionError" in msg and "\n" not in msg
     assert f.traces == 1 and not f.fell_back and not list(package_cache.glob("*.pt2"))
+
+
+# ------------------------------------------------------------- code generation settings
+
+
+@pytest.mark.parametrize(
+    "isa, vendor, want",
+    [
+        ("avx2", "AuthenticAMD", {"cpp.enable_loop_tail_vec": False}),
+        ("avx512", "AuthenticAMD", {}),
+        ("avx2", "GenuineIntel", {}),
+        ("avx512", "GenuineIntel", {}),
+    ],
+)
+def test_masked_tail_loops_are_turned_off_only_for_avx2_on_amd(isa, vendor, want, monkeypatch):
+    import torch._inductor.cpu_vec_isa as vec_isa
+
+    from usv_marl import compilation
+
+    monkeypatch.setattr(vec_isa, "pick_vec_isa", lambda: isa)
+    monkeypatch.setattr(compilation, "_cpu_vendor", lambda: vendor)
+    compilation.codegen_options.cache_clear()
+    try:
+        assert compilation.codegen_options() == want
+    finally:
+        compilation.codegen_options.cache_clear()
+
+
+def _leader_broadcast(x):
+    """The envs' pattern: agent 0's value broadcast to the others, A = 3 innermost."""
+    return torch.atan2(x - x[:, :1], x + 1.0), (x * x[:, :1]).sum(dim=1)
+
+
+def test_a_traced_graph_is_built_with_the_codegen_options(package_cache, monkeypatch):
+    """Both builds (in the process, and the package) compile under codegen_options(), and
+    the graph built without masked tail loops gives the eager results."""
+    from torch._inductor import config
+
+    from usv_marl import compilation
+
+    opts = {"cpp.enable_loop_tail_vec": False}
+    monkeypatch.setattr(compilation, "codegen_options", lambda: opts)
+    seen = []
+    standalone = torch._inductor.standalone_compile
+
+    def spy_standalone(*args, **kwargs):
+        seen.append(("in process", config.cpp.enable_loop_tail_vec))
+        return standalone(*args, **kwargs)
+
+    package = torch._inductor.aoti_compile_and_package
+
+    def spy_package(*args, **kwargs):
+        seen.append(("package", kwargs.get("inductor_configs")))
+        return package(*args, **kwargs)
+
+    monkeypatch.setattr(torch._inductor, "standalone_compile", spy_standalone)
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", spy_package)
+    x = torch.rand(5, 3)
+    for f in (Traced(_leader_broadcast, "test.compile"), Traced(_leader_broadcast, "t", key="k")):
+        for got, want in zip(f(x), _leader_broadcast(x), strict=True):
+            torch.testing.assert_close(got, want)
+        assert f.traces == 1 and not f.fell_back
+    assert seen == [("in process", False), ("package", opts)]
+    assert config.cpp.enable_loop_tail_vec  # the setting is not left behind

@@ -274,13 +274,15 @@ class Traced:
             res = self.eager(*layout.unflatten(list(flat)))
             return tuple(_dense(x) for x in Layout(res).flatten(res))
 
+        options = codegen_options()
         if path is None:
-            from torch._inductor import standalone_compile
+            from torch._inductor import config, standalone_compile
             from torch.fx.experimental.proxy_tensor import make_fx
 
-            graph = standalone_compile(
-                make_fx(flat_fn)(*example), example, dynamic_shapes="from_example_inputs"
-            )
+            with config.patch(options):
+                graph = standalone_compile(
+                    make_fx(flat_fn)(*example), example, dynamic_shapes="from_example_inputs"
+                )
 
             def run(flat):
                 try:
@@ -300,11 +302,41 @@ class Traced:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
         try:
-            aoti_compile_and_package(program, package_path=str(tmp))
+            aoti_compile_and_package(program, package_path=str(tmp), inductor_configs=options)
             os.replace(tmp, path)  # atomic: a process beside this one loads all or nothing
         finally:
             tmp.unlink(missing_ok=True)
         return _load_package(path)
+
+
+@functools.cache
+def codegen_options() -> dict:
+    """Inductor settings for ``Traced``'s graphs on this machine.
+
+    The envs' step has many loops over (E, A) with A = 1 + N agents innermost (a leader's
+    value broadcast to its followers keeps the agent dimension apart). Inductor vectorizes
+    such a loop through masked loads and stores of A lanes. With AVX2 on an AMD CPU those are
+    ``vmaskmov`` instructions, which are slow there (a masked store is microcoded), so such
+    loops run as plain scalar loops instead: the whole step at 4096 envs takes about 16 %
+    less time on an AMD EPYC (python -m usv_marl.bench --only envs). Elsewhere (AVX-512,
+    whose masks are native, or an Intel CPU) Inductor's default is kept. The package name
+    depends on the CPU's flags, so a package is only loaded where these settings held."""
+    from torch._inductor.cpu_vec_isa import pick_vec_isa
+
+    if str(pick_vec_isa()) == "avx2" and _cpu_vendor() == "AuthenticAMD":
+        return {"cpp.enable_loop_tail_vec": False}
+    return {}
+
+
+def _cpu_vendor() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("vendor_id"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def _dense(x: torch.Tensor) -> torch.Tensor:
