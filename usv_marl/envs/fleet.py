@@ -55,6 +55,7 @@ from usv_marl.core import all_finite, make_core
 from usv_marl.geometry import (
     PF_OBSERVATION,
     PF_OBSERVATION_INTEGRAL,
+    BearingErrors,
     bearing_errors,
     offset_path,
     path_angle,
@@ -894,8 +895,8 @@ class FleetTask:
             u_d = action
             # followers use the u_c they received at t = 0, not the leader's speed now
             if cfg.potential_field:
-                be = bearing_errors(_agent(st, 0), st, scen.alpha_d, legs.gamma_p[:, :1])
-                u_d = formation_speed_command(be.alpha_e, u_d, scen.u_c_known)
+                be = _bearings_to_leader(st, scen.alpha_d, legs.gamma_p)
+                u_d = formation_speed_command(be.alpha_e.t(), u_d, scen.u_c_known)
             # on a leg that is not parallel to the leader's, only the part of the speed
             # correction along the leader's leg moves the follower's bearing
             if cfg.follower_speed_projection:
@@ -977,11 +978,13 @@ class FleetTask:
         e = path_errors(st, legs.end, legs.gamma_p)
         if stepped is not None and self.integral:
             y_int = pf_integral_step(y_int, e.y_e, self.dt)
-        be = bearing_errors(_agent(st, 0), st, scen.alpha_d, legs.gamma_p[:, :1])
-        is_f = torch.zeros_like(active)
-        is_f[:, 1:] = True
-        alpha_e = torch.where(is_f, be.alpha_e, torch.zeros_like(be.alpha_e))
-        alpha_e_dot = torch.where(is_f, be.alpha_e_dot, torch.zeros_like(be.alpha_e_dot))
+        # the formation's terms are computed agent-major, (A, E), as _bearings_to_leader is
+        be = _bearings_to_leader(st, scen.alpha_d, legs.gamma_p)
+        follower = torch.zeros_like(be.alpha_e, dtype=torch.bool)
+        follower[1:] = True
+        alpha_e_am = torch.where(follower, be.alpha_e, 0.0)
+        alpha_e_dot_am = torch.where(follower, be.alpha_e_dot, 0.0)
+        alpha_e, alpha_e_dot, is_f = alpha_e_am.t(), alpha_e_dot_am.t(), follower.t()
         obs_pf = pf_observation(e, y_int if self.cfg.pf_integral else None)
         obs_f = torch.stack((alpha_e, alpha_e_dot), dim=-1)
         obs_pf = torch.where(active[..., None], obs_pf, torch.zeros_like(obs_pf))
@@ -998,9 +1001,9 @@ class FleetTask:
             reward = r_pf.reward
             parts = [*r_pf.parts.unbind(-1), *r_pf.basis.unbind(-1)]
             if self.formation:
-                r_f = formation_reward(alpha_e, alpha_e_dot)
-                f_parts = [*r_f.parts.unbind(-1)] + [z] * (_PARTS_WIDTH - 2)
-                reward = torch.where(is_f, r_f.reward, reward)
+                r_f = formation_reward(alpha_e_am, alpha_e_dot_am)
+                f_parts = [p.t() for p in r_f.parts.unbind(-1)] + [z] * (_PARTS_WIDTH - 2)
+                reward = torch.where(is_f, r_f.reward.t(), reward)
                 parts = [torch.where(is_f, f, p) for f, p in zip(f_parts, parts, strict=True)]
             reward = torch.where(active, reward, z)
             parts = [torch.where(active, p, z) for p in parts]
@@ -1118,8 +1121,17 @@ def _near_turn(x_e: Tensor, legs: Legs, leg: Tensor, last_leg: Tensor, window: d
     )
 
 
-def _agent(st: VesselState, i: int) -> VesselState:
-    return VesselState(*(a[:, i : i + 1] for a in st))
+def _bearings_to_leader(st: VesselState, alpha_d: Tensor, gamma_p: Tensor) -> BearingErrors:
+    """bearing_errors of every vehicle of the (E, A) state to its leader (agent 0), on the
+    leader's leg (gamma_p[:, 0]), returned agent-major: each field (A, E).
+
+    Computed on (A, E) views, where the leader's row broadcasts along the envs. In the
+    compiled step the loop then runs over E innermost, vectorized, instead of over the A
+    agents of each env, which Inductor vectorizes as masked A-lane vectors (about 2.5x the
+    time of this whole part at 4096 envs: docs/envs.md, "Throughput")."""
+    am = VesselState(*(a.t() for a in st))
+    leader = VesselState(*(a[:1] for a in am))
+    return bearing_errors(leader, am, alpha_d.t(), gamma_p[:, :1].t())
 
 
 def _where(m: Tensor, new, old):
