@@ -317,9 +317,9 @@ def codegen_options() -> dict:
     value broadcast to its followers keeps the agent dimension apart). Inductor vectorizes
     such a loop through masked loads and stores of A lanes. With AVX2 on an AMD CPU those are
     ``vmaskmov`` instructions, which are slow there (a masked store is microcoded), so such
-    loops run as plain scalar loops instead: the whole step at 4096 envs takes about 16 %
-    less time on an AMD EPYC (python -m usv_marl.bench --only envs). Elsewhere (AVX-512,
-    whose masks are native, or an Intel CPU) Inductor's default is kept. The package name
+    loops run as plain scalar loops instead, which is faster there (docs/envs.md,
+    "Throughput"). Elsewhere (AVX-512, whose masks are native, or an Intel CPU, neither
+    measured) Inductor's default is kept. The package name
     depends on the CPU's flags, so a package is only loaded where these settings held."""
     from torch._inductor.cpu_vec_isa import pick_vec_isa
 

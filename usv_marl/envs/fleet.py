@@ -1127,8 +1127,8 @@ def _bearings_to_leader(st: VesselState, alpha_d: Tensor, gamma_p: Tensor) -> Be
 
     Computed on (A, E) views, where the leader's row broadcasts along the envs. In the
     compiled step the loop then runs over E innermost, vectorized, instead of over the A
-    agents of each env, which Inductor vectorizes as masked A-lane vectors (about 2.5x the
-    time of this whole part at 4096 envs: docs/envs.md, "Throughput")."""
+    agents of each env, which Inductor vectorizes as masked A-lane vectors (docs/envs.md,
+    "Throughput"). The values are those of the (E, A) computation."""
     am = VesselState(*(a.t() for a in st))
     leader = VesselState(*(a[:1] for a in am))
     return bearing_errors(leader, am, alpha_d.t(), gamma_p[:, :1].t())
