@@ -1,6 +1,6 @@
 """``python -m usv_marl.bench``: speed figures, as JSON lines (one figure per line).
 
-Every figure carries torch's version and thread count. Ratios are against a baseline
+Every figure carries torch's version, the thread count and the CPU's model (``lscpu``). Ratios are against a baseline
 measured in the same run (e.g. the compiled step against the eager step, a batch
 against batch 1). Figure names are stable; later issues add figures.
 
@@ -16,6 +16,7 @@ against batch 1). Figure names are stable; later issues add figures.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from pathlib import Path
@@ -30,12 +31,18 @@ from usv_marl.config import (
     VesselConfig,
 )
 from usv_marl.core import make_core
+from usv_marl.provenance import cpu_model
 
 BATCHES = (1, 64, 4096, 65536)
 
 
+@functools.cache
+def _cpu() -> str:
+    return cpu_model()
+
+
 def _emit(rec: dict) -> dict:
-    rec = {**rec, "torch": torch.__version__, "threads": torch.get_num_threads()}
+    rec = {**rec, "torch": torch.__version__, "threads": torch.get_num_threads(), "cpu": _cpu()}
     print(json.dumps(rec), flush=True)
     return rec
 

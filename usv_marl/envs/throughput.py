@@ -4,7 +4,10 @@ the main benchmark, ``python -m usv_marl.bench --only envs``).
 ``bench_envs()`` returns one dict per figure. Every row of ours names the arguments it ran
 with: ``"config": "default"`` for the envs as a user gets them (``parallel_env(...)``,
 ``UsvFleetEnv(...)`` with no speed flags: the step compiled, ``ENV_SIM_DEFAULTS``), or the
-``sim`` options it set (``{"sim": {"compile": False}}``: the eager step).
+``sim`` options it set (``{"sim": {"compile": False}}``: the eager step). The default rows
+also carry the Inductor settings their step was built with on this machine
+(``"codegen_options"``: ``compilation.codegen_options()``), so figures of different CPUs say
+how each was compiled.
 
 - ``pettingzoo_env_steps_per_s``: the PettingZoo env, formation task, 1 leader + 2 followers,
   full physics (RBF controllers, disturbance, uncertainty, RK4), random actions drawn up
@@ -322,12 +325,27 @@ def bench_envs(
     anchor_rows = rows[:n_anchor]
     out += anchor_rows + [_ratios(r, anchor_rows) for r in rows[n_anchor:]]
     if startup and not quick:
-        for r in pettingzoo_startup():
-            for a in anchor_rows:
-                if a.get("scenario") == "simple_spread_v4":
-                    r["ratio_vs_mpe2_simple_spread_v4"] = r["value"] / a["value"]
-            out.append(r)
+        out += _startup_rows(anchor_rows)
+    return [_with_codegen(r) for r in out]
+
+
+def _startup_rows(anchor_rows: list[dict]) -> list[dict]:
+    out = []
+    for r in pettingzoo_startup():
+        for a in anchor_rows:
+            if a.get("scenario") == "simple_spread_v4":
+                r["ratio_vs_mpe2_simple_spread_v4"] = r["value"] / a["value"]
+        out.append(r)
     return out
+
+
+def _with_codegen(row: dict) -> dict:
+    """A default (compiled) CPU row with the code generation settings of its step."""
+    if row.get("config") != DEFAULT or row.get("device", "cpu") != "cpu":
+        return row
+    from usv_marl.compilation import codegen_options
+
+    return {**row, "codegen_options": codegen_options()}
 
 
 if __name__ == "__main__":
