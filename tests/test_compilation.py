@@ -238,11 +238,13 @@ def test_masked_tail_loops_are_turned_off_only_for_avx2_on_amd(isa, vendor, want
 
     monkeypatch.setattr(vec_isa, "pick_vec_isa", lambda: isa)
     monkeypatch.setattr(compilation, "_cpu_vendor", lambda: vendor)
-    compilation.codegen_options.cache_clear()
+    compilation._codegen_options.cache_clear()
     try:
         assert compilation.codegen_options() == want
+        compilation.codegen_options()["cpp.enable_loop_tail_vec"] = True  # a caller's own copy
+        assert compilation.codegen_options() == want
     finally:
-        compilation.codegen_options.cache_clear()
+        compilation._codegen_options.cache_clear()
 
 
 def _leader_broadcast(x):
@@ -258,7 +260,7 @@ def test_a_traced_graph_is_built_with_the_codegen_options(package_cache, monkeyp
     from usv_marl import compilation
 
     opts = {"cpp.enable_loop_tail_vec": False}
-    monkeypatch.setattr(compilation, "codegen_options", lambda: opts)
+    monkeypatch.setattr(compilation, "codegen_options", lambda: dict(opts))
     seen = []
     standalone = torch._inductor.standalone_compile
 
@@ -269,7 +271,7 @@ def test_a_traced_graph_is_built_with_the_codegen_options(package_cache, monkeyp
     package = torch._inductor.aoti_compile_and_package
 
     def spy_package(*args, **kwargs):
-        seen.append(("package", kwargs.get("inductor_configs")))
+        seen.append(("package", dict(kwargs.get("inductor_configs"))))
         return package(*args, **kwargs)
 
     monkeypatch.setattr(torch._inductor, "standalone_compile", spy_standalone)

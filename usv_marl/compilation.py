@@ -309,7 +309,6 @@ class Traced:
         return _load_package(path)
 
 
-@functools.cache
 def codegen_options() -> dict:
     """Inductor settings for ``Traced``'s graphs on this machine.
 
@@ -321,11 +320,16 @@ def codegen_options() -> dict:
     "Throughput"). Elsewhere (AVX-512, whose masks are native, or an Intel CPU, neither
     measured) Inductor's default is kept. The package name
     depends on the CPU's flags, so a package is only loaded where these settings held."""
+    return dict(_codegen_options())  # a new dict: Inductor adds its own keys to the one it gets
+
+
+@functools.cache
+def _codegen_options() -> tuple:
     from torch._inductor.cpu_vec_isa import pick_vec_isa
 
     if str(pick_vec_isa()) == "avx2" and _cpu_vendor() == "AuthenticAMD":
-        return {"cpp.enable_loop_tail_vec": False}
-    return {}
+        return (("cpp.enable_loop_tail_vec", False),)
+    return ()
 
 
 def _cpu_vendor() -> str:
