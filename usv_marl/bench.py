@@ -1,8 +1,8 @@
 """``python -m usv_marl.bench``: speed figures, as JSON lines (one figure per line).
 
-Every figure carries torch's version, the thread count and the CPU's model (``lscpu``). Ratios are against a baseline
-measured in the same run (e.g. the compiled step against the eager step, a batch
-against batch 1). Figure names are stable; later issues add figures.
+Every figure carries torch's version, the thread count and the CPU's model (``lscpu``).
+Ratios are against a baseline measured in the same run (e.g. the compiled step against the
+eager step, a batch against batch 1). Figure names are stable; later issues add figures.
 
     python -m usv_marl.bench                 # everything
     python -m usv_marl.bench --only core     # one group

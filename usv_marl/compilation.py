@@ -315,11 +315,11 @@ def codegen_options() -> dict:
     The envs' step has many loops over (E, A) with A = 1 + N agents innermost (a leader's
     value broadcast to its followers keeps the agent dimension apart). Inductor vectorizes
     such a loop through masked loads and stores of A lanes. With AVX2 on an AMD CPU those are
-    ``vmaskmov`` instructions, which are slow there (a masked store is microcoded), so such
-    loops run as plain scalar loops instead, which is faster there (docs/envs.md,
-    "Throughput"). Elsewhere (AVX-512, whose masks are native, or an Intel CPU, neither
-    measured) Inductor's default is kept. The package name
-    depends on the CPU's flags, so a package is only loaded where these settings held."""
+    ``vmaskmov`` instructions, which are slow there (a masked store is microcoded), so there
+    such loops are built as plain scalar loops (docs/envs.md, "Throughput"). Elsewhere
+    (AVX-512, whose masks are native, or an Intel CPU; neither measured) Inductor's default
+    is kept. A package's name depends on the CPU's flags, so it is only loaded where these
+    settings hold."""
     return dict(_codegen_options())  # a new dict: Inductor adds its own keys to the one it gets
 
 
