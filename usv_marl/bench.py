@@ -16,7 +16,6 @@ eager step, a batch against batch 1). Figure names are stable; later issues add 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import time
 from pathlib import Path
@@ -36,13 +35,13 @@ from usv_marl.provenance import cpu_model
 BATCHES = (1, 64, 4096, 65536)
 
 
-@functools.cache
-def _cpu() -> str:
-    return cpu_model()
-
-
 def _emit(rec: dict) -> dict:
-    rec = {**rec, "torch": torch.__version__, "threads": torch.get_num_threads(), "cpu": _cpu()}
+    rec = {
+        **rec,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpu": cpu_model(),
+    }
     print(json.dumps(rec), flush=True)
     return rec
 

@@ -333,13 +333,9 @@ def _codegen_options() -> tuple:
 
 
 def _cpu_vendor() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("vendor_id"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    for line in _cpuinfo():
+        if line.startswith("vendor_id"):
+            return line.split(":", 1)[1].strip()
     return platform.processor()
 
 
@@ -368,16 +364,26 @@ def _build_digest() -> str:
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
     h.update(platform.machine().encode())
+    info = _cpuinfo()
+    for line in info or [platform.processor()]:
+        if not info or line.startswith(("model name", "flags")):
+            h.update(line.encode())
+    return h.hexdigest()
+
+
+@functools.cache
+def _cpuinfo() -> tuple[str, ...]:
+    """The first processor's lines of /proc/cpuinfo (empty where there is none)."""
     try:
-        with open("/proc/cpuinfo") as f:  # the first processor's model name and flags
+        with open("/proc/cpuinfo") as f:
+            lines = []
             for line in f:
                 if not line.strip():
                     break
-                if line.startswith(("model name", "flags")):
-                    h.update(line.encode())
+                lines.append(line)
+            return tuple(lines)
     except OSError:
-        h.update(platform.processor().encode())
-    return h.hexdigest()
+        return ()
 
 
 def _load_package(path: Path) -> Callable[[list], list]:

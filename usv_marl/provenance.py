@@ -6,6 +6,7 @@ so a figure can be traced to the code and the machine that made it.
 
 from __future__ import annotations
 
+import functools
 import subprocess
 from pathlib import Path
 
@@ -30,6 +31,7 @@ def git_dirty(paths: tuple[str, ...] = ("usv_marl", "conf")) -> bool:
     return bool(_git("status", "--porcelain", *paths))
 
 
+@functools.cache
 def cpu_model() -> str:
     """The CPU's model name as ``lscpu`` gives it (``unknown CPU`` where it cannot)."""
     try:
