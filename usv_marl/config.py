@@ -375,6 +375,11 @@ class AlgorithmConfig:
     # X_PF is divided by this before the first layer (not in the letter)
     pf_obs_scale: list = field(default_factory=lambda: [3.1416, 0.5, 10.0, 1.0, 100.0, 1.0])
     pf_int_scale: float = 5.0  # y_int is divided by this (with env.pf_integral)
+    # a fixed feature map before the first layer of both networks of a path-following stage
+    # (not in the letter; docs/training.md): course, X_PF plus the course angles
+    # chi_e = atan2(y_e_dot, |x_e_dot|) and chi_d = -atan(y_e / Delta) (agents.CourseFeatures);
+    # null: X_PF as it is
+    pf_features: str | None = None
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])  # X_F (rad, rad/s)
     # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
     fused_adam: bool = False
@@ -957,6 +962,11 @@ def validate_train(c) -> None:
         f"must be in [0, 1), got {a.actor_average_rate}",
     )
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
+    check(
+        a.pf_features in (None, "course"),
+        "algorithm.pf_features",
+        f"must be null or 'course', got {a.pf_features!r}",
+    )
     check(
         a.prior_pull <= 0 or a.prior is not None,
         "algorithm.prior_pull",

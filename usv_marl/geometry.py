@@ -117,6 +117,19 @@ def pf_observation(e: PathErrors, y_int: Tensor | None = None) -> Tensor:
     return torch.stack(parts if y_int is None else parts + (y_int,), dim=-1)
 
 
+def course_error(y_e_dot: Tensor, x_e_dot: Tensor) -> Tensor:
+    """chi_e = atan2(y_e_dot, |x_e_dot|) (rad): the course over ground relative to the path,
+    read from X_PF (Fossen 2011, ch. 10; docs/model.md "Course-based LOS"). It includes the
+    drift a current causes, which the heading error psi_e does not."""
+    return torch.atan2(y_e_dot, x_e_dot.abs())
+
+
+def los_course(y_e: Tensor, delta: float) -> Tensor:
+    """chi_d = -atan(y_e / Delta) (rad): the desired course relative to the path of LOS
+    guidance with look-ahead distance Delta (m)."""
+    return -torch.atan(y_e / delta)
+
+
 def observed_errors(obs: Tensor, names: tuple[str, ...]) -> PathErrors:
     """The path errors in an observation (..., D) whose columns are named ``names`` (e.g.
     ``FleetTask.pf_obs_names``): the inverse of ``pf_observation``, read by name."""

@@ -36,7 +36,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from usv_marl.geometry import PathErrors
+from usv_marl.geometry import PathErrors, course_error, los_course
 from usv_marl.vessel import VesselState, wrap_angle
 
 
@@ -166,8 +166,8 @@ class CLOS(GuidanceLaw):
     name = "clos"
 
     def step(self, st, e, s, gamma_p, end, dt):
-        chi_e = torch.atan2(e.y_e_dot, e.x_e_dot.abs())
-        r_d = (self.k_chi * (-torch.atan(e.y_e / self.delta) - chi_e)).clamp(
+        chi_e = course_error(e.y_e_dot, e.x_e_dot)
+        r_d = (self.k_chi * (los_course(e.y_e, self.delta) - chi_e)).clamp(
             -self.heading.r_max, self.heading.r_max
         )
         return r_d, st

@@ -270,8 +270,17 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     # the asymmetric critic reads the previous command (path following only: r_F has no term in it)
     prev = bool(algo.critic_previous_action) and task == "path_following"
     critic_inputs = (PREVIOUS_ACTION,) if prev else ()
+    features = algo.pf_features if task == "path_following" else None  # X_F has no course
     agent = ActorCriticAgent(
-        algo, obs_dim, low, high, obs_scale, cfg.device, prev, control_period=float(cfg.sim.dt)
+        algo,
+        obs_dim,
+        low,
+        high,
+        obs_scale,
+        cfg.device,
+        prev,
+        control_period=float(cfg.sim.dt),
+        features=features,
     )
     nstep = NStep(int(b.n_step), algo.gamma, critic_inputs, algo.actor_rate_penalty > 0)
     agent.loss.make_value_estimator(gamma=algo.gamma ** int(b.n_step))
@@ -291,6 +300,12 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
                 f"{init}'s critic reads {had or 'no input'} beyond observation and action, this "
                 f"stage's reads {list(critic_inputs) or 'none'}: its critic does not transfer; "
                 f"train both stages with the same algorithm.critic_previous_action"
+            )
+        had = ck["actor_checkpoint"].get("features")
+        if had != features:
+            raise CheckpointError(
+                f"{init}'s networks read the features {had!r}, this stage's {features!r}: they do "
+                f"not transfer; train both stages with the same algorithm.pf_features"
             )
         agent.loss.load_state_dict(ck["agent"]["loss"])
         agent.restart_average()  # the average (if any) starts at the transferred actor

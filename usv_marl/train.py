@@ -60,7 +60,7 @@ _NOT_FOR = {
             "random_path_length",
             "pf_integral",
         ),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
-        "algorithm": ("pf_int_scale", "critic_previous_action", "transfer_replay"),
+        "algorithm": ("pf_int_scale", "critic_previous_action", "transfer_replay", "pf_features"),
         # followers leaving only changes whom the periodic evaluation judges
         "eval_formation": ("leaves",),
         "live_eval": ("episodes", "seed"),
@@ -84,6 +84,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
     ("algorithm", "transfer_replay"): {"algorithm": ("transfer_replay",)},
     ("algorithm", "prior_pull"): {"algorithm": ("prior_pull", "prior_pull_width")},
+    ("algorithm", "pf_features"): {"algorithm": ("pf_features",)},
 }
 
 # budget keys that only matter to a stage with select: best

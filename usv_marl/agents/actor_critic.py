@@ -43,8 +43,8 @@ from torchrl.modules import (
 from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
 from usv_marl.compilation import TracedInPlace
-from usv_marl.config import AlgorithmConfig, check_ensemble_rule
-from usv_marl.geometry import observed_errors
+from usv_marl.config import AlgorithmConfig, GuidanceConfig, check_ensemble_rule
+from usv_marl.geometry import PF_OBSERVATION, course_error, los_course, observed_errors
 
 # a transition's observation one control period later, kept beside n-step "next" observations
 # when the actor pays for the rate of its command (algorithm.actor_rate_penalty; NStep)
@@ -104,22 +104,66 @@ class ObsScale(nn.Module):
         return x / self.scale
 
 
-def _mlp(in_dim: int, out_dim: int, hidden, scale=None) -> nn.Module:
+class CourseFeatures(nn.Module):
+    """[X_PF, chi_e, chi_d]: a path-following observation (..., D) with two course angles
+    appended (rad), the course error chi_e = atan2(y_e_dot, |x_e_dot|) and LOS's desired course
+    chi_d = -atan(y_e / Delta) with CLOS's look-ahead Delta (``geometry.course_error``,
+    ``geometry.los_course``; ``algorithm.pf_features=course``, not in the letter,
+    docs/training.md). A fixed map with no parameters: the network still reads X_PF only, and
+    course-based LOS, k_chi (chi_d - chi_e), is linear in its two outputs at every speed."""
+
+    size = 2  # columns appended
+    delta = GuidanceConfig.delta  # m
+
+    def forward(self, x: Tensor) -> Tensor:
+        col = PF_OBSERVATION.index  # y_int, when there is one, comes after these six
+        chi_e = course_error(x[..., col("y_e_dot")], x[..., col("x_e_dot")])
+        chi_d = los_course(x[..., col("y_e")], self.delta)
+        return torch.cat([x, chi_e.unsqueeze(-1), chi_d.unsqueeze(-1)], -1)
+
+
+# algorithm.pf_features: the fixed feature maps a path-following network may start with
+PF_FEATURES = {"course": CourseFeatures}
+
+
+def _inputs(obs_dim: int, scale, features: str | None) -> tuple[nn.Module, int]:
+    """The fixed front of a network: the feature map (if any), then the division by ``scale``
+    (the features' columns, in rad, by 1); returns it and the width it hands on."""
+    scale = list(torch.ones(obs_dim).tolist() if scale is None else scale)
+    if features is None:
+        return ObsScale(scale), obs_dim
+    f = PF_FEATURES[features]()
+    return nn.Sequential(f, ObsScale(scale + [1.0] * f.size)), obs_dim + f.size
+
+
+def _mlp(in_dim: int, out_dim: int, hidden, scale=None, features: str | None = None) -> nn.Module:
+    if scale is None and features is None:
+        front, width = None, in_dim
+    else:
+        front, width = _inputs(in_dim, scale, features)
     net = MLP(
-        in_features=in_dim, out_features=out_dim, num_cells=list(hidden), activation_class=nn.ReLU
+        in_features=width, out_features=out_dim, num_cells=list(hidden), activation_class=nn.ReLU
     )
-    return net if scale is None else nn.Sequential(ObsScale(scale), net)
+    return net if front is None else nn.Sequential(front, net)
 
 
 def make_actor(
-    obs_dim: int, low, high, hidden=(400, 300), obs_scale=None, device="cpu", key="observation"
+    obs_dim: int,
+    low,
+    high,
+    hidden=(400, 300),
+    obs_scale=None,
+    device="cpu",
+    key="observation",
+    features: str | None = None,
 ) -> TensorDictSequential:
-    """Deterministic actor: observation -> tanh-scaled action in [low, high]."""
+    """Deterministic actor: observation -> tanh-scaled action in [low, high]; ``features``
+    (``PF_FEATURES``) puts a fixed feature map before the first layer."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     act_dim = low.numel()
     body = TensorDictModule(
-        _mlp(obs_dim, act_dim, hidden, obs_scale), in_keys=[key], out_keys=["param"]
+        _mlp(obs_dim, act_dim, hidden, obs_scale, features), in_keys=[key], out_keys=["param"]
     )
     squash = TanhModule(in_keys=["param"], out_keys=["action"], low=low, high=high)
     return TensorDictSequential(body, squash).to(device)
@@ -162,9 +206,10 @@ class _Critic(nn.Module):
         act_scale,
         layer_norm: bool = False,
         previous_action: bool = False,
+        features: str | None = None,
     ):
         super().__init__()
-        self.obs = ObsScale(obs_scale if obs_scale is not None else torch.ones(obs_dim))
+        self.obs, width = _inputs(obs_dim, obs_scale, features)
         self.act = ObsScale(act_scale)
         self.previous_action = previous_action
         norm = (
@@ -173,7 +218,7 @@ class _Critic(nn.Module):
             else {}
         )
         self.net = MLP(
-            in_features=obs_dim + act_dim * (2 if previous_action else 1),
+            in_features=width + act_dim * (2 if previous_action else 1),
             out_features=1,
             num_cells=list(hidden),
             activation_class=nn.ReLU,
@@ -199,15 +244,18 @@ def make_critic(
     device="cpu",
     layer_norm=False,
     previous_action=False,
+    features: str | None = None,
 ) -> ValueOperator:
     """Q(observation, action) with a linear output (LayerNorm after each hidden layer with
     ``layer_norm``); with ``previous_action`` Q(observation, previous action, action), the
     previous action read from ``PREVIOUS_ACTION`` (an asymmetric critic: the actor does not
-    see it)."""
+    see it); ``features`` as in ``make_actor``."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
     act_scale = torch.maximum(high.abs(), low.abs())
-    net = _Critic(obs_dim, low.numel(), hidden, obs_scale, act_scale, layer_norm, previous_action)
+    net = _Critic(
+        obs_dim, low.numel(), hidden, obs_scale, act_scale, layer_norm, previous_action, features
+    )
     keys = ["observation", *([PREVIOUS_ACTION] if previous_action else []), "action"]
     return ValueOperator(net, in_keys=keys, out_keys=["state_action_value"]).to(device)
 
@@ -263,8 +311,10 @@ class ActorCriticAgent:
         device="cpu",
         critic_previous_action: bool = False,
         control_period: float | None = None,
+        features: str | None = None,
     ):
         self.cfg = cfg
+        self.features = features  # PF_FEATURES: both networks' fixed feature map, None: none
         if cfg.actor_rate_penalty > 0 and not (control_period and control_period > 0):
             raise ValueError(
                 "algorithm.actor_rate_penalty needs the control period (ActorCriticAgent's "
@@ -276,7 +326,9 @@ class ActorCriticAgent:
         self.low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
         spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
-        self.actor = make_actor(obs_dim, self.low, self.high, cfg.hidden, obs_scale, device)
+        self.actor = make_actor(
+            obs_dim, self.low, self.high, cfg.hidden, obs_scale, device, features=features
+        )
         self.critic = make_critic(
             obs_dim,
             self.low,
@@ -286,6 +338,7 @@ class ActorCriticAgent:
             device,
             cfg.critic_layer_norm,
             critic_previous_action,
+            features,
         )
         self.loss = self.algorithm.build_loss(self.actor, self.critic, cfg, spec)
         self.loss.make_value_estimator(gamma=cfg.gamma)

@@ -80,6 +80,8 @@ def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None 
         "algorithm": agent.cfg.name,
         "obs_scale": [float(x) for x in obs_scale],
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
+        # the fixed feature map before the first layer (algorithm.pf_features); absent: none
+        **({"features": agent.features} if agent.features is not None else {}),
         **(extra or {}),
     }
 
@@ -123,9 +125,22 @@ def ensemble_payload(
 
 def rebuild_actor(ck: dict, path, device="cpu"):
     """The deterministic actor an actor checkpoint describes (``path`` names it in errors)."""
-    from usv_marl.agents.actor_critic import make_actor
+    from usv_marl.agents.actor_critic import PF_FEATURES, make_actor
 
-    actor = make_actor(ck["obs_dim"], ck["low"], ck["high"], ck["hidden"], ck["obs_scale"], device)
+    features = ck.get("features")
+    if features is not None and features not in PF_FEATURES:
+        raise CheckpointError(
+            f"checkpoint {path} has features {features!r}, not one of {', '.join(PF_FEATURES)}"
+        )
+    actor = make_actor(
+        ck["obs_dim"],
+        ck["low"],
+        ck["high"],
+        ck["hidden"],
+        ck["obs_scale"],
+        device,
+        features=features,
+    )
     try:
         actor.load_state_dict(ck["actor"])
     except RuntimeError as e:
