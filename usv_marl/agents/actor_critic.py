@@ -129,7 +129,7 @@ PF_FEATURES = {"course": CourseFeatures}
 def _inputs(obs_dim: int, scale, features: str | None) -> tuple[nn.Module, int]:
     """The fixed front of a network: the feature map (if any), then the division by ``scale``
     (the features' columns, in rad, by 1); returns it and the width it hands on."""
-    scale = list(torch.ones(obs_dim).tolist() if scale is None else scale)
+    scale = [1.0] * obs_dim if scale is None else list(scale)
     if features is None:
         return ObsScale(scale), obs_dim
     f = PF_FEATURES[features]()
