@@ -1,22 +1,32 @@
 """``make pretrained``: the shipped PFACN, a seed ensemble of the default curriculum.
 
-    python experiments/pretrained.py [--seeds 0 1 2] [--jobs 2] [--out usv_marl/pretrained/pfacn.pt] [--reuse]
-                                     [--select ensemble|validation] [--reduce mean|median]
+    python experiments/pretrained.py [--experiment pf_target] [--seeds 0 1 2] [--jobs 2]
+                                     [--out usv_marl/pretrained/pfacn.pt] [--reuse]
+                                     [--select ensemble|single|validation|converged] [--reduce mean|median]
 
-1. **Train** ``+experiment=pf_target`` (pf_source -> pf_target, default budget) for every
-   seed: one Hydra multirun of ``usv_marl.train`` (``--jobs`` parallel jobs of one thread
-   each on the joblib launcher), from scratch (``cache=false``) unless ``--reuse`` (the card
-   then lists the stages taken from the cache).
-2. **Ensemble** the seeds' target policies: one ensemble checkpoint whose r_d is the mean of
-   the members' (``EnsembleActor``; docs/training.md says why; ``--reduce median``: their
-   per-step median, not the default, docs/training.md), with its card: this command,
-   the commit, each member's own training command, stage folder and metrics, and the
-   ensemble's metrics on ``paper_pf``. ``--out`` gets the ``.pt`` and a ``.json`` card.
+1. **Train** ``+experiment=pf_target`` (pf_source -> pf_target, default budget; or another PF
+   curriculum of conf/experiment, e.g. ``--experiment guided_pf``) for every seed: one Hydra
+   multirun of ``usv_marl.train`` (``--jobs`` parallel jobs of one thread each on the joblib
+   launcher), from scratch (``cache=false``) unless ``--reuse`` (the card then lists the
+   stages taken from the cache).
+2. **Ship** what ``--select`` says, with its card: this command, the commit, each seed's own
+   training command, stage folder and metrics, and the shipped file's metrics on ``paper_pf``.
+   ``--out`` gets the ``.pt`` and a ``.json`` card.
+   - ``ensemble`` (the default, two or more seeds): one ensemble checkpoint whose r_d is the
+     mean of the members' (``EnsembleActor``; docs/training.md says why; ``--reduce median``:
+     their per-step median, docs/training.md).
+   - ``single`` (one seed): that seed's target policy as a plain actor file; the seed is the
+     one given, fixed before training, never chosen on results.
+   - ``validation`` (two or more seeds): the member with the lowest cross-track RMS after
+     25 s on the budget's held-out validation episodes, as a plain actor file.
+   - ``converged`` (two or more seeds): the member under which most of those episodes converge
+     (|y_e| < 0.5 m held from 40 s, run for 60 s as a ``select: best_converged`` stage runs
+     them), then the lower median RMSE after 25 s, as a plain actor file. With ``--jobs 2`` on
+     two cores the learners train side by side, one thread each.
 
-Every member's card entry also holds its score on the budget's held-out validation episodes
+Every seed's card entry holds its score on the budget's held-out validation episodes
 (``validate_actor``: drawn from the training distribution with their own seed, never an
-evaluation scenario). ``--select validation`` (not the default, docs/training.md) ships instead
-the one member with the lowest validation cross-track RMS after 25 s, as a plain actor file.
+evaluation scenario).
 """
 
 from __future__ import annotations
@@ -41,6 +51,7 @@ from usv_marl.provenance import git_commit
 from usv_marl.studies import train_seeds
 
 EXPERIMENT = "pf_target"
+SELECT = ("ensemble", "single", "validation", "converged")
 # training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's
 # evaluation scenario is cfg.scenario)
 EVAL_GROUPS = ("vessel", "controller", "sim", "scenario")
@@ -73,17 +84,28 @@ def paper_pf_metrics(checkpoint: Path, overrides: list[str]) -> dict:
     return {k: v for k, v in m.items() if isinstance(v, (int, float, str)) or v is None}
 
 
-def validation_scores(actors: list[Path], overrides: list[str]) -> list[dict]:
-    """Each target policy on the budget's held-out validation episodes of its training config."""
+def validation_scores(
+    actors: list[Path], experiment: str, overrides: list[str], converged: bool = False
+) -> list[dict]:
+    """Each target policy on the budget's held-out validation episodes of its training config:
+    their return and cross-track RMS (``select: best``'s validation), or with ``converged`` how
+    many converge and their median RMSE after 25 s (``select: best_converged``'s)."""
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"+experiment={EXPERIMENT}", *overrides])
-    stage = cfg.curriculum.stages[-1]
+        cfg = compose("train", overrides=[f"+experiment={experiment}", *overrides])
+    stage = cfg.curriculum.stages[-1].copy()
+    if converged:
+        stage.select = "best_converged"
     return [validate_actor(cfg, stage, load_actor(p, stage.task, PF_OBS_DIMS)[0]) for p in actors]
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--experiment",
+        default=EXPERIMENT,
+        help="the PF curriculum (conf/experiment; its last stage is the shipped policy)",
     )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--jobs", type=int, default=2, help="training jobs at once (one thread each)")
@@ -105,9 +127,10 @@ def main(argv=None) -> None:
     )
     ap.add_argument(
         "--select",
-        choices=["ensemble", "validation"],
+        choices=SELECT,
         default="ensemble",
-        help="ship the seed ensemble (default) or the member with the lowest validation cross-track RMS",
+        help="ship the seed ensemble (default), the one seed's policy, or the seed with the lowest "
+        "validation cross-track RMS",
     )
     ap.add_argument(
         "--reduce",
@@ -119,15 +142,17 @@ def main(argv=None) -> None:
         "overrides", nargs="*", help="extra usv_marl.train overrides, e.g. budget=paper device=cuda"
     )
     a = ap.parse_args(argv)
-    if len(a.seeds) < 2:
-        ap.error("--seeds: an ensemble needs two or more seeds")
-    if a.select == "validation" and a.reduce != "mean":
-        ap.error("--reduce: combines an ensemble's members; --select validation ships one member")
+    if a.select == "single" and len(a.seeds) != 1:
+        ap.error(f"--seeds: --select single ships one seed, got {a.seeds}")
+    if a.select != "single" and len(a.seeds) < 2:
+        ap.error(f"--seeds: --select {a.select} needs two or more seeds, got {a.seeds}")
+    if a.select != "ensemble" and a.reduce != "mean":
+        ap.error(f"--reduce: combines an ensemble's members; --select {a.select} ships one policy")
     out, runs = a.out.resolve(), a.runs.resolve()
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
     extra = [*a.overrides, "threads=1", *([] if a.reuse else ["cache=false"])]
     sweep = a.sweep.resolve() if a.sweep else ROOT / "outputs" / "pretrained" / stamp
-    summaries = train_seeds(a.seeds, a.jobs, runs, sweep, extra, experiment=EXPERIMENT)
+    summaries = train_seeds(a.seeds, a.jobs, runs, sweep, extra, experiment=a.experiment)
     members = []
     for s in a.seeds:
         last = summaries[s]["stages"][-1]
@@ -143,7 +168,7 @@ def main(argv=None) -> None:
                 "command": " ".join(
                     [
                         "python -m usv_marl.train",
-                        f"+experiment={EXPERIMENT}",
+                        f"+experiment={a.experiment}",
                         f"seed={s}",
                         "threads=1",
                         *a.overrides,
@@ -152,8 +177,12 @@ def main(argv=None) -> None:
             }
         )
     actors = [ROOT / m["actor"] for m in members]
-    for m, v in zip(members, validation_scores(actors, a.overrides)):
+    for m, v in zip(members, validation_scores(actors, a.experiment, a.overrides)):
         m["validation"] = v
+    if a.select == "converged":
+        scores = validation_scores(actors, a.experiment, a.overrides, converged=True)
+        for m, v in zip(members, scores):
+            m["validation_converged"] = v
     reused = sorted(
         {f"{st['name']} (seed {m['seed']})" for m in members for st in m["stages"] if st["skipped"]}
     )
@@ -162,10 +191,22 @@ def main(argv=None) -> None:
         kind = f"seed ensemble: r_d is the {a.reduce} of the members' r_d"
         what = f"{len(members)} members (seeds {a.seeds})"
     else:
-        best = min(members, key=lambda m: m["validation"]["cross_track_rms_after_25s"])
+        if a.select == "single":
+            best = members[0]
+            kind = f"one seed's target policy (seed {best['seed']}, fixed before training)"
+            what = f"seed {best['seed']}"
+        elif a.select == "validation":
+            best = min(members, key=lambda m: m["validation"]["cross_track_rms_after_25s"])
+            kind = f"the member with the lowest validation cross-track RMS after 25 s (seed {best['seed']})"
+            what = f"seed {best['seed']} of {a.seeds}"
+        else:  # the first of the highest scores: more converged, then the lower median
+            best = max(members, key=lambda m: tuple(m["validation_converged"]["score"]))
+            kind = (
+                "the member under which most validation episodes converge, then the lower "
+                f"median RMSE after 25 s (seed {best['seed']})"
+            )
+            what = f"seed {best['seed']} of {a.seeds}"
         ck = {k: v for k, v in safe_load(ROOT / best["actor"]).items() if k != "card"}
-        kind = f"the member with the lowest validation cross-track RMS after 25 s (seed {best['seed']})"
-        what = f"seed {best['seed']} of {a.seeds}"
     card = {
         "command": " ".join(
             ["python experiments/pretrained.py", *(argv if argv is not None else sys.argv[1:])]
@@ -173,7 +214,7 @@ def main(argv=None) -> None:
         "kind": kind,
         "select": a.select,
         **({"reduce": a.reduce} if a.select == "ensemble" else {}),
-        "experiment": EXPERIMENT,
+        "experiment": a.experiment,
         "seeds": a.seeds,
         "git_commit": git_commit(),
         "torch": torch.__version__,
@@ -183,7 +224,7 @@ def main(argv=None) -> None:
         "stages_reused_from_cache": reused,
         "members": members,
     }
-    if a.select == "validation":
+    if a.select != "ensemble":
         card["selected_seed"] = best["seed"]
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from usv_marl.agents.actor_critic import EnsembleActor
-from usv_marl.agents.actor_guidance import PFACN_PATH, load_pf_ensemble
+from usv_marl.agents.actor_guidance import load_pf_ensemble
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save
 
 
@@ -83,12 +83,15 @@ def test_ensemble_config_and_checkpoint_errors(tmp_path):
         load_pf_ensemble([a, wide])
     with pytest.raises(CheckpointError, match="none.pt"):
         load_pf_ensemble([a, tmp_path / "none.pt"])
+    from usv_marl.agents.actor_guidance import pf_ensemble_payload
+
+    ens = atomic_save(pf_ensemble_payload([a, b], {"card": "{}"}), tmp_path / "ens.pt")
     with pytest.raises(
         CheckpointError,
-        match="pfacn.pt is of kind 'ensemble': ensemble members must be actor checkpoints",
+        match="ens.pt is of kind 'ensemble': ensemble members must be actor checkpoints",
     ):
-        # the shipped ensemble is not a member; list its members' files instead
-        load_pf_ensemble([a, PFACN_PATH])
+        # an ensemble file is not a member; list its members' files instead
+        load_pf_ensemble([a, ens])
 
 
 def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
@@ -127,9 +130,10 @@ def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
 
 
 def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
-    """experiments/pretrained.py end to end on a tiny budget: two seeds trained (a multirun),
-    their target policies as one ensemble file whose card is the one beside it, with each
-    member's command and the ensemble's own paper_pf metrics; nothing else left beside it."""
+    """experiments/pretrained.py end to end on a tiny budget of the letter's curriculum: two
+    seeds trained (a multirun), their target policies as one ensemble file whose card is the one
+    beside it, with each member's command and the ensemble's own paper_pf metrics; nothing else
+    left beside it. Then the same stages, reused, shipped by validation and as a single seed."""
     import importlib.util
     import json
 
@@ -144,7 +148,6 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     from usv_marl.agents.actor_guidance import PF_OBS_DIMS
     from usv_marl.agents.checkpoint import load_actor, safe_load
 
-    out = tmp_path / "ship" / "pfacn.pt"
     tiny = [
         "budget.pf_frames=480",
         "budget.pf_transfer_frames=240",
@@ -159,22 +162,17 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
         "budget.validation_episodes=4",
         "env.max_steps=200",
     ]
-    pretrained.main(
-        [
-            "--seeds",
-            "0",
-            "1",
-            "--jobs",
-            "1",
-            "--out",
-            str(out),
-            "--runs",
-            str(tmp_path / "runs"),
-            "--sweep",
-            str(tmp_path / "sweep"),
-            *tiny,
-        ]
-    )
+
+    def ship(name: str, *args: str):
+        """experiments/pretrained.py into tmp_path/name/pfacn.pt, on the tiny budget."""
+        out = tmp_path / name / "pfacn.pt"
+        runs, sweep = str(tmp_path / "runs"), str(tmp_path / f"sweep-{name}")
+        pretrained.main(
+            [*args, "--jobs", "1", "--out", str(out), "--runs", runs, "--sweep", sweep, *tiny]
+        )
+        return out
+
+    out = ship("ship", "--seeds", "0", "1")
     assert sorted(p.name for p in out.parent.iterdir()) == ["pfacn.json", "pfacn.pt"]
     card, ck = json.loads(out.with_suffix(".json").read_text()), safe_load(out)
     assert ck["kind"] == "ensemble" and json.loads(ck["card"]) == card and card["seeds"] == [0, 1]
@@ -192,26 +190,7 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     ]
     # --select validation (the same stages, reused): the member with the lowest validation
     # cross-track RMS, as a plain actor file; every member's validation score on the card
-    val = tmp_path / "ship2" / "pfacn.pt"
-    pretrained.main(
-        [
-            "--seeds",
-            "0",
-            "1",
-            "--jobs",
-            "1",
-            "--out",
-            str(val),
-            "--runs",
-            str(tmp_path / "runs"),
-            "--sweep",
-            str(tmp_path / "sweep2"),
-            "--reuse",
-            "--select",
-            "validation",
-            *tiny,
-        ]
-    )
+    val = ship("ship2", "--seeds", "0", "1", "--reuse", "--select", "validation")
     vcard, vck = json.loads(val.with_suffix(".json").read_text()), safe_load(val)
     scores = {m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in vcard["members"]}
     assert scores == {
@@ -226,8 +205,25 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     # the rule is in the file and on the card (--reduce median writes it the same way: the payload
     # and loading of a median file are tested above, without a third training run here)
     assert safe_load(out)["reduce"] == card["reduce"] == "mean"
-    with pytest.raises(SystemExit):
-        pretrained.main(["--seeds", "0", "1", "--select", "validation", "--reduce", "median"])
+    # --select single: the one seed's target policy, the seed given (fixed before training)
+    one = ship("ship3", "--select", "single", "--seeds", "1", "--reuse")
+    ocard, ock = json.loads(one.with_suffix(".json").read_text()), safe_load(one)
+    assert ock["kind"] == "actor" and ocard["selected_seed"] == 1 and ocard["select"] == "single"
+    seed1 = safe_load(next(m["actor"] for m in card["members"] if m["seed"] == 1))
+    assert all(torch.equal(v, seed1["actor"][k]) for k, v in ock["actor"].items())
+    # --select converged: most validation episodes converged, then the lower median RMSE
+    conv = ship("ship4", "--select", "converged", "--seeds", "0", "1", "--reuse")
+    ccard, cck = json.loads(conv.with_suffix(".json").read_text()), safe_load(conv)
+    cs = {m["seed"]: tuple(m["validation_converged"]["score"]) for m in ccard["members"]}
+    assert all(len(m["validation_converged"]) == 3 for m in ccard["members"])
+    assert cck["kind"] == "actor" and ccard["selected_seed"] == max(cs, key=cs.get)
+    for bad in (
+        ["--seeds", "0", "1", "--select", "validation", "--reduce", "median"],
+        ["--seeds", "0", "1", "--select", "single"],  # single ships one seed
+        ["--seeds", "0"],  # an ensemble needs two
+    ):
+        with pytest.raises(SystemExit):
+            pretrained.main(bad)
 
 
 def test_median_ensemble_ignores_one_outlying_member(tmp_path):

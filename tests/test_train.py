@@ -35,6 +35,8 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
+        (["+experiment=pf_source", "env.random_start_delay=[5,1]"], "^env.random_start_delay"),
+        (["+experiment=pf_source", "env.random_start_delay=[-1,1]"], "^env.random_start_delay"),
         (
             ["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"],
             "curriculum.stages[1].init_from",

@@ -473,6 +473,9 @@ class TrainEnvConfig:
     random_psi_deg: list = MISSING
     random_path_angle_deg: list = MISSING
     random_time_offset: list = MISSING  # phase of omega(t), s
+    # path following: u_d = 0 for a delay drawn in [low, high] s at the start of each episode,
+    # then the episode's speed (not in the letter; docs/training.md); null: off
+    random_start_delay: list | None = MISSING
     disturbance: bool = MISSING
     uncertainty: bool = MISSING
     # path following: X_PF gets y_int, a banded leaky integral of y_e, as a seventh input
@@ -1106,6 +1109,13 @@ def validate_train_env(e, key: str = "env", task: str = "path_following") -> Non
             f"must be [low, high] with low <= high, got {v}",
         )
     check(e.random_speed[0] >= 0, f"{key}.random_speed", "speeds must be >= 0")
+    if e.random_start_delay is not None:
+        v = list(e.random_start_delay)
+        check(
+            len(v) == 2 and 0 <= v[0] <= v[1],
+            f"{key}.random_start_delay",
+            f"must be null or [low, high] with 0 <= low <= high (s), got {v}",
+        )
     check(e.path_length > 0, f"{key}.path_length", f"must be > 0 m, got {e.path_length}")
     if e.random_path_length is not None:
         v = list(e.random_path_length)

@@ -84,6 +84,9 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
             random_path_length=None
             if e.random_path_length is None
             else tuple(e.random_path_length),
+            random_start_delay=None
+            if e.random_start_delay is None
+            else tuple(e.random_start_delay),
             pf_integral=pf_integral(cfg),
             **common,
         )

@@ -58,6 +58,7 @@ _NOT_FOR = {
             "random_psi_deg",
             "random_path_angle_deg",
             "random_path_length",
+            "random_start_delay",
             "pf_integral",
         ),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
         "algorithm": ("pf_int_scale", "critic_previous_action", "transfer_replay", "pf_features"),
@@ -78,6 +79,7 @@ _ONLY_WHEN_ON = {
     },
     ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
     ("env", "random_route"): {"env": ("random_route", "acceptance_radius")},
+    ("env", "random_start_delay"): {"env": ("random_start_delay",)},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},

@@ -172,6 +172,10 @@ class FleetConfig:
     random_start_along: tuple | None = None
     # (lo, hi) m, length of the path: x_e starts at -L (path following)
     random_path_length: tuple | None = None
+    # (lo, hi) s, path following: each episode holds u_d = 0 for a delay drawn in it, then its
+    # speed, so that the vessel first lies at rest in the current (as a formation follower waits
+    # for its slot); None: u_d from the start
+    random_start_delay: tuple | None = None
     # waypoint routes (usv_marl/route.py, docs/envs.md): the leader's route replaces path_start -> path_end, and
     # every other vehicle follows it moved by its slot's offset
     route: list | None = None  # [[x, y], ...] (NED, m), at least 2 waypoints
@@ -271,6 +275,14 @@ class FleetConfig:
                 float(cut),
                 "follower_corner_cut",
             )
+        if self.random_start_delay is not None:
+            d = tuple(float(v) for v in self.random_start_delay)
+            if self.task != "path_following" or len(d) != 2 or not 0.0 <= d[0] <= d[1]:
+                raise ValueError(
+                    "random_start_delay: (low, high) s with 0 <= low <= high, for the "
+                    f"path-following task, got {self.random_start_delay!r} ({self.task})"
+                )
+            self.random_start_delay = d
         if not isinstance(self.follower_speed_projection, bool):
             raise ValueError(
                 f"follower_speed_projection must be true or false, got {self.follower_speed_projection!r}"
@@ -402,6 +414,7 @@ class Scenario(NamedTuple):
     u_c_known: Tensor  # (E, A) the common speed each vehicle received at t = 0 (the one exchange)
     waypoints: Tensor  # (E, A, W, 2) every vehicle's route (W = 2: the segment start -> end)
     last_leg: Tensor  # (E, A) long: index of the route's last leg (W - 2 unless padded)
+    start_delay: Tensor  # (E,) path following: u_d = 0 before this time, s (random_start_delay)
 
 
 class Carry(NamedTuple):
@@ -589,6 +602,7 @@ class FleetTask:
             )
             d_al[:, 0] = 0.0  # the leader starts at its path's start
             along = along + cast(d_al)
+        delay = cast(self._uniform(cfg.random_start_delay, 0.0, E))
         y_e0 = y0 + dy[:, None]
         x = start[..., 0] + along * cg - y_e0 * sg
         y = start[..., 1] + along * sg + y_e0 * cg
@@ -605,6 +619,7 @@ class FleetTask:
             speed[:, None].expand(E, A).clone(),
             waypoints,
             last_leg,
+            delay,
         )
         exchanged = torch.zeros((E, A), dtype=torch.long, device=self.device)
         if self.formation:
@@ -676,6 +691,7 @@ class FleetTask:
             speed[:, None].expand(E, A).clone(),
             waypoints,
             torch.as_tensor(last_leg, device=self.device, dtype=torch.long).expand(E, A).clone(),
+            torch.zeros_like(speed),
         )
         self.communication_events = torch.zeros((E, A), dtype=torch.long, device=self.device)
         self.core.reset(*pose, *velocity, time_offset=time_offset)
@@ -913,6 +929,8 @@ class FleetTask:
         else:
             r_d = action
             u_d = scen.speed[:, None].expand_as(action)
+            if cfg.random_start_delay is not None:  # at rest until the episode's delay
+                u_d = torch.where(t >= scen.start_delay[:, None], u_d, torch.zeros_like(u_d))
         active = carry.active
         leaving = active & (carry.leave | (t >= scen.fault_t))
         still = active & ~leaving

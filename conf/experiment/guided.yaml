@@ -1,0 +1,24 @@
+# @package _global_
+# The guided recipe's whole curriculum (docs/training.md, "The guided recipe"; not in the
+# letter): guided_pf's two PF stages, then the letter's FACN stage, trained with that frozen
+# PFACN steering every vehicle. The shipped FACN is its seed 0 (make pretrained-formation).
+defaults:
+  - override /algorithm: ddpg_guided
+experiment: guided
+env:
+  pf_integral: true
+curriculum:
+  pf_checkpoint: null
+  stages:
+    - name: pf_source
+      task: path_following
+      reward: {lambda_x: 1.0, lambda_y: 1.0, c: 0.0, sigma_y: 0.5}
+      init_from: null
+    - name: pf_target
+      task: path_following
+      reward: {lambda_x: 0.5, lambda_y: 1.5, c: 0.02, sigma_y: 0.5}
+      init_from: pf_source
+      frames: ${budget.pf_transfer_frames}
+    - name: formation
+      task: formation
+      init_from: null
