@@ -129,8 +129,8 @@ def main(argv=None) -> None:
         "--select",
         choices=SELECT,
         default="ensemble",
-        help="ship the seed ensemble (default), the one seed's policy, or the seed with the lowest "
-        "validation cross-track RMS",
+        help="ship the seed ensemble (default), the one seed's policy, the seed with the lowest "
+        "validation cross-track RMS, or the seed under which most validation episodes converge",
     )
     ap.add_argument(
         "--reduce",
