@@ -1,7 +1,7 @@
 # @package _global_
 # The guided recipe's whole curriculum (docs/training.md, "The guided recipe"; not in the
 # letter): guided_pf's two PF stages, then the letter's FACN stage, trained with that frozen
-# PFACN steering every vehicle. The shipped FACN is its seed 0 (make pretrained-formation).
+# PFACN steering every vehicle. Not the default; the shipped FACN is the letter's curriculum's.
 defaults:
   - override /algorithm: ddpg_guided
 experiment: guided
