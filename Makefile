@@ -84,7 +84,8 @@ reproduce-routes: install
 
 # Everything end to end over 3 seeds: the curriculum per seed (one after the other; --jobs N runs N
 # at once on joblib; stages cached under runs/),
-# Table 1, generalisation, robustness, Figs. 3-5, into experiments/results/reproduce/report.md.
+# Table 1, generalisation, robustness, Figs. 3-5, and the algorithms table (ddpg, td3 and the guided
+# recipe: each one's PF curriculum per seed), into experiments/results/reproduce/report.md.
 reproduce: install
 	$(PY) experiments/reproduce.py --seeds 0 1 2 --out experiments/results/reproduce
 

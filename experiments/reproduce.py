@@ -40,11 +40,38 @@ from usv_marl.report import aggregate, write_report
 from usv_marl.studies import FLEETS, distribution_run, train_seeds, training_episodes
 
 BASELINES = ["los", "plos", "ilos", "alos", "clos"]
+# The algorithms compared on the same seeds and budget: each one's PF curriculum, as
+# name -> (experiment, training overrides). ddpg's stages are the main curriculum's (same keys:
+# the curriculum cache hands them over untrained).
+ALGORITHMS = {
+    "ddpg": ("pf_target", []),
+    "td3": ("pf_target", ["algorithm=td3"]),
+    "ddpg_guided": ("guided_pf", []),
+}
+CONVERGED_GOAL = 60  # of the DISTRIBUTION_EPISODES
+GOALS_TEXT = (
+    f"converges in at least {CONVERGED_GOAL} of the {{n}} episodes and in at least as many as "
+    "CLOS; none ends more than 2 m off; the median RMSE after 25 s is at most 0.2 m and below "
+    "CLOS's; on `paper_pf` an RMSE after 25 s of at most 0.2 m and a sum abs(delta r_d) of at "
+    "most 2; the target stage at least 5x smoother than the source stage on `paper_pf`; and "
+    "every generalisation case converges"
+)
+ALGORITHM_LABELS = {
+    "ddpg": "`algorithm=ddpg` (the letter's; the default)",
+    "td3": "`algorithm=td3`",
+    "ddpg_guided": "`+experiment=guided_pf` (`algorithm=ddpg_guided`)",
+}
 DISTRIBUTION_EPISODES = (
     64,
     2026,
 )  # episodes of the training distribution, their seed (as make reproduce-pf)
-DIST_METRICS = ["converged_fraction", "rmse_after_25s_median", "rmse_after_25s_p90", "runaway"]
+DIST_METRICS = [
+    "converged_fraction",
+    "rmse_after_25s_median",
+    "rmse_after_25s_p90",
+    "far",
+    "runaway",
+]
 ENSEMBLE = "DDPG (seed ensemble)"
 S = math.sqrt(0.5)
 GENERALISATION = {  # inside the documented training distribution (tests/test_pfacn.py)
@@ -108,16 +135,18 @@ class Evaluator:
         (d / "params.json").write_text(json.dumps({"study": study, **params}))
         return m
 
-    def distribution(self, params: dict, overrides: list[str], ep: dict) -> dict:
+    def distribution(
+        self, params: dict, overrides: list[str], ep: dict, study: str = "distribution"
+    ) -> dict:
         """One policy on the episodes ``ep`` of the training distribution: its summary as the
         run's metrics.json, each episode's metrics beside it."""
-        d = self.out / "distribution" / f"{self.n:03d}"
+        d = self.out / study / f"{self.n:03d}"
         self.n += 1
         m = distribution_run(overrides, ep)
         d.mkdir(parents=True, exist_ok=True)
         (d / "episodes.json").write_text(json.dumps(m.pop("per_episode")))
         (d / "metrics.json").write_text(json.dumps(m, indent=2))
-        (d / "params.json").write_text(json.dumps({"study": "distribution", **params}))
+        (d / "params.json").write_text(json.dumps({"study": study, **params}))
         return m
 
 
@@ -242,6 +271,96 @@ def evaluate_all(
                         figures=seed == seed0 and fleet.startswith("paper"),
                     )
     return fig3_runs
+
+
+def evaluate_algorithms(
+    ev: Evaluator, algos: dict[str, dict[int, dict[str, str]]], train_overrides: list[str] = ()
+) -> None:
+    """Every algorithm's source and target PFACN per seed on ``paper_pf``, its target on the
+    training-distribution episodes (the same for every policy) and on the generalisation cases."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        ep = training_episodes(*DISTRIBUTION_EPISODES, train_overrides=train_overrides)
+        for name, policies in algos.items():
+            for seed, a in policies.items():
+                pol = ["guidance=ddpg", f"guidance.checkpoint={a['pf_target']}"]
+                for stage in ("pf_source", "pf_target"):
+                    ev(
+                        "algorithms",
+                        {"algorithm": name, "stage": stage, "seed": seed},
+                        ["scenario=paper_pf", "guidance=ddpg", f"guidance.checkpoint={a[stage]}"],
+                    )
+                ev.distribution(
+                    {"algorithm": name, "seed": seed}, pol, ep, study="algorithms_distribution"
+                )
+                for case, ov in GENERALISATION.items():
+                    ev(
+                        "algorithms_generalisation",
+                        {"algorithm": name, "case": case, "seed": seed},
+                        ["scenario=paper_pf", *pol, *ov],
+                    )
+
+
+def algorithm_rows(ev: Evaluator, algos: dict[str, dict[int, dict]], clos: dict) -> list[str]:
+    """The algorithms table: one row per algorithm and seed, then each algorithm's mean; the last
+    column names the per-seed goals (``GOALS_TEXT``) the seed misses."""
+    pf = {(p["algorithm"], p["stage"], p["seed"]): m for p, m in runs_of(ev, "algorithms")}
+    dist = {(p["algorithm"], p["seed"]): m for p, m in runs_of(ev, "algorithms_distribution")}
+    gen: dict[tuple, int] = {}
+    for p, m in runs_of(ev, "algorithms_generalisation"):
+        k = (p["algorithm"], p["seed"])
+        gen[k] = gen.get(k, 0) + converged(m["settling_time_s"])
+    rows = [
+        "| algorithm | seed | converged of "
+        f"{DISTRIBUTION_EPISODES[0]} | far (> 2 m at 60 s) | median RMSE after 25 s (m) | "
+        "`paper_pf` RMSE after 25 s (m) | `paper_pf` sum abs(delta r_d) | source stage's "
+        "`paper_pf` RMSE (m) | source / target "
+        f"sum abs(delta r_d) | generalisation cases converged (of {len(GENERALISATION)}) | "
+        "PF curriculum (s) | per-seed goals missed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, summaries in algos.items():
+        cols = []
+        for seed, v in sorted(summaries.items()):
+            d, t, src = dist[name, seed], pf[name, "pf_target", seed], pf[name, "pf_source", seed]
+            wall = sum(st["metrics"].get("wall_s", float("nan")) for st in v["stages"])
+            c = [
+                d["converged"],
+                d["far"],
+                d["rmse_after_25s_median"],
+                t["cross_track_rmse_after_25s"],
+                t["command_total_variation"],
+                src["cross_track_rmse_after_25s"],
+                src["command_total_variation"] / t["command_total_variation"],
+                gen.get((name, seed), 0),
+                wall,
+            ]
+            cols.append(c)
+            missed = [
+                miss
+                for miss, bad in (
+                    (f"converged < {CONVERGED_GOAL}", c[0] < CONVERGED_GOAL),
+                    ("converged < CLOS's", c[0] < clos["converged"]),
+                    ("far > 0", c[1] > 0),
+                    ("median > 0.2 m", c[2] > 0.2),
+                    ("median >= CLOS's", c[2] >= clos["rmse_after_25s_median"]),
+                    ("`paper_pf` > 0.2 m", c[3] > 0.2),
+                    ("sum abs(delta r_d) > 2", c[4] > 2.0),
+                    ("transfer < 5x smoother", c[6] < 5.0),
+                    ("a case not converged", c[7] < len(GENERALISATION)),
+                )
+                if bad
+            ]
+            rows.append(
+                f"| {ALGORITHM_LABELS[name]} | {seed} | {c[0]} | {c[1]} | {c[2]:.3f} | {c[3]:.3f} | "
+                f"{c[4]:.2f} | {c[5]:.3f} | {c[6]:.1f}x | {c[7]} | {c[8]:.0f} | "
+                f"{'; '.join(missed) or 'none'} |"
+            )
+        mu = np.mean(np.array(cols, dtype=float), axis=0)
+        rows.append(
+            f"| {ALGORITHM_LABELS[name]} | **mean** | {mu[0]:.1f} | {mu[1]:.1f} | {mu[2]:.3f} | "
+            f"{mu[3]:.3f} | {mu[4]:.2f} | {mu[5]:.3f} | {mu[6]:.1f}x | {mu[7]:.1f} | {mu[8]:.0f} | |"
+        )
+    return rows
 
 
 def fig3(ev: Evaluator, out: Path) -> Path:
@@ -378,10 +497,29 @@ def main(argv=None) -> Path:
         action="store_true",
         help="reuse OUT/evals, only rewrite the tables and report",
     )
+    ap.add_argument(
+        "--algorithms",
+        nargs="*",
+        choices=list(ALGORITHMS),
+        default=list(ALGORITHMS),
+        help="the algorithms table: each one's PF curriculum on the same seeds and budget "
+        "(none: no table)",
+    )
     ap.add_argument("overrides", nargs="*", help="extra overrides for every training job")
     a = ap.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     summaries = train_seeds(a.seeds, a.jobs, a.runs, a.out / "train", a.overrides)
+    algos = {
+        name: train_seeds(
+            a.seeds,
+            a.jobs,
+            a.runs,
+            a.out / f"train_{name}",
+            [*ALGORITHMS[name][1], *a.overrides],
+            experiment=ALGORITHMS[name][0],
+        )
+        for name in a.algorithms
+    }
     started = datetime.datetime.now(datetime.timezone.utc)
     policies = {s: actors(v) for s, v in sorted(summaries.items())}
     ev = Evaluator(a.out)
@@ -391,6 +529,11 @@ def main(argv=None) -> Path:
 
             shutil.rmtree(ev.out)
         evaluate_all(ev, policies, a.overrides)
+        evaluate_algorithms(
+            ev,
+            {n: {sd: actors(v) for sd, v in sorted(x.items())} for n, x in algos.items()},
+            a.overrides,
+        )
     f3 = fig3(ev, a.out)
 
     t1 = study_rows(ev, "table1", ["method"], PF_METRICS)
@@ -410,6 +553,39 @@ def main(argv=None) -> Path:
         if a.jobs > 1
         else "one job after the other (Hydra's basic launcher), every thread of the machine"
     )
+    algo_section = ""
+    if algos and (ev.out / "algorithms").is_dir():
+        clos = next(m for p, m in runs_of(ev, "distribution") if p["method"] == "CLOS")
+        arows = algorithm_rows(ev, algos, clos)
+        conv = {
+            n: np.mean(
+                [
+                    m["converged"]
+                    for p, m in runs_of(ev, "algorithms_distribution")
+                    if p["algorithm"] == n
+                ]
+            )
+            for n in algos
+        }
+        best = max(conv, key=conv.get)
+        algo_section = (
+            "## Algorithms on the same seeds and budget\n\n"
+            f"Each algorithm's PF curriculum (the source reward, then the target reward) for seeds {a.seeds}, "
+            f"trained as the main curriculum ({how}); the `ddpg` rows are the main curriculum's own stages. "
+            f"Its target policy on the {DISTRIBUTION_EPISODES[0]} training-distribution episodes above, on "
+            "`paper_pf` and on the generalisation cases; the source stage's RMSE on `paper_pf`, and 'source / "
+            "target', how many times smoother the "
+            "target stage's command is than the source stage's on `paper_pf`; the wall-clock is pf_source + "
+            "pf_target, of the run that trained them. The per-seed goals: "
+            + GOALS_TEXT.format(n=DISTRIBUTION_EPISODES[0])
+            + f". CLOS on the same episodes: {clos['converged']} converged, median "
+            f"{clos['rmse_after_25s_median']:.3f} m.\n\n" + "\n".join(arows) + "\n\n"
+            f"Most episodes converged, on the mean over seeds: {ALGORITHM_LABELS[best]} ({conv[best]:.1f} of "
+            f"{DISTRIBUTION_EPISODES[0]}). **The default is `algorithm=ddpg`**, the letter's method, so that "
+            "`make train`, Table 1 and Figs. 3-5 reproduce the letter. `algorithm=td3` and the guided "
+            "recipe (not in the letter) are options: docs/training.md.\n\n"
+        )
+
     train_rows = [
         "| seed | pf_source (s) | pf_target (s) | formation (s) | curriculum (s) | stages reused from the cache |",
         "|---|---|---|---|---|---|",
@@ -507,14 +683,16 @@ def main(argv=None) -> Path:
         f"{DISTRIBUTION_EPISODES[0]} episodes of 60 s drawn from the PFACN's training distribution (seed "
         f"{DISTRIBUTION_EPISODES[1]}, the path fixed at 150 m; `experiments/reproduce_pf.py`), the same for every "
         "policy: the fraction that converges (|y_e| < 0.5 m held from 40 s at the latest), the median and 90th "
-        "percentile of the RMSE after 25 s over the episodes, and how many end more than 5 m off (`runaway`).\n\n"
+        "percentile of the RMSE after 25 s over the episodes, and how many end more than 2 m (`far`) and 5 m "
+        "(`runaway`) off.\n\n"
         + (
-            table(dist, ["method"], DIST_METRICS, {"runaway": "{:.1f}"})
+            table(dist, ["method"], DIST_METRICS, {"far": "{:.1f}", "runaway": "{:.1f}"})
             if dist
             else "Not evaluated (no `evals/distribution`).\n"
         )
         + "\n"
-        "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
+        + algo_section
+        + "## Robustness beyond the letter (`paper_pf`, y_e RMSE after 25 s, m)\n\n"
         + pivot(
             rob,
             "condition",

@@ -302,6 +302,8 @@ def test_a_batch_of_episodes_runs_as_each_alone_and_is_summarised(compose_eval):
     )
     # (seed 11: ILOS settles at 22.3 and 31.5 s and ends 0.97 m off in the third)
     assert summ["converged"] == 2
+    # `far` counts the episodes that end more than `far` metres off (2 m by default)
+    assert summ["far"] == 0 and pf_episodes_summary(batch, cfg.sim.dt, far=0.5)["far"] == 1
 
 
 def test_the_evaluate_command_imports_no_learning_library_before_it_needs_one():

@@ -117,7 +117,9 @@ hydra:
   env: {}
   mode: MULTIRUN
   searchpath: []
-  callbacks: {}
+  callbacks:
+    failed_jobs:
+      _target_: usv_marl.cli.FailedJobs
   output_subdir: .hydra
   overrides:
     hydra:
@@ -162,9 +164,10 @@ hydra:
     output_dir: ???
     choices:
       experiment: formation
+      scenario@eval_formation: paper_formation
       scenario: paper_pf
       budget: fast
-      agent: ddpg
+      algorithm: ddpg
       controller: rbf
       sim: default
       vessel: cybership2
@@ -212,9 +215,9 @@ sim:
   substeps: 1
   method: rk4
   dtype: float32
-  device: cpu
+  device: ${device}
   compile: false
-  check_finite: false
+  check_finite: true
 controller:
   name: rbf
   nodes: 11
@@ -248,7 +251,7 @@ controller:
   kd_r: 0.0
   filter_T_u: 0.5
   filter_T_r: 0.1
-agent:
+algorithm:
   name: ddpg
   hidden:
   - 400
@@ -256,7 +259,7 @@ agent:
   actor_lr: 0.0001
   critic_lr: 0.001
   gamma: 0.99
-  tau: 0.001
+  tau: ${budget.tau}
   batch_size: 128
   buffer_size: 1000000
   noise: gaussian
@@ -273,11 +276,28 @@ agent:
   - 100.0
   - 1.0
   pf_int_scale: 5.0
+  pf_features: null
   formation_obs_scale:
   - 0.1
   - 0.05
   fused_adam: false
   compile: false
+  policy_delay: 1
+  target_noise: 0.2
+  target_noise_clip: 0.5
+  critic_layer_norm: false
+  critic_previous_action: false
+  prior: null
+  prior_frames: 10000
+  prior_fit_updates: 2000
+  prior_critic_updates: 2000
+  transfer_critic_updates: 0
+  transfer_actor_anchor: 0.0
+  prior_pull: 0.0
+  prior_pull_width: 3.0
+  transfer_replay: false
+  actor_average_rate: 0.0
+  actor_rate_penalty: 0.0
 budget:
   name: fast
   num_envs: 16
@@ -289,7 +309,6 @@ budget:
   formation_updates_per_step: 4
   n_step: 10
   tau: 0.005
-  eval_every_frames: 30000
   checkpoint_every_frames: 10000
   validation_every_frames: 7500
   validation_episodes: 32
@@ -346,6 +365,7 @@ env:
   random_time_offset:
   - 0.0
   - 600.0
+  random_start_delay: null
   disturbance: true
   uncertainty: true
   pf_integral: false
@@ -360,6 +380,8 @@ env:
   - -10.0
   - 10.0
   formation_speed: 1.0
+  random_route: null
+  acceptance_radius: 5.0
 eval_formation:
   name: paper_formation
   task: formation
@@ -399,32 +421,44 @@ curriculum:
       lambda_x: 1.0
       lambda_y: 1.0
       c: 0.0
+      sigma_y: 1.0
     init_from: null
     frames: 0
     select: last
+    env: {}
   - name: pf_target
     task: path_following
     reward:
       lambda_x: 0.5
       lambda_y: 1.5
       c: 0.02
+      sigma_y: 1.0
     init_from: pf_source
     frames: ${budget.pf_transfer_frames}
     select: last
+    env: {}
   - name: formation
     task: formation
     reward:
       lambda_x: 1.0
       lambda_y: 1.0
       c: 0.0
+      sigma_y: 1.0
     init_from: null
     frames: 0
     select: last
+    env: {}
   pf_checkpoint: null
+live_eval:
+  points: 6
+  episodes: 16
+  seed: 2026
+  gif: true
 seed: 0
 device: cpu
 threads: 1
 runs_dir: /work/main/runs
+tensorboard_dir: ${runs_dir}/tb
 cache: true
 resume: true
 progress: false

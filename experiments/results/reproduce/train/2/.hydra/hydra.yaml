@@ -117,7 +117,9 @@ hydra:
   env: {}
   mode: MULTIRUN
   searchpath: []
-  callbacks: {}
+  callbacks:
+    failed_jobs:
+      _target_: usv_marl.cli.FailedJobs
   output_subdir: .hydra
   overrides:
     hydra:
@@ -162,9 +164,10 @@ hydra:
     output_dir: /work/main/experiments/results/reproduce/train/2
     choices:
       experiment: formation
+      scenario@eval_formation: paper_formation
       scenario: paper_pf
       budget: fast
-      agent: ddpg
+      algorithm: ddpg
       controller: rbf
       sim: default
       vessel: cybership2

@@ -1,0 +1,5 @@
+- +experiment=pf_target
+- seed=0
+- runs_dir=/work/main/runs
+- progress=False
+- threads=1

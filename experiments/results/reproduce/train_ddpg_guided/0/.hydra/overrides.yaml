@@ -1,0 +1,5 @@
+- +experiment=guided_pf
+- seed=0
+- runs_dir=/work/main/runs
+- progress=False
+- threads=1

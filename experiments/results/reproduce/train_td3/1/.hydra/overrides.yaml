@@ -1,0 +1,6 @@
+- +experiment=pf_target
+- seed=1
+- runs_dir=/work/main/runs
+- progress=False
+- algorithm=td3
+- threads=1

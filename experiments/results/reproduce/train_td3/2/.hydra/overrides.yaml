@@ -1,0 +1,6 @@
+- +experiment=pf_target
+- seed=2
+- runs_dir=/work/main/runs
+- progress=False
+- algorithm=td3
+- threads=1
