@@ -75,6 +75,13 @@ def test_ensemble_config_and_checkpoint_errors(tmp_path):
         cfg, run = _eval(*ov)
         with pytest.raises(ConfigError, match=f"guidance.ensemble.*{msg}"):
             run(cfg, tmp_path / "x")
+    # a checkpoint under a classical law (it would steer with the law, the file unread)
+    for sc in ("paper_pf", "paper_formation"):
+        cfg, run = _eval(f"guidance.checkpoint={a}", "guidance=los", f"scenario={sc}")
+        with pytest.raises(
+            ConfigError, match="guidance.checkpoint: .*needs guidance=ddpg, not 'los'"
+        ):
+            run(cfg, tmp_path / "x")
     seven = _actor_file(tmp_path, "a7.pt", 2, obs_dim=7)
     with pytest.raises(CheckpointError, match="a7.pt has obs_dim = 7.*a.pt has 6"):
         load_pf_ensemble([a, seven])

@@ -697,6 +697,12 @@ def validate_guidance(c) -> None:
     check(c.delta > 0, "guidance.delta", f"must be > 0 m, got {c.delta}")
     check(c.k_chi > 0, "guidance.k_chi", f"must be > 0 1/s, got {c.k_chi}")
     check(c.k1 > 0, "guidance.k1", f"must be > 0, got {c.k1}")
+    # a checkpoint under another law would be ignored without a word (evaluate, formation.heading)
+    check(
+        c.get("checkpoint") is None or c.name == "ddpg",
+        "guidance.checkpoint",
+        f"is a PFACN checkpoint: needs guidance=ddpg, not {c.name!r}",
+    )
     ens = list(c.get("ensemble") or [])
     if ens:
         check(
