@@ -19,6 +19,8 @@ OPTIONS = [
     "env.pf_integral=true",
     "curriculum.stages.0.reward.sigma_y=0.5",
     "curriculum.stages.1.reward.sigma_y=0.5",
+    "env.heading_hold_speed=0.5",  # the formation stage's (its key; the PF stages ignore it)
+    "eval_formation.heading_hold_speed=0.5",
 ]
 
 

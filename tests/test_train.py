@@ -37,6 +37,7 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
         (["+experiment=pf_source", "env.random_start_delay=[5,1]"], "^env.random_start_delay"),
         (["+experiment=pf_source", "env.random_start_delay=[-1,1]"], "^env.random_start_delay"),
+        (["+experiment=formation", "env.heading_hold_speed=0"], "^env.heading_hold_speed"),
         (
             ["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"],
             "curriculum.stages[1].init_from",

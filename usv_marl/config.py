@@ -286,6 +286,9 @@ class FormationScenarioConfig:
     followers: list[FollowerSlot] = MISSING
     leader_burst: BurstConfig | None = MISSING
     leaves: list[FollowerLeave] = MISSING  # followers that leave mid-run
+    # m/s: below this surge speed each vessel's heading command blends into holding the path's
+    # heading (docs/formation.md, "Heading at low speed"); null: off
+    heading_hold_speed: float | None = MISSING
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
@@ -324,6 +327,7 @@ class SurveyScenarioConfig:
     turn_speed: TurnSpeedConfig = MISSING
     follower_turn_speed: TurnSpeedConfig = MISSING
     leaves: list[FollowerLeave] = MISSING
+    heading_hold_speed: float | None = MISSING  # m/s, as in FormationScenarioConfig
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
 
@@ -484,6 +488,9 @@ class TrainEnvConfig:
     # formation stage: leader + followers on offset paths, starting at random along-track
     # offsets from their slots; the leader holds formation_speed (u_c)
     formation_followers: list = MISSING
+    # formation stage: below this surge speed (m/s) each vessel's heading command blends into
+    # holding the path's heading (docs/formation.md); null: off
+    heading_hold_speed: float | None = MISSING
     random_start_along: list = MISSING  # m, per follower
     formation_speed: float = MISSING
     # a random waypoint route per episode instead of one segment (usv_marl/envs/fleet.py:
@@ -802,9 +809,18 @@ def _validate_route_or_path(c) -> None:
         )
 
 
+def _check_heading_hold(v, key: str) -> None:
+    check(
+        v is None or (_finite(v) and v > 0),
+        key,
+        f"must be null or a surge speed > 0 m/s, got {v}",
+    )
+
+
 def validate_formation_scenario(c) -> None:
     _validate_route_or_path(c)
     _check_duration_and_speed(c)
+    _check_heading_hold(c.get("heading_hold_speed"), "scenario.heading_hold_speed")
     for name in ("turn_speed", "follower_turn_speed"):
         ts = c.get(name)
         if ts is not None and ts.enabled:
@@ -1115,6 +1131,7 @@ def validate_train_env(e, key: str = "env", task: str = "path_following") -> Non
             f"must be [low, high] with low <= high, got {v}",
         )
     check(e.random_speed[0] >= 0, f"{key}.random_speed", "speeds must be >= 0")
+    _check_heading_hold(e.get("heading_hold_speed"), f"{key}.heading_hold_speed")
     if e.random_start_delay is not None:
         v = list(e.random_start_delay)
         check(

@@ -97,6 +97,7 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
             followers=[dict(f) for f in e.formation_followers],
             random_start_along=tuple(e.random_start_along),
             speed=float(e.formation_speed),
+            heading_hold_speed=e.get("heading_hold_speed"),
             heading_policy=pf_heading,
             potential_field=False,
             corridor=1e9,

@@ -42,8 +42,10 @@ def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
         }
     else:
         where = {"path_start": tuple(sc.path.start), "path_end": tuple(sc.path.end)}
+    hold = sc.get("heading_hold_speed")
     return FleetConfig(
         task="formation",
+        heading_hold_speed=None if hold is None else float(hold),
         num_followers=len(sc.followers),
         followers=[
             {

@@ -48,7 +48,12 @@ _NEVER = {
 _NOT_FOR = {
     "path_following": {
         "budget": ("formation_frames", "formation_updates_per_step"),
-        "env": ("formation_followers", "random_start_along", "formation_speed"),
+        "env": (
+            "formation_followers",
+            "random_start_along",
+            "formation_speed",
+            "heading_hold_speed",
+        ),
     },
     "formation": {
         "budget": ("pf_frames", "pf_transfer_frames"),
@@ -80,6 +85,8 @@ _ONLY_WHEN_ON = {
     ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
     ("env", "random_route"): {"env": ("random_route", "acceptance_radius")},
     ("env", "random_start_delay"): {"env": ("random_start_delay",)},
+    ("env", "heading_hold_speed"): {"env": ("heading_hold_speed",)},
+    ("eval_formation", "heading_hold_speed"): {"eval_formation": ("heading_hold_speed",)},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},

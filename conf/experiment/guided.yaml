@@ -1,12 +1,18 @@
 # @package _global_
 # The guided recipe's whole curriculum (docs/training.md, "The guided recipe"; not in the
 # letter): guided_pf's two PF stages, then the letter's FACN stage, trained with that frozen
-# PFACN steering every vehicle. Not the default; the shipped FACN is the letter's curriculum's.
+# PFACN steering every vehicle, each heading blended into plain LOS below 0.5 m/s of surge
+# (docs/model.md, "Formation headings at low speed": a course-based law is undefined at rest).
+# Not the default; the shipped FACN is the letter's curriculum's. Evaluate its fleet with
+# scenario=paper_formation scenario.heading_hold_speed=0.5.
 defaults:
   - override /algorithm: ddpg_guided
 experiment: guided
 env:
   pf_integral: true
+  heading_hold_speed: 0.5     # the formation stage's env (the PF stages ignore it)
+eval_formation:
+  heading_hold_speed: 0.5     # and its evaluation scenario
 curriculum:
   pf_checkpoint: null
   stages:

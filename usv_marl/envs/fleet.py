@@ -57,6 +57,7 @@ from usv_marl.geometry import (
     PF_OBSERVATION_INTEGRAL,
     BearingErrors,
     bearing_errors,
+    los_course,
     offset_path,
     path_angle,
     path_errors,
@@ -93,7 +94,7 @@ from usv_marl.route import (
     offset_route,
     random_routes,
 )
-from usv_marl.vessel import VesselState
+from usv_marl.vessel import VesselState, wrap_angle
 
 F_OBS_NAMES = ("alpha_e", "alpha_e_dot")
 # alpha_e in degrees; r_d: the yaw-rate command of the step that led to this state (0 at an
@@ -198,6 +199,11 @@ class FleetConfig:
     # formation on a route: each follower's speed correction is projected on its own leg,
     # u_d = u_c + (u_d' - u_c) cos(gamma_f - gamma_L) where its leg and the leader's differ
     follower_speed_projection: bool = False
+    # formation: below this surge speed (m/s) each vessel's heading command blends into plain
+    # LOS, r_d = w r_law + (1 - w) sat(k_psi wrap(psi_d - psi)), psi_d = gamma_p - atan(y_e /
+    # Delta), w = clamp(u / it, 0, 1): LOS is defined at rest, where the course over ground is
+    # the drift's (docs/model.md, "Formation headings at low speed"); None: off
+    heading_hold_speed: float | None = None
     # SimConfig or dict; keys left out take ENV_SIM_DEFAULTS, then SimConfig's defaults
     sim: Any = None
     vessel: Any = None  # VesselConfig or dict
@@ -283,6 +289,14 @@ class FleetConfig:
                     f"path-following task, got {self.random_start_delay!r} ({self.task})"
                 )
             self.random_start_delay = d
+        if self.heading_hold_speed is not None:
+            h = float(self.heading_hold_speed)
+            if not (math.isfinite(h) and h > 0) or self.task != "formation":
+                raise ValueError(
+                    "heading_hold_speed: a surge speed > 0 m/s (or None), for the formation "
+                    f"task, got {self.heading_hold_speed!r} ({self.task})"
+                )
+            self.heading_hold_speed = h
         if not isinstance(self.follower_speed_projection, bool):
             raise ValueError(
                 f"follower_speed_projection must be true or false, got {self.follower_speed_projection!r}"
@@ -896,6 +910,12 @@ class FleetTask:
                     if self.heading_integral
                     else self.heading_fn(errs)
                 ).to(action.dtype)
+            if cfg.heading_hold_speed is not None:  # at low speed, plain LOS (defined at rest)
+                g = cfg.guidance
+                psi_err = wrap_angle(errs.psi_e + los_course(errs.y_e, g.delta))  # psi_d - psi
+                hold = (g.k_psi * psi_err).clamp(-g.r_max, g.r_max)
+                w = (st.u / cfg.heading_hold_speed).clamp(0.0, 1.0)
+                r_d = w * r_d + (1.0 - w) * hold
             tl = t[:, 0]
             u_c = scen.speed
             if cfg.speed_burst:
