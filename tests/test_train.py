@@ -39,6 +39,10 @@ def train_cfg(*overrides):
         (["+experiment=pf_source", "env.random_start_delay=[-1,1]"], "^env.random_start_delay"),
         (["+experiment=formation", "env.heading_hold_speed=0"], "^env.heading_hold_speed"),
         (
+            ["+experiment=formation", "eval_formation.heading_hold_speed=-1"],
+            "^eval_formation.heading_hold_speed",
+        ),
+        (
             ["+experiment=pf_target", "curriculum.stages.1.init_from=nowhere"],
             "curriculum.stages[1].init_from",
         ),

@@ -952,6 +952,9 @@ def validate_train(c) -> None:
     validate_controller(c.controller)
     validate_closed_loop(c.sim, c.controller)
     validate_pf_scenario(c.scenario)
+    _check_heading_hold(
+        c.eval_formation.get("heading_hold_speed"), "eval_formation.heading_hold_speed"
+    )
     a, b = c.algorithm, c.budget
     from usv_marl.agents.actor_critic import ALGORITHMS
 
