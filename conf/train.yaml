@@ -68,7 +68,7 @@ env:
     - {offset: -10.0, alpha_d_deg: -90.0, start_along: 0.0}
   random_start_along: [-10.0, 10.0]
   formation_speed: 1.0
-  heading_hold_speed: null            # formation: m/s below which each heading command blends into holding the path's heading (not in the letter)
+  heading_hold_speed: null            # formation: m/s below which each heading command blends into plain LOS (not in the letter; docs/model.md)
   # a random waypoint route per episode (null: one segment); a stage sets it in its own env:
   # (curriculum.stages.N.env, conf/experiment/route.yaml), e.g. {legs: [2, 6], max_turn_deg: 150,
   # leg_length: [30, 150]}; the switch is the acceptance circle of radius acceptance_radius

@@ -286,8 +286,8 @@ class FormationScenarioConfig:
     followers: list[FollowerSlot] = MISSING
     leader_burst: BurstConfig | None = MISSING
     leaves: list[FollowerLeave] = MISSING  # followers that leave mid-run
-    # m/s: below this surge speed each vessel's heading command blends into holding the path's
-    # heading (docs/formation.md, "Heading at low speed"); null: off
+    # m/s: below this surge speed each vessel's heading command blends into plain LOS
+    # (docs/model.md, "Formation headings at low speed"); null: off
     heading_hold_speed: float | None = MISSING
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
@@ -489,7 +489,7 @@ class TrainEnvConfig:
     # offsets from their slots; the leader holds formation_speed (u_c)
     formation_followers: list = MISSING
     # formation stage: below this surge speed (m/s) each vessel's heading command blends into
-    # holding the path's heading (docs/formation.md); null: off
+    # plain LOS (docs/model.md, "Formation headings at low speed"); null: off
     heading_hold_speed: float | None = MISSING
     random_start_along: list = MISSING  # m, per follower
     formation_speed: float = MISSING

@@ -114,7 +114,7 @@ class LOS(GuidanceLaw):
     name = "los"
 
     def desired_heading(self, st, e, s, gamma_p, end, dt):
-        return gamma_p - torch.atan(e.y_e / self.delta), st.integ
+        return gamma_p + los_course(e.y_e, self.delta), st.integ
 
 
 @dataclass
@@ -127,7 +127,7 @@ class ILOS(GuidanceLaw):
         y_i = st.integ
         arg = e.y_e + self.kappa * y_i
         y_i_dot = self.delta * e.y_e / (self.delta**2 + arg * arg)
-        return gamma_p - torch.atan(arg / self.delta), y_i + dt * y_i_dot
+        return gamma_p + los_course(arg, self.delta), y_i + dt * y_i_dot
 
 
 @dataclass
@@ -139,7 +139,7 @@ class ALOS(GuidanceLaw):
     def desired_heading(self, st, e, s, gamma_p, end, dt):
         b = st.integ
         b_dot = self.gamma * self.delta * e.y_e / torch.sqrt(self.delta**2 + e.y_e * e.y_e)
-        return gamma_p - b - torch.atan(e.y_e / self.delta), b + dt * b_dot
+        return gamma_p - b + los_course(e.y_e, self.delta), b + dt * b_dot
 
 
 @dataclass
