@@ -54,19 +54,20 @@ compare: install
 train: install
 	$(PY) -m usv_marl.train +experiment=formation
 
-# The shipped PFACN: a seed ensemble (r_d = the mean of the members' r_d) of the default
-# pf_source -> pf_target curriculum for seeds 0, 1 and 2, trained from scratch, 2 jobs of one
-# thread at a time, exported with its card (experiments/pretrained.py; --reuse keeps cached stages).
-# One thread per job, as the shipped members were trained: the thread count can change the
-# order of float sums, so another count may train slightly different members.
+# The shipped PFACN: one seed (0, fixed before training) of the guided PF recipe
+# (+experiment=guided_pf: docs/training.md), trained from scratch on one thread and exported as
+# a plain actor with its card (experiments/pretrained.py's defaults; --reuse keeps cached
+# stages). One thread, as the shipped policy was trained: the thread count can change the order
+# of float sums, so another count may train a slightly different policy. Neither the letter's
+# curriculum (make train) nor a seed ensemble (--select ensemble) is what ships.
 pretrained: install
-	$(PY) experiments/pretrained.py --seeds 0 1 2 --jobs 2 --out usv_marl/pretrained/pfacn.pt
+	$(PY) experiments/pretrained.py --out usv_marl/pretrained/pfacn.pt
 
-# The shipped FACN: the formation stage of the seed-0 curriculum, trained with the seed-0 PFACN (a
-# member of the shipped ensemble) steering every vehicle; its PF stages are those of make
+# The shipped FACN: the formation stage of the same seed-0 guided curriculum (+experiment=guided),
+# trained with the shipped PFACN steering every vehicle; its PF stages are those of make
 # pretrained, reused from the stage cache when present. Exported with its card.
 pretrained-formation: install
-	$(PY) -m usv_marl.train +experiment=formation seed=0 threads=1 export=usv_marl/pretrained/facn.pt
+	$(PY) -m usv_marl.train +experiment=guided seed=0 threads=1 export=usv_marl/pretrained/facn.pt
 
 # The letter's Table 1 and Fig. 3 (DDPG, LOS, PLOS, ILOS, ALOS on paper_pf).
 reproduce-pf: install

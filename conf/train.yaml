@@ -12,6 +12,11 @@ defaults:
   - _self_
 
 experiment: pf
+# The letter's curricula judge their formation stages as the letter's system, without the
+# low-speed LOS blend that paper_formation turns on for evaluation (docs/model.md, "Formation
+# headings at low speed"); +experiment=guided and formation_only train and judge with it.
+eval_formation:
+  heading_hold_speed: null
 seed: 0
 device: cpu        # where training runs: the learner and the physics of every stage's env
 sim:

@@ -1,22 +1,24 @@
-"""``make pretrained``: the shipped PFACN, a seed ensemble of the default curriculum.
+"""``make pretrained``: the shipped PFACN, one seed (0, fixed before training) of the guided PF
+recipe, or any PF curriculum's seeds as an ensemble or a selection.
 
-    python experiments/pretrained.py [--experiment pf_target] [--seeds 0 1 2] [--jobs 2]
+    python experiments/pretrained.py [--experiment guided_pf] [--seeds 0] [--jobs 1]
                                      [--out usv_marl/pretrained/pfacn.pt] [--reuse]
-                                     [--select ensemble|single|validation|converged] [--reduce mean|median]
+                                     [--select single|ensemble|validation|converged] [--reduce mean|median]
 
-1. **Train** ``+experiment=pf_target`` (pf_source -> pf_target, default budget; or another PF
-   curriculum of conf/experiment, e.g. ``--experiment guided_pf``) for every seed: one Hydra
+1. **Train** ``+experiment=guided_pf`` (pf_source -> pf_target of the guided recipe, default
+   budget, docs/training.md; or another PF curriculum of conf/experiment, e.g. ``--experiment
+   pf_target``, the letter's) for every seed: one Hydra
    multirun of ``usv_marl.train`` (``--jobs`` parallel jobs of one thread each on the joblib
    launcher), from scratch (``cache=false``) unless ``--reuse`` (the card then lists the
    stages taken from the cache).
 2. **Ship** what ``--select`` says, with its card: this command, the commit, each seed's own
    training command, stage folder and metrics, and the shipped file's metrics on ``paper_pf``.
    ``--out`` gets the ``.pt`` and a ``.json`` card.
-   - ``ensemble`` (the default, two or more seeds): one ensemble checkpoint whose r_d is the
+   - ``single`` (the default, one seed): that seed's target policy as a plain actor file; the
+     seed is the one given, fixed before training, never chosen on results.
+   - ``ensemble`` (two or more seeds): one ensemble checkpoint whose r_d is the
      mean of the members' (``EnsembleActor``; docs/training.md says why; ``--reduce median``:
      their per-step median, docs/training.md).
-   - ``single`` (one seed): that seed's target policy as a plain actor file; the seed is the
-     one given, fixed before training, never chosen on results.
    - ``validation`` (two or more seeds): the member with the lowest cross-track RMS after
      25 s on the budget's held-out validation episodes, as a plain actor file.
    - ``converged`` (two or more seeds): the member under which most of those episodes converge
@@ -50,8 +52,8 @@ from usv_marl.provenance import REPO_ROOT as ROOT
 from usv_marl.provenance import git_commit
 from usv_marl.studies import train_seeds
 
-EXPERIMENT = "pf_target"
-SELECT = ("ensemble", "single", "validation", "converged")
+EXPERIMENT = "guided_pf"
+SELECT = ("single", "ensemble", "validation", "converged")
 # training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's
 # evaluation scenario is cfg.scenario)
 EVAL_GROUPS = ("vessel", "controller", "sim", "scenario")
@@ -107,8 +109,8 @@ def main(argv=None) -> None:
         default=EXPERIMENT,
         help="the PF curriculum (conf/experiment; its last stage is the shipped policy)",
     )
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--jobs", type=int, default=2, help="training jobs at once (one thread each)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--jobs", type=int, default=1, help="training jobs at once (one thread each)")
     ap.add_argument("--out", type=Path, default=ROOT / "usv_marl/pretrained/pfacn.pt")
     ap.add_argument(
         "--runs",
@@ -128,8 +130,8 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--select",
         choices=SELECT,
-        default="ensemble",
-        help="ship the seed ensemble (default), the one seed's policy, the seed with the lowest "
+        default="single",
+        help="ship the one seed's policy (default), the seed ensemble, the seed with the lowest "
         "validation cross-track RMS, or the seed under which most validation episodes converge",
     )
     ap.add_argument(

@@ -9,7 +9,7 @@ robustness studies beyond the letter, as one markdown report with confidence int
    config under ``--runs`` are reused (the curriculum cache), so a second call only
    evaluates.
 2. **Evaluate** each seed's policies, their seed ensemble (the mean r_d of the seeds' target
-   policies, as ``make pretrained`` ships it) and every baseline law on the same scenarios, in this
+   policies, as ``experiments/pretrained.py --select ensemble`` writes it) and every baseline law on the same scenarios, in this
    process: one ``metrics.json`` and ``params.json`` per run under ``OUT/evals/<study>/``.
 3. **Aggregate** with ``usv_marl.report`` (mean, std and 95 % bootstrap CI over seeds;
    baselines are deterministic, n = 1) and write ``OUT/report.md`` with Table 1 and
@@ -155,7 +155,7 @@ def evaluate_all(
 ) -> dict:
     seed0 = min(policies)
     fig3_runs = {}
-    # the seeds' target policies as one seed ensemble (what make pretrained ships), n = 1
+    # the seeds' target policies as one seed ensemble (pretrained.py --select ensemble), n = 1
     ens = (
         [f"guidance.ensemble=[{','.join(a['pf_target'] for a in policies.values())}]"]
         if len(policies) > 1
@@ -248,7 +248,8 @@ def evaluate_all(
                     {"method": law.upper(), "condition": cond, "seed": 0},
                     ["scenario=paper_pf", f"guidance={law}", *ov],
                 )
-        # formation (Figs. 4-5) and plug-and-play with 4 followers
+        # formation (Figs. 4-5) and plug-and-play with 4 followers, as the letter's system: its
+        # curriculum trains without the low-speed LOS blend, and is judged without it
         fleets = dict(list(FLEETS.items())[:2])
         for seed, a in policies.items():
             pol = [
@@ -264,6 +265,7 @@ def evaluate_all(
                         {"fleet": fleet, "variant": variant, "seed": seed},
                         [
                             "scenario=paper_formation",
+                            "scenario.heading_hold_speed=null",
                             f"formation.potential={str(potential).lower()}",
                             *pol,
                             *ov,

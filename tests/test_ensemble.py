@@ -179,7 +179,8 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
         )
         return out
 
-    out = ship("ship", "--seeds", "0", "1")
+    letter = ("--experiment", "pf_target")  # the letter's curriculum (the default is guided_pf)
+    out = ship("ship", *letter, "--select", "ensemble", "--seeds", "0", "1")
     assert sorted(p.name for p in out.parent.iterdir()) == ["pfacn.json", "pfacn.pt"]
     card, ck = json.loads(out.with_suffix(".json").read_text()), safe_load(out)
     assert ck["kind"] == "ensemble" and json.loads(ck["card"]) == card and card["seeds"] == [0, 1]
@@ -197,7 +198,7 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     ]
     # --select validation (the same stages, reused): the member with the lowest validation
     # cross-track RMS, as a plain actor file; every member's validation score on the card
-    val = ship("ship2", "--seeds", "0", "1", "--reuse", "--select", "validation")
+    val = ship("ship2", *letter, "--seeds", "0", "1", "--reuse", "--select", "validation")
     vcard, vck = json.loads(val.with_suffix(".json").read_text()), safe_load(val)
     scores = {m["seed"]: m["validation"]["cross_track_rms_after_25s"] for m in vcard["members"]}
     assert scores == {
@@ -213,21 +214,21 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     # and loading of a median file are tested above, without a third training run here)
     assert safe_load(out)["reduce"] == card["reduce"] == "mean"
     # --select single: the one seed's target policy, the seed given (fixed before training)
-    one = ship("ship3", "--select", "single", "--seeds", "1", "--reuse")
+    one = ship("ship3", *letter, "--seeds", "1", "--reuse")  # --select single is the default
     ocard, ock = json.loads(one.with_suffix(".json").read_text()), safe_load(one)
     assert ock["kind"] == "actor" and ocard["selected_seed"] == 1 and ocard["select"] == "single"
     seed1 = safe_load(next(m["actor"] for m in card["members"] if m["seed"] == 1))
     assert all(torch.equal(v, seed1["actor"][k]) for k, v in ock["actor"].items())
     # --select converged: most validation episodes converged, then the lower median RMSE
-    conv = ship("ship4", "--select", "converged", "--seeds", "0", "1", "--reuse")
+    conv = ship("ship4", *letter, "--select", "converged", "--seeds", "0", "1", "--reuse")
     ccard, cck = json.loads(conv.with_suffix(".json").read_text()), safe_load(conv)
     cs = {m["seed"]: tuple(m["validation_converged"]["score"]) for m in ccard["members"]}
     assert all(len(m["validation_converged"]) == 3 for m in ccard["members"])
     assert cck["kind"] == "actor" and ccard["selected_seed"] == max(cs, key=cs.get)
     for bad in (
         ["--seeds", "0", "1", "--select", "validation", "--reduce", "median"],
-        ["--seeds", "0", "1", "--select", "single"],  # single ships one seed
-        ["--seeds", "0"],  # an ensemble needs two
+        ["--seeds", "0", "1"],  # single (the default) ships one seed
+        ["--seeds", "0", "--select", "ensemble"],  # an ensemble needs two
     ):
         with pytest.raises(SystemExit):
             pretrained.main(bad)

@@ -154,8 +154,14 @@ def test_checkpoint_with_y_int_loads_as_integral_guidance(tmp_path):
         load_actor(p, "path_following", 6)
     with pytest.raises(CheckpointError, match="observations of size 7, this task gives 2 or 6"):
         load_actor(p, "path_following", (2, 6))
-    # the shipped policy (the letter's X_PF) keeps six inputs
-    assert not load_pf_guidance().integral
+    # an actor of the letter's X_PF (six inputs) loads without the integral; the shipped policy
+    # (the guided recipe, env.pf_integral) reads y_int as its seventh
+    ag6 = ActorCriticAgent(cfg, 6, [-0.5], [0.5], list(cfg.pf_obs_scale))
+    p6 = atomic_save(
+        actor_payload(ag6, "path_following", 6, list(cfg.pf_obs_scale)), tmp_path / "a6.pt"
+    )
+    assert not load_pf_guidance(p6).integral
+    assert load_pf_guidance().integral
 
 
 def test_integral_stage_key_and_config():

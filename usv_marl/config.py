@@ -172,7 +172,7 @@ class GuidanceConfig:
     # ddpg: PFACN checkpoints whose r_d are combined (a seed ensemble; not in the letter), instead of checkpoint
     ensemble: list = field(default_factory=list)
     # ddpg: how an ensemble's r_d combine: mean or median; null: mean for guidance.ensemble, an
-    # ensemble checkpoint's own rule (the shipped pfacn.pt: mean)
+    # ensemble checkpoint's own rule (experiments/pretrained.py --reduce writes it; mean by default)
     ensemble_reduce: str | None = None
 
 

@@ -1,6 +1,12 @@
 # @package _global_
-# The FACN alone, steering every vehicle with an existing PFACN (default: the shipped one).
+# The FACN alone, steering every vehicle with an existing PFACN (default: the shipped one, a
+# course-based law: so, as in +experiment=guided, every heading blends into plain LOS below
+# 0.5 m/s of surge, docs/model.md "Formation headings at low speed").
 experiment: formation_only
+env:
+  heading_hold_speed: 0.5
+eval_formation:
+  heading_hold_speed: 0.5
 curriculum:
   pf_checkpoint: usv_marl/pretrained/pfacn.pt
   stages:

@@ -3,8 +3,9 @@
 # letter): guided_pf's two PF stages, then the letter's FACN stage, trained with that frozen
 # PFACN steering every vehicle, each heading blended into plain LOS below 0.5 m/s of surge
 # (docs/model.md, "Formation headings at low speed": a course-based law is undefined at rest).
-# Not the default; the shipped FACN is the letter's curriculum's. Evaluate its fleet with
-# scenario=paper_formation scenario.heading_hold_speed=0.5.
+# Not the default curriculum (make train is the letter's); its seed 0 is what ships
+# (make pretrained, make pretrained-formation). paper_formation and survey evaluate with the same
+# blend by default.
 defaults:
   - override /algorithm: ddpg_guided
 experiment: guided

@@ -17,6 +17,6 @@ followers:
   - {offset: -10.0, alpha_d_deg: -90.0, start_along: -10.0}
 leader_burst: {start: 20.0, end: 30.0, speed: 1.3}
 leaves: []          # followers that leave mid-run, e.g. [{follower: 1, t: 35.0}] (0-based index)
-heading_hold_speed: null   # m/s: below it a vessel's heading command blends into plain LOS (docs/model.md, "Formation headings at low speed")
+heading_hold_speed: 0.5   # m/s: below it a vessel's heading command blends into plain LOS (docs/model.md, "Formation headings at low speed")
 # disturbance, uncertainty: their schemas' defaults (omega(t) and Delta on at scale 1, phase
 # 0; usv_marl/config.py), overridable as scenario.disturbance.enabled=false, ...

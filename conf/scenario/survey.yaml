@@ -32,6 +32,6 @@ follower_turn_speed:                # with enabled: each follower's u_d is cappe
   before: 10.0                      # m before each of its inner waypoints
   after: 5.0                        # m after it
 leaves: []
-heading_hold_speed: null   # m/s: below it a vessel's heading command blends into plain LOS (docs/model.md, "Formation headings at low speed")
+heading_hold_speed: 0.5   # m/s: below it a vessel's heading command blends into plain LOS (docs/model.md, "Formation headings at low speed")
 # disturbance, uncertainty: their schemas' defaults (omega(t) and Delta on at scale 1, phase
 # 0; usv_marl/config.py), overridable as scenario.disturbance.enabled=false, ...
