@@ -54,7 +54,7 @@ from usv_marl.studies import train_seeds
 
 EXPERIMENT = "guided_pf"
 SELECT = ("single", "ensemble", "validation", "converged")
-# training overrides that also change the evaluation of the ensemble on paper_pf (a PF stage's
+# training overrides that also change the evaluation of the shipped file on paper_pf (a PF stage's
 # evaluation scenario is cfg.scenario)
 EVAL_GROUPS = ("vessel", "controller", "sim", "scenario")
 
@@ -109,7 +109,13 @@ def main(argv=None) -> None:
         default=EXPERIMENT,
         help="the PF curriculum (conf/experiment; its last stage is the shipped policy)",
     )
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="training seeds (default 0, what ships; ensemble, validation and converged need two or more)",
+    )
     ap.add_argument("--jobs", type=int, default=1, help="training jobs at once (one thread each)")
     ap.add_argument("--out", type=Path, default=ROOT / "usv_marl/pretrained/pfacn.pt")
     ap.add_argument(

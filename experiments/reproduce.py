@@ -249,7 +249,8 @@ def evaluate_all(
                     ["scenario=paper_pf", f"guidance={law}", *ov],
                 )
         # formation (Figs. 4-5) and plug-and-play with 4 followers, as the letter's system: its
-        # curriculum trains without the low-speed LOS blend, and is judged without it
+        # curriculum trains without the low-speed LOS blend, and is judged without it (a run
+        # whose --train overrides turn env.heading_hold_speed on is still judged without it)
         fleets = dict(list(FLEETS.items())[:2])
         for seed, a in policies.items():
             pol = [

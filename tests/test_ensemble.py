@@ -102,7 +102,7 @@ def test_ensemble_config_and_checkpoint_errors(tmp_path):
 
 
 def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
-    """A written ensemble checkpoint (the shipped pfacn.pt's kind) loads through load_actor,
+    """A written ensemble checkpoint (`pretrained.py --select ensemble`'s kind) loads through load_actor,
     as guidance=ddpg, guidance.checkpoint and curriculum.pf_checkpoint load it, to the mean of
     its members, and steers the formation task's ActorHeading with that mean."""
     from usv_marl.agents.actor_guidance import (
@@ -136,11 +136,12 @@ def test_ensemble_checkpoint_file_loads_as_the_mean_everywhere(tmp_path):
     torch.testing.assert_close(ActorHeading(actor)(e), each.mean(0)[:, 0])
 
 
-def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
+def test_pretrained_script_ships_an_ensemble_a_selection_or_one_seed(tmp_path):
     """experiments/pretrained.py end to end on a tiny budget of the letter's curriculum: two
     seeds trained (a multirun), their target policies as one ensemble file whose card is the one
     beside it, with each member's command and the ensemble's own paper_pf metrics; nothing else
-    left beside it. Then the same stages, reused, shipped by validation and as a single seed."""
+    left beside it. Then the same stages, reused, shipped by validation and as a single seed;
+    and the script's defaults, as make pretrained runs them (seed 0 of the guided recipe)."""
     import importlib.util
     import json
 
@@ -170,12 +171,13 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
         "env.max_steps=200",
     ]
 
-    def ship(name: str, *args: str):
+    def ship(name: str, *args: str, overrides: tuple = ()):
         """experiments/pretrained.py into tmp_path/name/pfacn.pt, on the tiny budget."""
         out = tmp_path / name / "pfacn.pt"
         runs, sweep = str(tmp_path / "runs"), str(tmp_path / f"sweep-{name}")
         pretrained.main(
             [*args, "--jobs", "1", "--out", str(out), "--runs", runs, "--sweep", sweep, *tiny]
+            + list(overrides)
         )
         return out
 
@@ -225,6 +227,20 @@ def test_make_pretrained_script_writes_an_ensemble_with_its_card(tmp_path):
     cs = {m["seed"]: tuple(m["validation_converged"]["score"]) for m in ccard["members"]}
     assert all(len(m["validation_converged"]) == 3 for m in ccard["members"])
     assert cck["kind"] == "actor" and ccard["selected_seed"] == max(cs, key=cs.get)
+    # the defaults, as make pretrained runs them: seed 0 of the guided recipe (guided_pf, its
+    # jump-start from CLOS shortened and the update eager here), shipped as one plain actor of
+    # seven inputs (X_PF and y_int) with the course features
+    fast_prior = (
+        "algorithm.prior_frames=120",
+        "algorithm.prior_fit_updates=4",
+        "algorithm.prior_critic_updates=4",
+        "algorithm.compile=false",
+    )
+    guided = ship("ship5", overrides=fast_prior)
+    gcard, gck = json.loads(guided.with_suffix(".json").read_text()), safe_load(guided)
+    assert gck["kind"] == "actor" and gck["obs_dim"] == 7 and gck["features"] == "course"
+    assert gcard["experiment"] == "guided_pf" and gcard["select"] == "single"
+    assert gcard["seeds"] == [0] and gcard["selected_seed"] == 0
     for bad in (
         ["--seeds", "0", "1", "--select", "validation", "--reduce", "median"],
         ["--seeds", "0", "1"],  # single (the default) ships one seed
@@ -269,7 +285,7 @@ def test_median_ensemble_ignores_one_outlying_member(tmp_path):
 def test_ensemble_file_keeps_its_rule_and_the_config_replaces_it(tmp_path):
     """An ensemble checkpoint written with reduce=median loads as the median everywhere it loads
     (guidance.checkpoint, curriculum.pf_checkpoint); guidance.ensemble_reduce=mean replaces it; a
-    file without the key (as the shipped pfacn.pt was written) is the mean."""
+    file without the key (as the ensemble shipped until 2026-12-24 was written) is the mean."""
     from usv_marl.agents.actor_guidance import (
         PF_OBS_DIMS,
         load_pf_actor,

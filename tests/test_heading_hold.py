@@ -96,4 +96,5 @@ def test_a_waiting_follower_forms_under_clos(compose_eval, tmp_path):
 
     off, on = fleet("null"), fleet(0.5)
     assert off["followers"][0]["formation_time_s"] is None
+    assert on["followers"][0]["formation_time_s"] is not None
     assert on["formation_time_s"] <= 20.0 and on["recovery_time_s"] <= 31.0

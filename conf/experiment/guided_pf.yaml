@@ -2,7 +2,8 @@
 # The guided recipe's PFACN (docs/training.md, "The guided recipe"; not in the letter): the
 # letter's transfer (source reward, then the target reward) with algorithm=ddpg_guided, the
 # banded integral y_int as a seventh input, and the 0.5 m cross-track kernel in both stages.
-# Not the default; the shipped PFACN is the letter's curriculum's (results log, 2026-12-24).
+# Not the default curriculum (make train is the letter's); its seed 0 is the shipped PFACN
+# (make pretrained; results log, 2026-12-24, rule SHIP3).
 defaults:
   - override /algorithm: ddpg_guided
 experiment: guided_pf

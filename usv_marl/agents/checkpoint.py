@@ -7,7 +7,7 @@ Three kinds:
   and the resolved config (as YAML text);
 * an *actor checkpoint* (``pfacn.pt``, ``facn.pt``): the deterministic policy and what is
   needed to rebuild it (observation size, action bounds, hidden sizes, input scale, task);
-* an *ensemble checkpoint* (the shipped ``pfacn.pt``): several actor checkpoints of one
+* an *ensemble checkpoint* (``experiments/pretrained.py --select ensemble``): several actor checkpoints of one
   task, input size and action bound, whose actions are averaged, or whose median is taken
   (its ``reduce``: ``mean`` where absent; ``EnsembleActor``).
 
