@@ -186,6 +186,18 @@ def law_table(per: dict, which: slice) -> list[dict]:
 
 # the leader's speed near turns, fixed before the runs: half speed from 10 m before a waypoint to 20 m after it
 SLOW_TURNS = "scenario.turn_speed.enabled=true"  # conf/scenario/survey.yaml: 0.5 m/s, 10 m before, 20 m after
+# the survey's follower options before 2026-12-24 (results log): 15 m chords, no projection, no
+# corner wait, no station keeping
+BEFORE = [
+    "scenario.follower_corner_cut=15",
+    "scenario.follower_speed_projection=false",
+    "scenario.follower_corner_wait=false",
+    "scenario.follower_station_keeping.enabled=false",
+]
+LABELS = {  # the report's row labels beside the law and the fleet size
+    "slowturns": "leader slows near turns",
+    "before": "follower options before 2026-12-24 (15 m chords, none of the others)",
+}
 
 
 def survey_runs(out: Path, extra: list[str]) -> dict:
@@ -197,6 +209,8 @@ def survey_runs(out: Path, extra: list[str]) -> dict:
         "clos_2": ["formation.heading=clos"],
         "ddpg_2_slowturns": ["formation.heading=ddpg", SLOW_TURNS],
         "ddpg_4_slowturns": ["formation.heading=ddpg", f"scenario.followers={FOUR}", SLOW_TURNS],
+        "ddpg_2_before": ["formation.heading=ddpg", *BEFORE],
+        "ddpg_4_before": ["formation.heading=ddpg", f"scenario.followers={FOUR}", *BEFORE],
     }
     for name, ov in cases.items():
         t0 = time.perf_counter()
@@ -318,22 +332,26 @@ def report(res: dict, survey: dict, out: Path, args, cpu: str) -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for name, m in survey.items():
-        law, n, *slow = name.split("_")
+        law, n, *option = name.split("_")
+        label = "".join(f", {LABELS[o]}" for o in option)
         lines.append(
-            f"| {law}, {n}{', leader slows near turns' if slow else ''} | {m['route_completed']} | {fmt(m['route_time_s'], 1)} | {fmt(m['leg_cross_track_rmse_mean'])} | "
+            f"| {law}, {n}{label} | {m['route_completed']} | {fmt(m['route_time_s'], 1)} | {fmt(m['leg_cross_track_rmse_mean'])} | "
             f"{fmt(m['formation_kept_fraction_min'])} | {fmt(m['turn_recovery_max_s'], 1)} | "
             f"{fmt(m['max_alpha_error_in_turns_deg'], 1)} |"
         )
+    lines += [""]
+    for case in ("ddpg_2", "ddpg_4"):
+        lines += [
+            f"Per follower (shipped policies, {case[-1]} followers): "
+            + "; ".join(
+                f"follower_{i}: kept {f['formation_kept_fraction']:.3f}, recoveries "
+                + ", ".join(fmt(r, 1) for r in f["turn_recovery_s"])
+                + " s"
+                for i, f in enumerate(survey[case]["followers"])
+            ),
+            "",
+        ]
     lines += [
-        "",
-        "Per follower (shipped policies, 2 followers): "
-        + "; ".join(
-            f"follower_{i}: kept {f['formation_kept_fraction']:.3f}, recoveries "
-            + ", ".join(fmt(r, 1) for r in f["turn_recovery_s"])
-            + " s"
-            for i, f in enumerate(survey["ddpg_2"]["followers"])
-        ),
-        "",
         "![survey](survey/ddpg_2/fig5_formation.png)",
         "",
         "Fleet GIFs: [2 followers](survey/ddpg_2/fleet.gif), "

@@ -7,7 +7,7 @@ and the turn recoveries of followers that hold their routes exactly, turn instan
 limited only by the thrust-limited top speed, on ``scenario=survey`` with 2 and with 4
 followers (the cases of ``make reproduce-routes``): on their offset routes
 (``scenario.follower_corner_cut=0``), on the survey's default routes (outside corners cut by
-15 m), and free to leave their routes (straight at their desired points). The simulated fleet's figures are in
+``scenario.follower_corner_cut``), and free to leave their routes (straight at their desired points). The simulated fleet's figures are in
 ``report.md`` beside it.
 """
 
@@ -33,12 +33,18 @@ FOUR = (  # as experiments/reproduce_routes.py
 )
 
 
-UNCUT = "scenario.follower_corner_cut=0"  # the survey's default cuts them by 15 m
+UNCUT = (
+    "scenario.follower_corner_cut=0"  # the survey's default cuts them (conf/scenario/survey.yaml)
+)
+
+
+def survey_config(overrides: list[str]):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("evaluate", overrides=["scenario=survey", *overrides])
 
 
 def case(overrides: list[str], free: bool) -> dict:
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("evaluate", overrides=["scenario=survey", *overrides])
+    cfg = survey_config(overrides)
     sc = cfg.scenario
     u_max = CyberShip2().steady_surge_speed(float(cfg.vessel.tau_u_max))
     fol = list(sc.followers)
@@ -67,11 +73,12 @@ def main(argv=None) -> None:
     register_configs()
     t0 = time.perf_counter()
     four = [f"scenario.followers={FOUR}"]
+    cut = f"{float(survey_config([]).scenario.follower_corner_cut):g} m"
     res = {
         "2 followers, on their offset routes": case([UNCUT], False),
         "4 followers, on their offset routes": case([*four, UNCUT], False),
-        "2 followers, outside corners cut by 15 m (the default)": case([], False),
-        "4 followers, outside corners cut by 15 m (the default)": case(four, False),
+        f"2 followers, outside corners cut by {cut} (the default)": case([], False),
+        f"4 followers, outside corners cut by {cut} (the default)": case(four, False),
         "2 followers, free": case([], True),
         "4 followers, free": case(four, True),
     }
@@ -91,8 +98,8 @@ def main(argv=None) -> None:
         "closing on the point of its route nearest to where the rigid formation puts it, or "
         "waiting where that point is behind it (as docs/model.md has them: on their offset "
         "routes). With their *outside corners cut*, each follower's route has every corner on the "
-        "outside of a turn replaced by a chord from 15 m before to 15 m after it "
-        "(`scenario.follower_corner_cut`, 15 m by default). *Free* followers leave their routes and go straight at that point, at the "
+        f"outside of a turn replaced by a chord from {cut} before to {cut} after it "
+        f"(`scenario.follower_corner_cut`, {cut} by default). *Free* followers leave their routes and go straight at that point, at the "
         "same top speed: they cut the corners. Metrics as in `report.md` (kept: |alpha_e| < "
         "2 deg; recovery: regained and held 5 s after each leader switch).",
         "",

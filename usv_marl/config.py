@@ -307,6 +307,19 @@ class TurnSpeedConfig:
 
 
 @dataclass
+class StationKeepingConfig:
+    """With ``enabled``, a follower waiting at rest keeps station against the disturbance
+    (usv_marl/station_keeping.py, docs/model.md "Station keeping while a follower waits")."""
+
+    enabled: bool = MISSING
+    speed: float = MISSING  # U_w, m/s: waiting weight 1 at rest, 0 from U_w (command or surge)
+    time_constant: float = MISSING  # T_f, s: the force observer's low-pass
+    min_force: float = MISSING  # N: below it the hold heading is the leg's course
+    cross_track_gain: float = MISSING  # k_y, 1/s: u_sk = sat(-k_y y_e sin(psi - gamma_p))
+    max_surge: float = MISSING  # m/s: the bound on |u_sk|
+
+
+@dataclass
 class SurveyScenarioConfig:
     """conf/scenario/survey.yaml: a leader and followers in formation along a waypoint route
     (alpha_d relative to the leader's current leg)."""
@@ -320,6 +333,10 @@ class SurveyScenarioConfig:
     # each follower's speed correction projected on its own leg where that leg and the
     # leader's differ (u_d = u_c + (u_d' - u_c) cos(gamma_f - gamma_L))
     follower_speed_projection: bool = MISSING
+    # a follower that turned its corner ahead of the leader, onto the leader's next leg's
+    # course, waits there: u_d scaled by max(0, cos(gamma_f - gamma_L)) until the leader switches
+    follower_corner_wait: bool = MISSING
+    follower_station_keeping: StationKeepingConfig = MISSING
     speed: float = MISSING  # u_c, m/s
     duration: float | None = MISSING  # s; None: long enough for the route
     followers: list[FollowerSlot] = MISSING
@@ -830,6 +847,22 @@ def validate_formation_scenario(c) -> None:
                     f"scenario.{name}.{k}",
                     f"must be a finite number >= 0, got {ts[k]}",
                 )
+    sk = c.get("follower_station_keeping")
+    if sk is not None and sk.enabled:
+        from usv_marl.station_keeping import StationKeeping
+
+        for k in StationKeeping._fields:
+            check(
+                _finite(sk[k]) and sk[k] > 0,
+                f"scenario.follower_station_keeping.{k}",
+                f"must be a finite number > 0, got {sk[k]}",
+            )
+        check(
+            sk.speed > sk.max_surge,
+            "scenario.follower_station_keeping.speed",
+            f"must exceed max_surge ({sk.max_surge} m/s; a vessel at its own hold surge still "
+            f"waits), got {sk.speed}",
+        )
     if c.get("route") is not None:
         from usv_marl.route import check_offset_routes
 

@@ -37,12 +37,18 @@ def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
             "switching": str(route.switching),
             "follower_corner_cut": float(sc.follower_corner_cut),
             "follower_speed_projection": bool(sc.follower_speed_projection),
+            "follower_corner_wait": bool(sc.follower_corner_wait),
             "turn_speed": window("turn_speed"),
             "follower_turn_speed": window("follower_turn_speed"),
         }
     else:
         where = {"path_start": tuple(sc.path.start), "path_end": tuple(sc.path.end)}
     hold = sc.get("heading_hold_speed")
+    sk = sc.get("follower_station_keeping")
+    if sk is not None and sk.enabled:
+        from usv_marl.station_keeping import StationKeeping
+
+        where["follower_station_keeping"] = {k: float(sk[k]) for k in StationKeeping._fields}
     return FleetConfig(
         task="formation",
         heading_hold_speed=None if hold is None else float(hold),

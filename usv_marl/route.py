@@ -72,6 +72,20 @@ def advance(leg: Tensor, last_leg: Tensor, ended: Tensor) -> tuple[Tensor, Tenso
 
 
 # ------------------------------------------------------------------------- building
+def corner_wait_factor(
+    gamma_f: Tensor, gamma_lead: Tensor, gamma_lead_next: Tensor, tol: float = math.radians(1.0)
+) -> Tensor:
+    """The factor on an inner follower's u_d after it has turned its corner ahead of the
+    leader (``scenario.follower_corner_wait``): max(0, cos(gamma_f - gamma_L)) where its leg's
+    course gamma_f is the leader's *next* leg's (within ``tol``) while the leader's current leg
+    differs from it (by more than ``tol``), else 1. On the survey's perpendicular legs it is 0:
+    the follower waits at its corner, as the idealised follower of usv_marl/formation_bound.py
+    does, instead of running on along a leg on which no speed moves its bearing."""
+    d_now = wrap_angle(gamma_f - gamma_lead)
+    early = (wrap_angle(gamma_f - gamma_lead_next).abs() < tol) & (d_now.abs() > tol)
+    return torch.where(early, torch.cos(d_now).clamp(min=0.0), torch.ones_like(d_now))
+
+
 def check_waypoints(points, radius: float, key: str = "route") -> None:
     """Raise ``ValueError`` (one line naming ``key``) unless ``points`` are >= 2 finite (x, y)
     pairs with no two consecutive ones equal, and 0 < radius <= half the shortest leg."""

@@ -2,8 +2,10 @@
 # flies a lawnmower of 4 legs of 150 m, 40 m apart (the first one north, turns to starboard
 # first), joined by 40 m crossing legs; u_c = 1 m/s; two followers abeam at +-10 m
 # (alpha_d +-90 deg, relative to the leader's current leg), each on the leader's route moved
-# by its offset with its corners on the outside of a turn cut by 15 m (follower_corner_cut),
-# starting 10 m ahead / behind as in paper_formation; disturbance on.
+# by its offset with its corners on the outside of a turn cut by 20 m (follower_corner_cut),
+# starting 10 m ahead / behind as in paper_formation; disturbance on. A follower whose slot
+# is behind it waits at its corner and keeps station (follower_corner_wait,
+# follower_station_keeping; docs/model.md).
 defaults:
   - survey_scenario_schema
   - _self_
@@ -13,8 +15,16 @@ route:
   waypoints: [[0.0, 0.0], [150.0, 0.0], [150.0, 40.0], [0.0, 40.0], [0.0, 80.0], [150.0, 80.0], [150.0, 120.0], [0.0, 120.0]]
   acceptance_radius: 5.0
   switching: circle
-follower_corner_cut: 15.0           # m: each follower cuts its corners on the outside of a turn by a chord from 15 m before to 15 m after them (0: off)
-follower_speed_projection: false    # true: each follower's speed correction projected on its own leg where it and the leader's differ
+follower_corner_cut: 20.0           # m: each follower cuts its corners on the outside of a turn by a chord from 20 m before to 20 m after them (0: off)
+follower_speed_projection: true     # each follower's speed correction projected on its own leg where it and the leader's differ
+follower_corner_wait: true          # a follower that turned its corner ahead of the leader waits there until the leader switches
+follower_station_keeping:           # with enabled: a follower waiting at rest holds bow or stern into the observed disturbance
+  enabled: true
+  speed: 0.5                        # m/s: waiting weight 1 at rest, 0 once the command or the surge speed reaches it
+  time_constant: 2.0                # s: low-pass of the force observer
+  min_force: 0.5                    # N: below it the hold heading is the leg's course
+  cross_track_gain: 0.3             # 1/s: surge along the bow closing y_e
+  max_surge: 0.3                    # m/s: bound on that surge
 speed: 1.0
 duration: null                      # s; null: 1.2 x route length / speed + 30 s
 followers:

@@ -88,11 +88,19 @@ from usv_marl.route import (
     check_cut_routes,
     check_offset_routes,
     check_waypoints,
+    corner_wait_factor,
     current_leg,
     cut_outer_corners,
     leg_ended,
     offset_route,
     random_routes,
+)
+from usv_marl.station_keeping import (
+    StationKeeping,
+    force_residual,
+    hold_commands,
+    observe_force,
+    waiting_weight,
 )
 from usv_marl.vessel import VesselState, wrap_angle
 
@@ -204,6 +212,15 @@ class FleetConfig:
     # Delta), w = clamp(u / it, 0, 1): LOS is defined at rest, where the course over ground is
     # the drift's (docs/model.md, "Formation headings at low speed"); None: off
     heading_hold_speed: float | None = None
+    # formation: a follower waiting at rest keeps station against the disturbance, bow or stern
+    # into an observed force (usv_marl/station_keeping.py, docs/model.md "Station keeping while
+    # a follower waits"): {"speed", "time_constant", "min_force", "cross_track_gain",
+    # "max_surge"}; None: off
+    follower_station_keeping: dict | None = None
+    # formation on a route: a follower that has turned its corner ahead of the leader, onto the
+    # leader's next leg's course, scales its u_d by max(0, cos(gamma_f - gamma_L)) until the
+    # leader switches (route.corner_wait_factor)
+    follower_corner_wait: bool = False
     # SimConfig or dict; keys left out take ENV_SIM_DEFAULTS, then SimConfig's defaults
     sim: Any = None
     vessel: Any = None  # VesselConfig or dict
@@ -314,7 +331,33 @@ class FleetConfig:
         # the route options act on the formation task's routes only: elsewhere they would be
         # silently ignored
         routed = self.route is not None or self.random_route is not None
-        for name in ("turn_speed", "follower_turn_speed", "follower_speed_projection"):
+        if not isinstance(self.follower_corner_wait, bool):
+            raise ValueError(
+                f"follower_corner_wait must be true or false, got {self.follower_corner_wait!r}"
+            )
+        if self.follower_station_keeping is not None:
+            sk = dict(self.follower_station_keeping)
+            if set(sk) != set(StationKeeping._fields) or any(
+                not (math.isfinite(float(v)) and float(v) > 0) for v in sk.values()
+            ):
+                raise ValueError(
+                    f"follower_station_keeping must be {{{', '.join(StationKeeping._fields)}}}, "
+                    f"each finite and > 0, got {sk}"
+                )
+            if self.task != "formation":
+                raise ValueError("follower_station_keeping: acts on the formation task")
+            if not float(sk["speed"]) > float(sk["max_surge"]):
+                raise ValueError(
+                    "follower_station_keeping: speed must exceed max_surge (a vessel at its own "
+                    f"hold surge still waits), got {sk['speed']} and {sk['max_surge']}"
+                )
+            self.follower_station_keeping = {k: float(v) for k, v in sk.items()}
+        for name in (
+            "turn_speed",
+            "follower_turn_speed",
+            "follower_speed_projection",
+            "follower_corner_wait",
+        ):
             if getattr(self, name) not in (None, False) and not (
                 self.task == "formation" and routed
             ):
@@ -442,6 +485,7 @@ class Carry(NamedTuple):
     y_int: Tensor  # (E, A) banded leaky integral of y_e (geometry.pf_integral_step), 0 at reset
     leg: Tensor  # (E, A) long: the route leg in force
     completed: Tensor  # (E, A) bool: the last leg's end was reached
+    f_hat: Tensor  # (E, A, 2) observed disturbance force (north, east), N (station keeping)
 
 
 class Out(NamedTuple):
@@ -508,6 +552,8 @@ class FleetTask:
         if (bad_width := sigma_y_error(cfg.sigma_y)) is not None:
             raise ValueError(f"sigma_y: {bad_width}")
         self.pf_params = PFRewardParams(cfg.lambda_x, cfg.lambda_y, cfg.c, cfg.sigma_y)
+        sk = cfg.follower_station_keeping
+        self.station_keeping = None if sk is None else StationKeeping(**sk)
         (ll, lh), (fl, fh) = cfg.action_bounds
         self.act_low = self._t([ll] + [fl] * self.N)
         self.act_high = self._t([lh] + [fh] * self.N)
@@ -526,6 +572,7 @@ class FleetTask:
                 )
             fault_t[i] = min(fault_t[i], float(fl_["t"]))
         self.fault_t0 = self._t(fault_t)
+        self.follower_mask = self._t([0.0] + [1.0] * self.N)  # (A,) 1 for every follower
         # (A,) bool: whose action is used (the formation leader's only with leader_controlled)
         self.controlled = torch.ones(self.A, dtype=torch.bool, device=self.device)
         if self.formation and not cfg.leader_controlled:
@@ -662,6 +709,7 @@ class FleetTask:
                 torch.where(ma, carry0.y_int, self.carry.y_int),
                 torch.where(ma, carry0.leg, self.carry.leg),
                 self.carry.completed & ~ma,
+                torch.where(ma[..., None], carry0.f_hat, self.carry.f_hat),
             )
         out = self._first_out()
         if mask is None or self.out is None:
@@ -726,6 +774,7 @@ class FleetTask:
             torch.zeros((E, A), device=dev, dtype=self.dtype),
             torch.zeros((E, A), device=dev, dtype=torch.long),
             torch.zeros((E, A), device=dev, dtype=torch.bool),
+            torch.zeros((E, A, 2), device=dev, dtype=self.dtype),
         )
 
     def _first_out(self) -> Out:
@@ -887,6 +936,11 @@ class FleetTask:
         t = steps.to(self.dtype) * self.dt  # = core.t
         u_d, r_d, gs, leaving, still = self._pre(st, t, carry, scen, action)
         s, c, info = core.closed_loop(st, ctrl, t, t0, u_d, r_d)
+        if self.station_keeping is not None:  # what eq. (1)'s nominal model left unexplained
+            d = force_residual(core.vessel, st, s, info.tau_u, info.tau_r, self.dt)
+            carry = carry._replace(
+                f_hat=observe_force(carry.f_hat, d, self.dt, self.station_keeping.time_constant)
+            )
         steps = steps + 1
         new_carry, out = self._post(
             s, steps.to(self.dtype) * self.dt, info, carry, scen, r_d, gs, leaving, still
@@ -944,6 +998,22 @@ class FleetTask:
                 fts = cfg.follower_turn_speed
                 near = _near_turn(errs.x_e, legs, carry.leg, scen.last_leg, fts)
                 u_d = torch.where(near, u_d.clamp(max=fts["speed"]), u_d)
+            # a follower that turned its corner ahead of the leader waits there
+            if cfg.follower_corner_wait:
+                lead = carry.leg[:, :1]
+                nxt = current_leg(
+                    scen.waypoints[:, :1], torch.minimum(lead + 1, scen.last_leg[:, :1])
+                )
+                u_d = u_d * corner_wait_factor(legs.gamma_p, legs.gamma_p[:, :1], nxt.gamma_p)
+            # a follower waiting at rest keeps station against the disturbance
+            if self.station_keeping is not None:
+                sk, g = self.station_keeping, cfg.guidance
+                b = waiting_weight(u_d, st.u, sk) * self.follower_mask
+                r_sk, u_sk = hold_commands(
+                    sk, carry.f_hat, st, errs.y_e, legs.gamma_p, g.k_psi, g.r_max
+                )
+                r_d = (1.0 - b) * r_d + b * r_sk
+                u_d = u_d + b * u_sk
             if not cfg.leader_controlled:
                 u_d = torch.cat((u_c[:, None], u_d[:, 1:]), dim=1)
         else:
@@ -994,7 +1064,9 @@ class FleetTask:
         ep_term = (term_v & still).any(dim=1, keepdim=True)
         terminated = ep_term | leaving | ~carry.active
         truncated = (steps >= cfg.max_steps)[:, None] & ~terminated
-        new_carry = Carry(gs, r_d, steps, still, carry.leave & ~leaving, y_int, leg, completed)
+        new_carry = Carry(
+            gs, r_d, steps, still, carry.leave & ~leaving, y_int, leg, completed, carry.f_hat
+        )
         ended = torch.stack(
             ((terminated | truncated).any(1), terminated.any(1), truncated.any(1)), dim=-1
         )
