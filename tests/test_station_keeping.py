@@ -166,7 +166,7 @@ def test_the_default_survey_meets_its_goals_with_the_shipped_policies(
     """Issue 20's survey goals on ``scenario=survey`` (2 followers) with the shipped PFACN and
     FACN, at the default phase of the current and at 300 s: the route is completed, each
     follower keeps formation >= 80 % of the time and is back within 20 s of every leader switch.
-    Measured on AMD EPYC (results log, 2026-12-24): 0.833 / 0.841 and at most 19.3 s; at 300 s
+    Measured on AMD EPYC (results log, 2026-12-24): 0.833 / 0.841 and at most 19.25 s; at 300 s
     0.829 / 0.845 and 17.3 s. With the survey's options before, 0.747 / 0.768 and 20.2-64.1 s;
     0.738 / 0.656 and up to 92.8 s."""
     from usv_marl.evaluate import run
