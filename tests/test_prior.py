@@ -279,6 +279,25 @@ def test_the_pull_weighs_the_gap_by_the_distance_from_the_path():
         assert float(term.detach()) == pytest.approx(want, rel=1e-5, abs=0.0)
 
 
+# a jump-start of 100 frames, 10 cloning and 10 critic-only updates (tiny_pf_target's stages)
+SHORT_JUMP_START = (
+    "algorithm.prior_frames=100",
+    "algorithm.prior_fit_updates=10",
+    "algorithm.prior_critic_updates=10",
+)
+
+
+def _run_short_jump_start(cfg, out) -> None:
+    """run_curriculum(cfg, out), leaving torch's thread count as it found it."""
+    from usv_marl.train import run_curriculum
+
+    previous = torch.get_num_threads()
+    try:
+        run_curriculum(cfg, out)
+    finally:
+        torch.set_num_threads(previous)
+
+
 def test_the_pull_runs_in_both_path_following_stages(tmp_path, monkeypatch):
     """algorithm.prior_pull pulls pf_source's actor (trained from scratch, after the
     jump-start) and pf_target's (transferred) toward the prior's law, with the configured
@@ -286,7 +305,7 @@ def test_the_pull_runs_in_both_path_following_stages(tmp_path, monkeypatch):
     from hydra import compose, initialize_config_dir
 
     from tests.conftest import CONF_DIR, tiny_pf_target
-    from usv_marl.train import run_curriculum, stage_key
+    from usv_marl.train import stage_key
 
     def cfg(*ov):
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
@@ -308,18 +327,65 @@ def test_the_pull_runs_in_both_path_following_stages(tmp_path, monkeypatch):
             pulls.append((law.names, w, width)) or real(self, law, w, width)
         ),
     )
-    previous = torch.get_num_threads()
-    try:
-        run_curriculum(
-            cfg(
-                "algorithm.prior_pull=0.5",
-                "algorithm.prior_pull_width=2",
-                "algorithm.prior_frames=100",
-                "algorithm.prior_fit_updates=10",
-                "algorithm.prior_critic_updates=10",
-            ),
-            tmp_path / "a",
-        )
-    finally:
-        torch.set_num_threads(previous)
+    _run_short_jump_start(
+        cfg("algorithm.prior_pull=0.5", "algorithm.prior_pull_width=2", *SHORT_JUMP_START),
+        tmp_path / "a",
+    )
     assert pulls == [(PF_OBSERVATION, 0.5, 2.0)] * 2
+
+
+def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(tmp_path, monkeypatch):
+    """algorithm.prior_k_chi is the course gain of the law that both the jump-start and the
+    pull use (the law with guidance.k_chi set to it); null keeps the law's own gain and the
+    stage keys; a gain without a prior fails naming the key."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR, tiny_pf_target
+    from usv_marl.config import ConfigError, validate_train
+    from usv_marl.train import stage_key
+
+    obs = _observations(64, 3)
+    want = make_guidance(GuidanceConfig(name="clos", k_chi=0.6))
+    e = PathErrors(**{k: obs[:, PF_OBSERVATION.index(k)] for k in PathErrors._fields})
+    r_d, _ = want.step(None, e, None, None, None, 0.05)
+    got = ObservationLaw.named("clos", PF_OBSERVATION, k_chi=0.6)(obs)[:, 0]
+    torch.testing.assert_close(got, r_d)
+    assert not torch.allclose(got, ObservationLaw.named("clos", PF_OBSERVATION)(obs)[:, 0])
+
+    def cfg(*ov):
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            base = [*tiny_pf_target(tmp_path, 200), "algorithm.prior=clos"]
+            return compose("train", overrides=[*base, "algorithm.prior_pull=0.5", *ov])
+
+    k = lambda c: [stage_key(c, st, "parent") for st in c.curriculum.stages]
+    assert k(cfg("algorithm.prior_k_chi=null")) == k(cfg())
+    assert all(a != b for a, b in zip(k(cfg("algorithm.prior_k_chi=0.6")), k(cfg()), strict=True))
+    laws = []
+    real = ActorCriticAgent.pull_to
+    monkeypatch.setattr(
+        ActorCriticAgent,
+        "pull_to",
+        lambda self, law, w, width: laws.append(law) or real(self, law, w, width),
+    )
+    import usv_marl.agents.prior as prior_module
+
+    real_imitate = prior_module.imitate
+    monkeypatch.setattr(
+        prior_module,
+        "imitate",
+        lambda agent, sample, law, steps: (
+            laws.append(law) or real_imitate(agent, sample, law, steps)
+        ),
+    )
+    _run_short_jump_start(cfg("algorithm.prior_k_chi=0.6", *SHORT_JUMP_START), tmp_path / "a")
+    assert len(laws) == 3  # the pulls of both stages and pf_source's jump-start
+    for law in laws:
+        torch.testing.assert_close(law(obs)[:, 0], r_d)
+    for bad, msg in (("-1", "must be null or > 0"), ("0.6", "is the gain of algorithm.prior")):
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            c = compose("train", overrides=[*tiny_pf_target(tmp_path, 200)])
+        c.algorithm.prior_k_chi = float(bad)
+        if bad == "-1":
+            c.algorithm.prior = "clos"
+        with pytest.raises(ConfigError, match=f"^algorithm.prior_k_chi: {msg}"):
+            validate_train(c)

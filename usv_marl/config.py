@@ -420,6 +420,9 @@ class AlgorithmConfig:
     # reward's rate penalty depends and which X_PF does not carry; the actor's inputs stay X_PF
     critic_previous_action: bool = False
     prior: str | None = None
+    # the prior's course gain k_chi (prior: clos), in the jump-start and the pull; null: the
+    # law's own (guidance.k_chi's default, 1/s)
+    prior_k_chi: float | None = None
     prior_frames: int = 10000
     prior_fit_updates: int = 2000
     prior_critic_updates: int = 2000
@@ -451,6 +454,13 @@ class AlgorithmConfig:
     # reward's c r_d_dot^2), in every stage (ActorCriticAgent; not in the letter, docs/training.md);
     # 0: off
     actor_rate_penalty: float = 0.0
+    # each actor step also pays actor_spatial_penalty * mean(((pi(s) - pi(s + eps)) / half)^2),
+    # eps ~ N(0, (actor_spatial_sigma * scale)^2) per input (scale: the input's obs scale), the
+    # action's gap in half-ranges between nearby observations: CAPS's spatial smoothness (Mysore
+    # et al. 2021), a bound on the policy's gain (ActorCriticAgent; not in the letter,
+    # docs/training.md); 0: off
+    actor_spatial_penalty: float = 0.0
+    actor_spatial_sigma: float = 0.05
 
 
 @dataclass
@@ -1053,8 +1063,24 @@ def validate_train(c) -> None:
         "transfer_actor_anchor",
         "prior_pull",
         "actor_rate_penalty",
+        "actor_spatial_penalty",
     ):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
+    check(
+        a.prior_k_chi is None or a.prior_k_chi > 0,
+        "algorithm.prior_k_chi",
+        f"must be null or > 0 (1/s), got {a.prior_k_chi}",
+    )
+    check(
+        a.prior_k_chi is None or a.prior is not None,
+        "algorithm.prior_k_chi",
+        "is the gain of algorithm.prior's law, which is null: set algorithm.prior=clos",
+    )
+    check(
+        a.actor_spatial_sigma > 0,
+        "algorithm.actor_spatial_sigma",
+        f"must be > 0 (in obs scales), got {a.actor_spatial_sigma}",
+    )
     check(0 <= a.gamma < 1, "algorithm.gamma", f"must be in [0, 1), got {a.gamma}")
     for k in ("actor_lr", "critic_lr"):
         check(getattr(a, k) > 0, f"algorithm.{k}", f"must be > 0, got {getattr(a, k)}")

@@ -328,7 +328,8 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     if algo.prior is not None and task == "path_following":
         from usv_marl.agents.prior import ObservationLaw
 
-        law = ObservationLaw.named(algo.prior, env.task.pf_obs_names)
+        gains = {} if algo.prior_k_chi is None else {"k_chi": float(algo.prior_k_chi)}
+        law = ObservationLaw.named(algo.prior, env.task.pf_obs_names, **gains)
         if init is None:  # the jump-start: the law acts, then learning starts
             prior = law
             random_frames = learn_after = int(algo.prior_frames)

@@ -91,9 +91,13 @@ _ONLY_WHEN_ON = {
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
     ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
+    ("algorithm", "actor_spatial_penalty"): {
+        "algorithm": ("actor_spatial_penalty", "actor_spatial_sigma")
+    },
     ("algorithm", "transfer_replay"): {"algorithm": ("transfer_replay",)},
     ("algorithm", "prior_pull"): {"algorithm": ("prior_pull", "prior_pull_width")},
     ("algorithm", "pf_features"): {"algorithm": ("pf_features",)},
+    ("algorithm", "prior_k_chi"): {"algorithm": ("prior_k_chi",)},
 }
 
 # budget keys that only matter to a stage with select: best

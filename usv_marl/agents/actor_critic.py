@@ -49,6 +49,8 @@ from usv_marl.geometry import PF_OBSERVATION, course_error, los_course, observed
 # a transition's observation one control period later, kept beside n-step "next" observations
 # when the actor pays for the rate of its command (algorithm.actor_rate_penalty; NStep)
 NEXT_STEP_OBSERVATION = "next_step_observation"
+# the perturbation of a batch's observations for the spatial penalty (algorithm.actor_spatial_penalty)
+SPATIAL_NOISE = "spatial_noise"
 
 
 def make_adam(
@@ -378,6 +380,10 @@ class ActorCriticAgent:
         # (law, weight, width) of the pull toward a classical law (pull_to), None: off
         self.pull: tuple | None = None
         self._half = ((self.high - self.low) / 2).to(self.device)  # the action's half-ranges
+        # the inputs' scales, for the spatial penalty's noise (algorithm.actor_spatial_sigma)
+        scale = [1.0] * obs_dim if obs_scale is None else list(obs_scale)
+        self._obs_noise = torch.as_tensor(scale, dtype=torch.float32, device=self.device)
+        self._obs_noise = self._obs_noise * float(cfg.actor_spatial_sigma)
         # a Polyak average of the actor's weights (algorithm.actor_average_rate), None: off
         self.average: nn.Module | None = None
         if cfg.actor_average_rate > 0:
@@ -490,6 +496,9 @@ class ActorCriticAgent:
         both optimisers have stepped (``compilation.TracedInPlace``)."""
         self.critic_steps += 1
         actor_step = actor and self.critic_steps % int(self.cfg.policy_delay) == 0
+        if self.cfg.actor_spatial_penalty > 0:  # drawn here, so that a compiled update reads it
+            obs = batch[self.actor.in_keys[0]]
+            batch = batch.set(SPATIAL_NOISE, torch.randn_like(obs) * self._obs_noise)
         # traced once both optimisers hold their state (Adam creates it on its first step)
         if self._traced is not None and self._optimisers_stepped():
             loss_actor, loss_critic, q_value = self._traced(batch, actor_step)
@@ -525,12 +534,18 @@ class ActorCriticAgent:
 
     def _behaviour_terms(self, batch: TensorDict) -> list[Tensor]:
         """The actor-loss terms that pull the action toward another policy's, each a mean
-        squared gap in half-ranges: the anchor's (anchor_to) and the law's far from the path
-        (pull_to); none when both are off."""
+        squared gap in half-ranges: the anchor's (anchor_to), the law's far from the path
+        (pull_to) and a nearby observation's (algorithm.actor_spatial_penalty); none when all
+        are off."""
         terms = []
         obs = batch[self.actor.in_keys[0]]
-        if self.anchor is not None or self.pull is not None:
+        spatial = self.cfg.actor_spatial_penalty > 0
+        if self.anchor is not None or self.pull is not None or spatial:
             a = self._act(obs)
+        if spatial:  # CAPS's spatial term: the gap to the action of a nearby observation
+            a_near = self._act(obs + batch[SPATIAL_NOISE])
+            gap = (a - a_near) / self._half
+            terms.append(self.cfg.actor_spatial_penalty * gap.pow(2).mean())
         if self.anchor is not None:
             a_0 = self.anchor(batch.select(*self.actor.in_keys).clone())["action"]
             terms.append(self.anchor_weight * ((a - a_0) / self._half).pow(2).mean())

@@ -30,8 +30,10 @@ class ObservationLaw:
     names: tuple[str, ...]
 
     @classmethod
-    def named(cls, name: str, names: tuple[str, ...]) -> ObservationLaw:
-        return cls(make_guidance(GuidanceConfig(name=name)), tuple(names))
+    def named(cls, name: str, names: tuple[str, ...], **gains) -> ObservationLaw:
+        """The law ``name`` (``guidance=name``) with its defaults, or with ``gains`` (keys of
+        GuidanceConfig, e.g. ``k_chi``) instead of them."""
+        return cls(make_guidance(GuidanceConfig(name=name, **gains)), tuple(names))
 
     def __call__(self, obs: Tensor) -> Tensor:
         r_d, _ = self.law.step(None, observed_errors(obs, self.names), None, None, None, 0.0)
