@@ -138,7 +138,7 @@ def test_stage_hash_covers_validation_only_when_it_selects():
 
 
 def test_a_stage_trains_on_its_own_env_and_its_key_says_so():
-    from usv_marl.episodes import make_train_env, with_stage_env
+    from usv_marl.episodes import make_train_env, with_stage
     from usv_marl.train import stage_key
 
     route, plain = train_cfg("+experiment=route"), train_cfg("+experiment=formation")
@@ -150,7 +150,7 @@ def test_a_stage_trains_on_its_own_env_and_its_key_says_so():
     assert keys(other)[2] != keys(route)[2] and keys(other)[:2] == keys(route)[:2]
     st = route.curriculum.stages[2]
     assert route.env.random_route is None  # the stage's env, not everyone's
-    env = make_train_env(with_stage_env(route, st), st.task, st.reward, 0, num_envs=8)
+    env = make_train_env(with_stage(route, st), st.task, st.reward, 0, num_envs=8)
     env.reset()
     wp, last = env.task.scen.waypoints[:, 0], env.task.scen.last_leg[:, 0]
     legs = (wp[:, 1:] - wp[:, :-1]).norm(dim=-1)
@@ -161,7 +161,7 @@ def test_a_stage_trains_on_its_own_env_and_its_key_says_so():
         for x in legs[b, : int(last[b]) + 1]
     )
     f = route.curriculum.stages[4]
-    fenv = make_train_env(with_stage_env(route, f), f.task, f.reward, 0, num_envs=2)
+    fenv = make_train_env(with_stage(route, f), f.task, f.reward, 0, num_envs=2)
     assert fenv.task.cfg.max_steps == 1200 and fenv.task.cfg.routed
 
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, OmegaConf, open_dict
 
 from usv_marl.rewards import sigma_y_error
 from usv_marl.vessel import CyberShip2
@@ -555,6 +555,9 @@ class StageConfig:
     select: str = "last"
     # this stage's changes to the training distribution (keys of env, e.g. random_route); {}: env
     env: dict = field(default_factory=dict)
+    # this stage's changes to the algorithm (keys of algorithm, e.g. actor_lr for a transfer that
+    # fine-tunes); {}: algorithm
+    algorithm: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -1174,6 +1177,47 @@ def validate_train(c) -> None:
 
             e = merge_env(c.env, changes)
             validate_train_env(e, key, st.task)
+    _validate_stage_algorithms(c)
+
+
+# the algorithm keys that shape the networks a transferred stage (init_from) takes over
+NETWORK_KEYS = ("name", "hidden", "critic_layer_norm", "critic_previous_action", "pf_features")
+
+
+def _validate_stage_algorithms(c) -> None:
+    """Each stage's own algorithm changes (``curriculum.stages[N].algorithm``): keys of
+    ``algorithm``, none of NETWORK_KEYS in a transferred stage, and the whole config valid with
+    them merged in (a bad value is named under the stage's key)."""
+    stages = c.curriculum.stages
+    for i, st in enumerate(stages):
+        changes = dict(st.get("algorithm") or {})
+        key = f"curriculum.stages[{i}].algorithm"
+        for k in changes:
+            check(
+                k in c.algorithm,
+                f"{key}.{k}",
+                f"is not a key of algorithm ({', '.join(c.algorithm)})",
+            )
+            check(
+                st.init_from is None or k not in NETWORK_KEYS,
+                f"{key}.{k}",
+                f"changes the networks that {st.init_from!r} (init_from) hands on; set it in "
+                "algorithm for every stage",
+            )
+        if not changes:
+            continue
+        merged = c.copy()
+        with open_dict(merged):
+            merged.algorithm = OmegaConf.merge(c.algorithm, changes)
+            for other in merged.curriculum.stages:
+                other.algorithm = {}
+        try:
+            validate_train(merged)
+        except ConfigError as e:
+            msg = str(e)
+            raise ConfigError(
+                f"curriculum.stages[{i}].{msg}" if msg.startswith("algorithm.") else msg
+            ) from None
 
 
 def validate_train_env(e, key: str = "env", task: str = "path_following") -> None:

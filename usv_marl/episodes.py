@@ -17,14 +17,19 @@ def pf_integral(cfg) -> bool:
     return bool(cfg.env.pf_integral)
 
 
-def with_stage_env(cfg, stage):
-    """``cfg`` with the stage's own changes to the training distribution (``stage.env``, e.g.
-    a random route) merged into ``cfg.env``; ``cfg`` itself when the stage has none."""
-    changes = stage.get("env") or {}
-    if not changes:
+def with_stage(cfg, stage):
+    """``cfg`` with the stage's own changes merged in: to the training distribution
+    (``stage.env``, e.g. a random route) into ``cfg.env``, and to the algorithm
+    (``stage.algorithm``, e.g. a transfer's learning rate) into ``cfg.algorithm``; ``cfg`` itself
+    when the stage has none."""
+    env, algorithm = stage.get("env") or {}, stage.get("algorithm") or {}
+    if not env and not algorithm:
         return cfg
     out = cfg.copy()
-    out.env = merge_env(cfg.env, changes)
+    if env:
+        out.env = merge_env(cfg.env, env)
+    if algorithm:
+        out.algorithm = OmegaConf.merge(cfg.algorithm, dict(algorithm))
     return out
 
 

@@ -29,7 +29,7 @@ from usv_marl.episodes import (
     draw_pf_episodes,
     make_train_env,
     pf_integral,
-    with_stage_env,
+    with_stage,
     zero_other_groups,
 )
 from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
@@ -160,7 +160,7 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     """
     if stage.select == "best_converged":
         return _validate_convergence(cfg, actor)
-    cfg = with_stage_env(cfg, stage)
+    cfg = with_stage(cfg, stage)
     g, b = TASK_GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
     env = make_train_env(

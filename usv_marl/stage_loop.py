@@ -37,7 +37,7 @@ from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_sa
 from usv_marl.cli import check_finite_metrics
 from usv_marl.config import TASK_GROUP
 from usv_marl.dashboard import Stopwatch
-from usv_marl.episodes import make_train_env, pf_integral, with_stage_env, zero_other_groups
+from usv_marl.episodes import make_train_env, pf_integral, with_stage, zero_other_groups
 from usv_marl.live_eval import FormationLiveEval, PFLiveEval, validate_actor
 from usv_marl.rewards import PF_REWARD_PARTS, PFRewardParams, pf_reward_from_basis
 
@@ -208,7 +208,7 @@ class StageSetup:
     agent: ActorCriticAgent
     rb: TensorDictReplayBuffer
     nstep: NStep
-    algo: object  # the stage's algorithm config (cfg.algorithm with the stage's overrides)
+    algo: object  # the stage's algorithm config (cfg.algorithm with stage.algorithm's changes)
     frames_total: int
     random_frames: int
     learn_after: int
@@ -227,6 +227,7 @@ class StageSetup:
 
 
 def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> StageSetup:
+    cfg = with_stage(cfg, stage)  # the stage's own env and algorithm changes
     task, b = stage.task, cfg.budget
     frames_total = int(
         stage.frames or (b.pf_frames if task == "path_following" else b.formation_frames)
@@ -259,7 +260,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         for p in pf_actor.parameters():
             p.requires_grad_(False)
         pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
-    env = make_train_env(with_stage_env(cfg, stage), stage.task, stage.reward, cfg.seed, pf_heading)
+    env = make_train_env(cfg, stage.task, stage.reward, cfg.seed, pf_heading)
     g = TASK_GROUP[task]
     spec = env.full_action_spec[g, "action"]
     low, high = spec.space.low.reshape(-1, 1)[0], spec.space.high.reshape(-1, 1)[0]
@@ -941,7 +942,7 @@ def _save_stage(
         "agent": agent.state_dict(),
         "actor_checkpoint": actor,
         "counters": {"frames": frames, "updates": updates},
-        "config": OmegaConf.to_yaml(cfg),
+        "config": OmegaConf.to_yaml(with_stage(cfg, stage)),  # as this stage trained
         "stage": OmegaConf.to_yaml(stage),
         "metrics": json.dumps(metrics or {}),
     }

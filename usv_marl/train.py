@@ -28,7 +28,7 @@ from usv_marl.agents.checkpoint import atomic_save, safe_load
 from usv_marl.cli import guarded
 from usv_marl.config import register_configs, validate_train
 from usv_marl.dashboard import LEAD, flatten, run_name
-from usv_marl.episodes import with_stage_env
+from usv_marl.episodes import with_stage
 from usv_marl.provenance import git_commit
 from usv_marl.stage_loop import Interrupted
 
@@ -110,10 +110,11 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
     st = OmegaConf.to_container(stage, resolve=True)
     # the stage's own env changes enter as the env it trains on
     st.pop("env", None)
+    st.pop("algorithm", None)  # ... and its own algorithm changes as the algorithm it trains with
     # added after stages were cached: the letter's width (1 m) keeps every earlier key
     if float(st["reward"].get("sigma_y", 1.0)) == 1.0:
         st["reward"].pop("sigma_y", None)
-    cfg = with_stage_env(cfg, stage)
+    cfg = with_stage(cfg, stage)
     # no validation runs: neither its keys nor select can change the stage
     if st.get("select", "last") == "last":
         st.pop("select", None)
