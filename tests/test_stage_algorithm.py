@@ -72,6 +72,10 @@ def test_only_that_stages_agent_gets_them(tmp_path, monkeypatch):
             "^curriculum.stages\\[1\\].algorithm.hidden: changes the networks that 'pf_source'",
         ),
         (
+            "+curriculum.stages.1.algorithm.actor_lr=abc",
+            "^curriculum.stages\\[1\\].algorithm.actor_lr: Value 'abc' of type 'str' could not",
+        ),
+        (
             "+curriculum.stages.1.algorithm.name=td3",
             "^curriculum.stages\\[1\\].algorithm.name: changes the networks",
         ),

@@ -17,6 +17,7 @@ from typing import Any
 import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf, open_dict
+from omegaconf.errors import OmegaConfBaseException
 
 from usv_marl.rewards import sigma_y_error
 from usv_marl.vessel import CyberShip2
@@ -1206,6 +1207,12 @@ def _validate_stage_algorithms(c) -> None:
             )
         if not changes:
             continue
+        for k, v in changes.items():  # a value of the wrong type, named by its key
+            try:
+                OmegaConf.merge(c.algorithm, {k: v})
+            except OmegaConfBaseException as e:
+                msg = str(e).splitlines()[0]
+                raise ConfigError(f"{key}.{k}: {msg}") from None
         merged = c.copy()
         with open_dict(merged):
             merged.algorithm = OmegaConf.merge(c.algorithm, changes)
