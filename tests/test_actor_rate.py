@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDict
 from test_critic_inputs import _rollout
 from test_prior import _observations
-from test_train import train_cfg
+from test_train import stage_keys
 
 from usv_marl.agents.actor_critic import NEXT_STEP_OBSERVATION, ActorCriticAgent
 from usv_marl.agents.prior import ObservationLaw
@@ -117,11 +117,8 @@ def test_the_penalty_lowers_the_gain_to_its_analytic_optimum_for_every_seed():
 
 
 def test_the_penalty_enters_the_stage_key_only_when_it_is_on():
-    from usv_marl.train import stage_key
-
     def keys(*ov):
-        c = train_cfg("+experiment=pf_target", *ov)
-        return [stage_key(c, st, "parent") for st in c.curriculum.stages]
+        return stage_keys("+experiment=pf_target", *ov)
 
     off = keys()
     assert keys("algorithm.actor_rate_penalty=0") == off

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from test_actor_rate import DT, K, _stepped_batch
-from test_train import train_cfg
+from test_train import stage_keys, train_cfg
 
 from usv_marl.agents.actor_critic import SPATIAL_NOISE, ActorCriticAgent
 from usv_marl.config import AlgorithmConfig
@@ -80,11 +80,8 @@ def test_the_term_lowers_the_gain_to_its_analytic_optimum_for_every_seed():
 
 
 def test_the_term_enters_the_stage_key_only_when_it_is_on():
-    from usv_marl.train import stage_key
-
     def keys(*ov):
-        c = train_cfg("+experiment=pf_target", *ov)
-        return [stage_key(c, st, "parent") for st in c.curriculum.stages]
+        return stage_keys("+experiment=pf_target", *ov)
 
     off = keys()
     assert keys("algorithm.actor_spatial_penalty=0", "algorithm.actor_spatial_sigma=0.1") == off

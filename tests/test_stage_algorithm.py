@@ -3,28 +3,23 @@
 
 import pytest
 import torch
-from test_train import train_cfg
+from test_train import stage_keys, train_cfg
 
 from usv_marl.agents.actor_critic import ActorCriticAgent
 from usv_marl.config import ConfigError, validate_train
-from usv_marl.train import stage_key
 
 FINE_TUNE = "+curriculum.stages.1.algorithm.actor_lr=1e-5"
 
 
-def _keys(cfg):
-    return [stage_key(cfg, st, "parent") for st in cfg.curriculum.stages]
-
-
 def test_a_stages_changes_enter_its_key_as_the_algorithm_it_trains_with():
-    plain = _keys(train_cfg("+experiment=pf_target"))
-    tuned = _keys(train_cfg("+experiment=pf_target", FINE_TUNE))
-    everywhere = _keys(train_cfg("+experiment=pf_target", "algorithm.actor_lr=1e-5"))
+    plain = stage_keys("+experiment=pf_target")
+    tuned = stage_keys("+experiment=pf_target", FINE_TUNE)
+    everywhere = stage_keys("+experiment=pf_target", "algorithm.actor_lr=1e-5")
     assert tuned[0] == plain[0]  # the source stage is the cached one
     assert tuned[1] != plain[1]
     assert tuned[1] == everywhere[1]  # the same stage, trained with the same algorithm
     # no changes, or changes equal to the defaults: the keys of every stage cached before
-    assert _keys(train_cfg("+experiment=pf_target", "+curriculum.stages.1.algorithm={}")) == plain
+    assert stage_keys("+experiment=pf_target", "+curriculum.stages.1.algorithm={}") == plain
 
 
 def test_only_that_stages_agent_gets_them(tmp_path, monkeypatch):

@@ -23,6 +23,14 @@ def train_cfg(*overrides):
         return compose("train", overrides=list(overrides))
 
 
+def stage_keys(*overrides) -> list[str]:
+    """The cache key of every stage of ``train_cfg(*overrides)``, each under the same parent."""
+    from usv_marl.train import stage_key
+
+    c = train_cfg(*overrides)
+    return [stage_key(c, st, "parent") for st in c.curriculum.stages]
+
+
 @pytest.mark.parametrize(
     "overrides,key",
     [

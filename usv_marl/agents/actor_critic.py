@@ -382,8 +382,8 @@ class ActorCriticAgent:
         self._half = ((self.high - self.low) / 2).to(self.device)  # the action's half-ranges
         # the inputs' scales, for the spatial penalty's noise (algorithm.actor_spatial_sigma)
         scale = [1.0] * obs_dim if obs_scale is None else list(obs_scale)
-        self._obs_noise = torch.as_tensor(scale, dtype=torch.float32, device=self.device)
-        self._obs_noise = self._obs_noise * float(cfg.actor_spatial_sigma)
+        sigma = [float(cfg.actor_spatial_sigma) * s for s in scale]
+        self._obs_noise = torch.tensor(sigma, dtype=torch.float32, device=self.device)
         # a Polyak average of the actor's weights (algorithm.actor_average_rate), None: off
         self.average: nn.Module | None = None
         if cfg.actor_average_rate > 0:
