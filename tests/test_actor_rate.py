@@ -38,11 +38,18 @@ def _stepped_batch(n: int, seed: int) -> TensorDict:
     )
 
 
-def test_the_penalty_is_the_squared_rate_of_the_actors_command():
+@pytest.mark.parametrize("l1", [False, True])
+def test_the_penalty_is_the_squared_or_absolute_rate_of_the_actors_command(l1):
     torch.manual_seed(0)
     c = 0.02
     agent = ActorCriticAgent(
-        AlgorithmConfig(actor_rate_penalty=c), 6, [-0.5], [0.5], None, "cpu", control_period=DT
+        AlgorithmConfig(actor_rate_penalty=c, actor_rate_l1=l1),
+        6,
+        [-0.5],
+        [0.5],
+        None,
+        "cpu",
+        control_period=DT,
     )
     b = _stepped_batch(128, 1)
     b[NEXT_STEP_OBSERVATION] = b["observation"] + 0.02 * torch.randn(128, 6)
@@ -50,7 +57,8 @@ def test_the_penalty_is_the_squared_rate_of_the_actors_command():
         now = agent.actor(TensorDict({"observation": b["observation"]}, [128]))["action"]
         later = agent.actor(TensorDict({"observation": b[NEXT_STEP_OBSERVATION]}, [128]))["action"]
         got = agent._rate_penalty(b)
-    want = c * (((later - now) / DT) ** 2).mean()
+    rate = (later - now) / DT
+    want = c * (rate.abs() if l1 else rate**2).mean()
     torch.testing.assert_close(got, want)
     assert float(got) > 0
 
@@ -124,6 +132,10 @@ def test_the_penalty_enters_the_stage_key_only_when_it_is_on():
     assert keys("algorithm.actor_rate_penalty=0") == off
     on = keys("algorithm.actor_rate_penalty=0.02")
     assert all(a != b for a, b in zip(on, off))  # every stage, the source one too
+    # the L1 price: off keeps every key, on changes them
+    assert keys("algorithm.actor_rate_penalty=0.02", "algorithm.actor_rate_l1=false") == on
+    l1 = keys("algorithm.actor_rate_penalty=0.02", "algorithm.actor_rate_l1=true")
+    assert all(a != b for a, b in zip(l1, on))
 
 
 @pytest.mark.slow

@@ -40,6 +40,7 @@ def stage_keys(*overrides) -> list[str]:
         (["+experiment=pf_source", "algorithm.noise=brown"], "algorithm.noise"),
         (["+experiment=pf_source", "algorithm.actor_average_rate=1"], "^algorithm.actor_average"),
         (["+experiment=pf_source", "algorithm.actor_rate_penalty=-1"], "^algorithm.actor_rate_pen"),
+        (["+experiment=pf_source", "algorithm.actor_rate_l1=true"], "^algorithm.actor_rate_l1: "),
         (["+experiment=pf_source", "budget.num_envs=0"], "budget.num_envs"),
         (["+experiment=pf_source", "env.random_speed=[1.5,0.5]"], "env.random_speed"),
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
@@ -62,7 +63,19 @@ def stage_keys(*overrides) -> list[str]:
             ["+experiment=formation", "curriculum.stages.2.select=best_converged"],
             "^curriculum.stages[2].select: best_converged judges path following",
         ),
+        (
+            ["+experiment=formation", "curriculum.stages.2.select=best_smooth"],
+            "^curriculum.stages[2].select: best_smooth judges path following",
+        ),
         (["+experiment=pf_source", "budget.validation_episodes=0"], "budget.validation_episodes"),
+        (
+            ["+experiment=pf_source", "budget.validation_min_converged=1.5"],
+            "^budget.validation_min_converged: is a fraction",
+        ),
+        (
+            ["+experiment=pf_source", "budget.validation_max_median_rmse=0"],
+            "^budget.validation_max_median_rmse: must be > 0",
+        ),
         (["+experiment=pf_source", "algorithm.hidden=[]"], "algorithm.hidden"),
         (["+experiment=pf_source", "algorithm.hidden=[64,0]"], "algorithm.hidden"),
         (["+experiment=pf_source", "algorithm.name=sac"], "algorithm.name"),
@@ -139,9 +152,16 @@ def test_stage_hash_covers_validation_only_when_it_selects():
     last = key()
     # select: last runs no validation: its keys cannot change the stage (and old caches stay valid)
     assert key("budget.validation_episodes=8") == last and key("budget.validation_seed=7") == last
+    assert key("budget.validation_min_converged=0.5", "budget.validation_max_median_rmse=1") == last
     best = key("curriculum.stages.0.select=best")
     assert (
         best != last and key("curriculum.stages.0.select=best", "budget.validation_seed=7") != best
+    )
+    smooth = key("curriculum.stages.0.select=best_smooth")
+    assert smooth not in (last, best)
+    assert (
+        key("curriculum.stages.0.select=best_smooth", "budget.validation_min_converged=0.5")
+        != smooth
     )
 
 
@@ -373,16 +393,43 @@ def test_best_converged_ranks_by_the_count_then_the_median():
     assert loop.best_validation()["frames"] == 2
 
 
-def test_best_converged_validates_on_held_out_episodes_only():
-    """The score of select: best_converged comes from the held-out episodes of
+def test_best_smooth_ranks_passing_policies_by_total_variation():
+    """select: best_smooth: a validation that meets the bar (30 of 32 converge, median <= 0.2 m)
+    beats every one that does not, the smoother of two passing ones wins, and those that miss
+    the bar rank as under best_converged."""
+    from types import SimpleNamespace
+
+    from usv_marl.live_eval import convergence_score
+    from usv_marl.stage_loop import LoopState
+
+    bar = SimpleNamespace(validation_min_converged=0.9375, validation_max_median_rmse=0.2)
+    score = lambda n, med, tv: convergence_score(n, med, tv, 32, bar)
+    assert convergence_score(30, 0.1, 2.0, 32) == [30, -0.1]  # no bar: best_converged's score
+    loop = LoopState()
+    loop.validations = [
+        {"frames": 1, "score": score(32, 0.05, 9.0)},  # the most converged, but rough
+        {"frames": 2, "score": score(31, 0.15, 2.5)},
+        {"frames": 3, "score": score(30, 0.19, 1.9)},  # the smoothest that passes
+        {"frames": 4, "score": score(29, 0.10, 0.5)},  # smoother, but misses the count
+        {"frames": 5, "score": score(32, 0.21, 0.5)},  # ... or the median
+        {"frames": 6, "score": score(30, 0.19, 1.9)},  # a tie keeps the earlier policy
+    ]
+    assert loop.best_validation()["frames"] == 3
+    loop.validations = [v for v in loop.validations if v["frames"] in (4, 5)]
+    assert loop.best_validation()["frames"] == 5  # none passes: the count, then the median
+
+
+@pytest.mark.parametrize("select", ["best_converged", "best_smooth"])
+def test_convergence_selection_validates_on_held_out_episodes_only(select):
+    """The score of select: best_converged and best_smooth comes from the held-out episodes of
     budget.validation_seed, never from the evaluation scenario (row 0 of the batch)."""
     from usv_marl.agents.actor_critic import ActorCriticAgent
-    from usv_marl.live_eval import validate_actor
+    from usv_marl.live_eval import convergence_score, validate_actor
 
     def score(*ov):
         c = train_cfg(
             "+experiment=pf_source",
-            "curriculum.stages.0.select=best_converged",
+            f"curriculum.stages.0.select={select}",
             "budget.validation_episodes=4",
             "scenario.duration=45",
             *ov,
@@ -390,13 +437,21 @@ def test_best_converged_validates_on_held_out_episodes_only():
         validate_train(c)
         torch.manual_seed(0)
         ag = ActorCriticAgent(c.algorithm, 6, [-0.5], [0.5], c.algorithm.pf_obs_scale)
-        return validate_actor(c, c.curriculum.stages[0], ag.actor)
+        return validate_actor(c, c.curriculum.stages[0], ag.actor), c.budget
 
-    v = score()
-    assert set(v) == {"converged", "rmse_after_25s_median", "score"}
-    assert 0 <= v["converged"] <= 4 and v["score"] == [v["converged"], -v["rmse_after_25s_median"]]
-    assert score("scenario.initial_pose=[0,-30,45]") == v  # the scenario plays no part
-    assert score("budget.validation_seed=5") != v  # the episodes do
+    v, budget = score()
+    assert set(v) == {
+        "converged",
+        "rmse_after_25s_median",
+        "command_total_variation_median",
+        "score",
+    }
+    n, med, tv = v["converged"], v["rmse_after_25s_median"], v["command_total_variation_median"]
+    assert 0 <= n <= 4 and tv > 0
+    bar = budget if select == "best_smooth" else None
+    assert v["score"] == convergence_score(n, med, tv, 4, bar)
+    assert score("scenario.initial_pose=[0,-30,45]")[0] == v  # the scenario plays no part
+    assert score("budget.validation_seed=5")[0] != v  # the episodes do
 
 
 def test_stage_artifacts_and_cache(short_run, capsys):

@@ -455,6 +455,10 @@ class AlgorithmConfig:
     # reward's c r_d_dot^2), in every stage (ActorCriticAgent; not in the letter, docs/training.md);
     # 0: off
     actor_rate_penalty: float = 0.0
+    # true: that term prices the rate's absolute value, c_a |pi(s') - pi(s)| / dt, the total
+    # variation of the command that docs/model.md's command_total_variation sums, in place of its
+    # square (not in the letter; docs/training.md); false: the square
+    actor_rate_l1: bool = False
     # each actor step also pays actor_spatial_penalty * mean(((pi(s) - pi(s + eps)) / half)^2),
     # eps ~ N(0, (actor_spatial_sigma * scale)^2) per input (scale: the input's obs scale), the
     # action's gap in half-ranges between nearby observations: CAPS's spatial smoothness (Mysore
@@ -488,6 +492,10 @@ class BudgetConfig:
     validation_every_frames: int = MISSING
     validation_episodes: int = MISSING
     validation_seed: int = MISSING
+    # select: best_smooth: a validation passes when at least this fraction of its episodes
+    # converge and their median RMSE after 25 s is at most this (m)
+    validation_min_converged: float = MISSING
+    validation_max_median_rmse: float = MISSING
 
 
 @dataclass
@@ -536,7 +544,7 @@ class RewardConfig:
     sigma_y: float = 1.0
 
 
-SELECT = ("last", "best", "best_converged")
+SELECT = ("last", "best", "best_converged", "best_smooth")
 
 
 @dataclass
@@ -551,8 +559,10 @@ class StageConfig:
     # which of the stage's policies it hands on (and exports): "last"; "best", the one with the
     # highest return on the budget's held-out validation episodes (drawn from cfg.env, never the
     # evaluation scenario); "best_converged" (path following), the one under which most of those
-    # episodes converge (|y_e| < 0.5 m held from 40 s), then the lower median RMSE after 25 s; the
-    # test scenarios play no part in the choice (SELECT)
+    # episodes converge (|y_e| < 0.5 m held from 40 s), then the lower median RMSE after 25 s;
+    # "best_smooth" (path following), of the policies that meet the budget's validation bar
+    # (validation_min_converged, validation_max_median_rmse) the one with the lowest median total
+    # variation of r_d, else best_converged's choice; the test scenarios play no part (SELECT)
     select: str = "last"
     # this stage's changes to the training distribution (keys of env, e.g. random_route); {}: env
     env: dict = field(default_factory=dict)
@@ -1071,6 +1081,11 @@ def validate_train(c) -> None:
     ):
         check(a[k] >= 0, f"algorithm.{k}", f"must be >= 0, got {a[k]}")
     check(
+        not a.actor_rate_l1 or a.actor_rate_penalty > 0,
+        "algorithm.actor_rate_l1",
+        "prices the actor's rate term, which is off: set algorithm.actor_rate_penalty > 0",
+    )
+    check(
         a.prior_k_chi is None or a.prior_k_chi > 0,
         "algorithm.prior_k_chi",
         f"must be null or > 0 (1/s), got {a.prior_k_chi}",
@@ -1131,6 +1146,16 @@ def validate_train(c) -> None:
     ):
         check(getattr(b, k) > 0, f"budget.{k}", f"must be > 0, got {getattr(b, k)}")
     check(
+        0 <= b.validation_min_converged <= 1,
+        "budget.validation_min_converged",
+        f"is a fraction of the validation episodes, in [0, 1], got {b.validation_min_converged}",
+    )
+    check(
+        b.validation_max_median_rmse > 0,
+        "budget.validation_max_median_rmse",
+        f"must be > 0 (m), got {b.validation_max_median_rmse}",
+    )
+    check(
         len(c.curriculum.stages) > 0,
         "curriculum.stages",
         "is empty: choose an experiment, e.g. +experiment=pf_target",
@@ -1148,9 +1173,9 @@ def validate_train(c) -> None:
             f"must be one of {', '.join(SELECT)}, got {st.select!r}",
         )
         check(
-            st.select != "best_converged" or st.task == "path_following",
+            st.select not in ("best_converged", "best_smooth") or st.task == "path_following",
             f"{key}.select",
-            f"best_converged judges path following, not a {st.task} stage",
+            f"{st.select} judges path following, not a {st.task} stage",
         )
         if st.init_from is not None and not str(st.init_from).endswith(".pt"):
             check(

@@ -105,6 +105,7 @@ class PFLiveEval:
             out.update(
                 episodes_converged_fraction=d["converged_fraction"],
                 episodes_rmse_after_25s_median=d["rmse_after_25s_median"],
+                episodes_command_total_variation_median=d["command_total_variation_median"],
             )
         return out
 
@@ -155,11 +156,17 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
       after 25 s (logged, not used to choose).
     * ``select: best_converged`` (path following): the episodes run as the live evaluation's
       (at rest on long paths, for the scenario's duration; ``PFLiveEval`` with the validation's
-      seed and count); returns how many converge (|y_e| < 0.5 m held from 40 s) and their median
-      RMSE after 25 s, and scores by the count, then the lower median.
+      seed and count); returns how many converge (|y_e| < 0.5 m held from 40 s), their median
+      RMSE after 25 s and their median command total variation, and scores by the count, then
+      the lower median RMSE.
+    * ``select: best_smooth`` (path following): the same episodes and figures. A validation
+      *passes* when at least ``budget.validation_min_converged`` of the episodes converge and
+      their median RMSE after 25 s is at most ``budget.validation_max_median_rmse``; every
+      passing policy scores above every other, and among them the lower median total variation
+      of r_d scores higher. The others score as under ``best_converged``.
     """
-    if stage.select == "best_converged":
-        return _validate_convergence(cfg, actor)
+    if stage.select in ("best_converged", "best_smooth"):
+        return _validate_convergence(cfg, actor, smooth=stage.select == "best_smooth")
     cfg = with_stage(cfg, stage)
     g, b = TASK_GROUP[stage.task], cfg.budget
     E = int(b.validation_episodes)
@@ -193,17 +200,36 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     return out
 
 
-def _validate_convergence(cfg, actor) -> dict:
+def _validate_convergence(cfg, actor, smooth: bool) -> dict:
     b = cfg.budget
     held_out = OmegaConf.merge(
         cfg,
         {"live_eval": {"episodes": int(b.validation_episodes), "seed": int(b.validation_seed)}},
     )
     d = PFLiveEval(held_out)(actor)  # row 0 (the scenario) plays no part in the score
-    n = int(round(d["episodes_converged_fraction"] * int(b.validation_episodes)))
+    E = int(b.validation_episodes)
+    n = int(round(d["episodes_converged_fraction"] * E))
     median = float(d["episodes_rmse_after_25s_median"])
+    tv = float(d["episodes_command_total_variation_median"])
+    score = convergence_score(n, median, tv, E, b if smooth else None)
     return {
         "converged": n,
         "rmse_after_25s_median": median,
-        "score": [n, -median],
+        "command_total_variation_median": tv,
+        "score": score,
     }
+
+
+def convergence_score(n: int, median: float, tv: float, episodes: int, bar=None) -> list:
+    """The score of one validation (higher is better; ``LoopState.best_validation``): the count
+    ``n`` of the ``episodes`` that converge, then the lower median RMSE after 25 s ``median``
+    (``best_converged``). With ``bar`` (the budget, ``best_smooth``) a validation that meets its
+    bar (``validation_min_converged`` of the episodes, ``validation_max_median_rmse``) scores
+    above every other, and among those the lower median total variation ``tv`` scores higher."""
+    score = [n, -median]
+    if bar is None:
+        return score
+    passes = (
+        n >= bar.validation_min_converged * episodes and median <= bar.validation_max_median_rmse
+    )
+    return [1, -tv] if passes else [0, *score]

@@ -85,8 +85,9 @@ def pf_episodes_summary(
     """Per-episode metrics (``pf_metrics`` of every vessel of a batched ``simulate_pf``) and
     their summary: how many converge (|y_e| < ``band`` held from ``by`` seconds or earlier to
     the end, the generalisation tests' criterion), the median and 90th percentile of the y_e
-    RMSE after 25 s, and how many end more than ``far`` metres (``far``) and more than ``runaway``
-    metres (``runaway``) off the path."""
+    RMSE after 25 s, the median of the episodes' ``command_total_variation``, and how many end
+    more than ``far`` metres (``far``) and more than ``runaway`` metres (``runaway``) off the
+    path."""
     n = series["y_e"].shape[1]
     per = [pf_metrics(take(series, i), dt) for i in range(n)]
     settle = [settling_time(series["t"][:, i], series["y_e"][:, i], band) for i in range(n)]
@@ -110,6 +111,9 @@ def pf_episodes_summary(
         if rmse.size
         else None,  # None: runs of 25 s or less
         "rmse_after_25s_p90": float(np.percentile(rmse, 90)) if rmse.size else None,
+        "command_total_variation_median": float(
+            np.median([m["command_total_variation"] for m in per])
+        ),
         "far": int(sum(abs(m["final_cross_track_m"]) > far for m in per)),
         "runaway": int(sum(abs(m["final_cross_track_m"]) > runaway for m in per)),
         "per_episode": [

@@ -91,6 +91,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
     ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
+    ("algorithm", "actor_rate_l1"): {"algorithm": ("actor_rate_l1",)},
     ("algorithm", "actor_spatial_penalty"): {
         "algorithm": ("actor_spatial_penalty", "actor_spatial_sigma")
     },
@@ -101,7 +102,13 @@ _ONLY_WHEN_ON = {
 }
 
 # budget keys that only matter to a stage with select: best
-_VALIDATION = ("validation_every_frames", "validation_episodes", "validation_seed")
+_VALIDATION = (
+    "validation_every_frames",
+    "validation_episodes",
+    "validation_seed",
+    "validation_min_converged",
+    "validation_max_median_rmse",
+)
 
 
 def stage_key(cfg, stage, parent_key: str | None) -> str:

@@ -20,3 +20,5 @@ checkpoint_every_frames: 10000
 validation_every_frames: 7500   # stages with select: best: held-out validation episodes
 validation_episodes: 32
 validation_seed: 1000003        # the validation episodes' own seed (never a training seed)
+validation_min_converged: 0.9375   # select: best_smooth passes a policy when >= this fraction converge (the issue's 60 of 64)
+validation_max_median_rmse: 0.2    # m, and their median RMSE after 25 s is at most this

@@ -18,3 +18,5 @@ checkpoint_every_frames: 100000
 validation_every_frames: 100000
 validation_episodes: 32
 validation_seed: 1000003
+validation_min_converged: 0.9375   # select: best_smooth passes a policy when >= this fraction converge (the issue's 60 of 64)
+validation_max_median_rmse: 0.2    # m, and their median RMSE after 25 s is at most this

@@ -563,11 +563,15 @@ class ActorCriticAgent:
         reward's rate term -c r_d_dot^2 for the actor's own next command, differentiated through
         the actor. The critic cannot price that term, since X_PF does not carry the previous
         command; here the actor sees it directly, in the reward's units, added to the TorchRL
-        actor loss (-Q). In the spirit of CAPS's temporal smoothness (Mysore et al. 2021)."""
+        actor loss (-Q). In the spirit of CAPS's temporal smoothness (Mysore et al. 2021).
+        With ``algorithm.actor_rate_l1``, c_a mean(|pi(s') - pi(s)| / dt): the same gradient at
+        every rate, so small slow changes of the command, which the square prices at almost
+        nothing, pay as much per unit as the large ones (the command's total variation)."""
         obs = torch.cat((batch[self.actor.in_keys[0]], batch[NEXT_STEP_OBSERVATION]))
         now, later = self._act(obs).chunk(2)
         rate = (later - now) / self.control_period
-        return self.cfg.actor_rate_penalty * rate.pow(2).sum(-1).mean()
+        price = rate.abs() if self.cfg.actor_rate_l1 else rate.pow(2)
+        return self.cfg.actor_rate_penalty * price.sum(-1).mean()
 
     def _act(self, obs: Tensor) -> Tensor:
         """The actor's action for a batch of observations, with the loss's own actor parameters:
