@@ -225,7 +225,8 @@ def test_pretrained_script_ships_an_ensemble_a_selection_or_one_seed(tmp_path):
     conv = ship("ship4", *letter, "--select", "converged", "--seeds", "0", "1", "--reuse")
     ccard, cck = json.loads(conv.with_suffix(".json").read_text()), safe_load(conv)
     cs = {m["seed"]: tuple(m["validation_converged"]["score"]) for m in ccard["members"]}
-    assert all(len(m["validation_converged"]) == 3 for m in ccard["members"])
+    keys = {"converged", "rmse_after_25s_median", "command_total_variation_median", "score"}
+    assert all(set(m["validation_converged"]) == keys for m in ccard["members"])
     assert cck["kind"] == "actor" and ccard["selected_seed"] == max(cs, key=cs.get)
     # the defaults, as make pretrained runs them: seed 0 of the guided recipe (guided_pf, its
     # jump-start from CLOS shortened and the update eager here), shipped as one plain actor of
