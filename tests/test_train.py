@@ -949,3 +949,34 @@ def test_a_stage_hands_on_the_actor_average(tmp_path):
     tgt_online = torch.load(d / "actor_online.pt", weights_only=True)["actor"]
     gap = lambda a: sum(float((a[k] - src[k]).pow(2).sum()) for k in src)
     assert 0 < gap(tgt_avg) < gap(tgt_online)
+
+
+def test_ou_noise_restarts_where_an_episode_starts(tmp_path):
+    """algorithm.noise=ou: the loop gives TorchRL's OU module the is_init flag (as InitTracker
+    would), so its process restarts at every episode start, and it warns of nothing. Before the
+    flag, the process of an env ran on across every reset in which all envs ended together."""
+    import warnings
+
+    from usv_marl.stage_loop import IS_INIT, StageRun
+
+    c = train_cfg(
+        "+experiment=pf_source",
+        "algorithm.noise=ou",
+        "budget.num_envs=3",
+        "budget.n_step=1",
+        "budget.init_random_frames=0",
+        "env.max_steps=4",
+        "live_eval.episodes=0",
+        "progress=false",
+    )
+    validate_train(c)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # TorchRL's warning of a missing is_init
+        run = StageRun.start(c, c.curriculum.stages[0], tmp_path, None, None, None)
+        td, g, seen = run.td, run.group, []
+        for _ in range(10):
+            td, td_next = run.collect(td)
+            seen.append(td[g, "_ou_steps"].reshape(-1).tolist())
+            assert torch.equal(td_next[g, IS_INIT], td["next", g, "done"])
+            td = td_next
+    assert seen == [[k % 4 + 1] * 3 for k in range(10)]  # 1, 2, 3, 4, then 1 again

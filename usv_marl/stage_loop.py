@@ -433,6 +433,10 @@ def train_stage(
     return run.finish()
 
 
+# the flag of a group's entries at the first step of an episode (TorchRL's InitTracker key)
+IS_INIT = "is_init"
+
+
 @dataclass
 class StageRun:
     """Everything one stage's loop works on: the setup (env, agent, buffer), the loop's
@@ -530,6 +534,8 @@ class StageRun:
         every env (finished episodes are reset in the second td), store the transitions."""
         tic = time.perf_counter()
         su, g, loop = self.su, self.group, self.loop
+        if IS_INIT not in td[g].keys():  # the first step of the stage, or of a resumed one
+            td[g, IS_INIT] = torch.ones_like(td[g, "done"])
         with torch.no_grad():
             if loop.frames < su.random_frames and su.prior is not None:  # the law plus noise
                 obs = td[g].exclude("action")
@@ -540,6 +546,9 @@ class StageRun:
                 td[g] = su.agent.explore(td[g].exclude("action"))
             zero_other_groups(su.env, td, g)
         td, td_next = su.env.step_and_maybe_reset(td)
+        # where an episode starts next step, an exploration process with a state (TorchRL's OU
+        # noise) starts afresh: the "is_init" flag that TorchRL's InitTracker would write
+        td_next[g, IS_INIT] = td["next", g, "done"].clone()
         tr = su.nstep.push(group_transitions(td, g, su.critic_inputs, su.basis))
         if tr is not None and tr.numel():
             su.rb.extend(tr)
