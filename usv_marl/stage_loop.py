@@ -500,6 +500,11 @@ class StageRun:
                 "(resume=false starts over)",
                 file=sys.stderr,
             )
+        # the stage's first step starts every exploration process afresh (a resumed run's td
+        # carries the flag it was saved with)
+        g = TASK_GROUP[stage.task]
+        if IS_INIT not in td[g].keys():
+            td[g, IS_INIT] = torch.ones_like(td[g, "done"])
         if board is not None:
             board.start(loop.frames if resumed else None)
         bar = tqdm(
@@ -534,8 +539,6 @@ class StageRun:
         every env (finished episodes are reset in the second td), store the transitions."""
         tic = time.perf_counter()
         su, g, loop = self.su, self.group, self.loop
-        if IS_INIT not in td[g].keys():  # the first step of the stage, or of a resumed one
-            td[g, IS_INIT] = torch.ones_like(td[g, "done"])
         with torch.no_grad():
             if loop.frames < su.random_frames and su.prior is not None:  # the law plus noise
                 obs = td[g].exclude("action")
