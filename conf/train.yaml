@@ -62,6 +62,7 @@ env:
   random_psi_deg: [-45.0, 45.0]       # initial heading relative to the path, deg
   random_path_angle_deg: [-180.0, 180.0]
   random_time_offset: [0.0, 600.0]    # phase of omega(t), s
+  random_disturbance_scale: null      # [low, high]: a factor on omega(t)'s amplitude per episode (not in the letter)
   random_start_delay: null            # path following: [low, high] s at rest (u_d = 0) first, then the speed (not in the letter)
   disturbance: true
   uncertainty: true

@@ -646,7 +646,17 @@ def test_the_traced_step_matches_eager_and_is_one_graph(kw):
 
     def step_args(task, a):
         c = task.core
-        return (c.state, c.ctrl, c.steps, c.time_offset, task.carry, task.scen, a, True)
+        return (
+            c.state,
+            c.ctrl,
+            c.steps,
+            c.time_offset,
+            c.disturbance_gain,
+            task.carry,
+            task.scen,
+            a,
+            True,
+        )
 
     eager = FleetTask(FleetConfig(**kw), num_envs=3)
     comp = FleetTask(FleetConfig(**kw, sim={"compile": True}), num_envs=3)

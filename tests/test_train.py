@@ -46,6 +46,8 @@ def stage_keys(*overrides) -> list[str]:
         (["+experiment=pf_source", "env.random_path_length=[0,50]"], "env.random_path_length"),
         (["+experiment=pf_source", "env.random_start_delay=[5,1]"], "^env.random_start_delay"),
         (["+experiment=pf_source", "env.random_start_delay=[-1,1]"], "^env.random_start_delay"),
+        (["+experiment=pf_source", "env.random_disturbance_scale=[2,1]"], "^env.random_disturb"),
+        (["+experiment=pf_source", "env.random_disturbance_scale=[-1,1]"], "^env.random_disturb"),
         (["+experiment=formation", "env.heading_hold_speed=0"], "^env.heading_hold_speed"),
         (
             ["+experiment=formation", "eval_formation.heading_hold_speed=-1"],

@@ -513,6 +513,9 @@ class TrainEnvConfig:
     random_psi_deg: list = MISSING
     random_path_angle_deg: list = MISSING
     random_time_offset: list = MISSING  # phase of omega(t), s
+    # a factor k_w on omega(t)'s amplitude per episode, drawn in [low, high] (not in the letter;
+    # docs/training.md); null: the scenario's amplitude (k_w = 1)
+    random_disturbance_scale: list | None = MISSING
     # path following: u_d = 0 for a delay drawn in [low, high] s at the start of each episode,
     # then the episode's speed (not in the letter; docs/training.md); null: off
     random_start_delay: list | None = MISSING
@@ -1270,6 +1273,13 @@ def validate_train_env(e, key: str = "env", task: str = "path_following") -> Non
         )
     check(e.random_speed[0] >= 0, f"{key}.random_speed", "speeds must be >= 0")
     _check_heading_hold(e.get("heading_hold_speed"), f"{key}.heading_hold_speed")
+    if e.get("random_disturbance_scale") is not None:
+        v = list(e.random_disturbance_scale)
+        check(
+            len(v) == 2 and 0 <= v[0] <= v[1] and math.isfinite(v[1]),
+            f"{key}.random_disturbance_scale",
+            f"must be null or [low, high] with 0 <= low <= high (a factor on omega's amplitude), got {v}",
+        )
     if e.random_start_delay is not None:
         v = list(e.random_start_delay)
         check(

@@ -79,6 +79,8 @@ class FleetCore:
         self.ctrl = self.controller.init_state(self.batch_shape, self.device, self.dtype)
         self.steps = torch.zeros(self.batch_shape, device=self.device, dtype=torch.int64)
         self.time_offset = torch.zeros(self.batch_shape, device=self.device, dtype=self.dtype)
+        # k_w, each vessel's factor on omega's amplitude (ExternalForces.gain)
+        self.disturbance_gain = torch.ones(self.batch_shape, device=self.device, dtype=self.dtype)
         self._fn = (
             Compiled(self._checked_step, "sim.compile", dynamic=False)
             if self.compile
@@ -91,27 +93,41 @@ class FleetCore:
         """Time since each vessel's last reset, s (exact multiples of dt)."""
         return self.steps.to(self.dtype) * self.dt
 
-    def closed_loop(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
+    def closed_loop(
+        self,
+        s: VesselState,
+        c,
+        t: Tensor,
+        t0: Tensor,
+        u_d: Tensor,
+        r_d: Tensor,
+        k_w: Tensor | float = 1.0,
+    ):
         """One control period as a pure function of the state: the controller's torques for
-        (u_d, r_d), saturation, disturbance and uncertainty at time t (+ offset t0), and the
-        integration of eq. (1); returns (state, controller state, info). Nothing is stored."""
+        (u_d, r_d), saturation, disturbance (its amplitude times k_w) and uncertainty at time t
+        (+ offset t0), and the integration of eq. (1); returns (state, controller state, info).
+        Nothing is stored."""
         tau_u_cmd, tau_r_cmd, c = self.controller.step(c, s, u_d, r_d, self.dt)
         tau_u = saturate(tau_u_cmd, self.tau_u_max)
         tau_r = saturate(tau_r_cmd, self.tau_r_max)
-        ext = self.forces.with_offset(t0) if self.forces.active else None
+        ext = self.forces.drawn(t0, k_w) if self.forces.active else None
         s = integrate(self.vessel, s, t, self.dt, tau_u, tau_r, ext, self.substeps, self.method)
         return s, c, StepInfo(tau_u_cmd, tau_r_cmd, tau_u, tau_r)
 
-    def _checked_step(self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor):
+    def _checked_step(
+        self, s: VesselState, c, t: Tensor, t0: Tensor, u_d: Tensor, r_d: Tensor, k_w=1.0
+    ):
         """``closed_loop`` and, with ``check_finite``, its ``all_finite`` flag (None without)."""
-        s, c, info = self.closed_loop(s, c, t, t0, u_d, r_d)
+        s, c, info = self.closed_loop(s, c, t, t0, u_d, r_d, k_w)
         return s, c, info, all_finite(s) if self.check_finite else None
 
     def step(self, u_d: Tensor, r_d: Tensor) -> StepInfo:
         """Advance every vessel by dt under commands u_d (m/s) and r_d (rad/s)."""
         u_d = torch.as_tensor(u_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
         r_d = torch.as_tensor(r_d, device=self.device, dtype=self.dtype).expand(self.batch_shape)
-        s, c, info, finite = self._fn(self.state, self.ctrl, self.t, self.time_offset, u_d, r_d)
+        s, c, info, finite = self._fn(
+            self.state, self.ctrl, self.t, self.time_offset, u_d, r_d, self.disturbance_gain
+        )
         self.commit(s, c, commands=(u_d, r_d), finite=finite)
         return info
 
@@ -172,25 +188,29 @@ class FleetCore:
         r: Tensor | float = 0.0,
         mask: Tensor | None = None,
         time_offset: Tensor | float = 0.0,
+        disturbance_gain: Tensor | float = 1.0,
     ) -> None:
         """Put vessels at pose (x, y, psi) with velocities (u, v, r), t = 0 and a fresh
-        controller. With ``mask`` (bool, batch shape) only those vessels are reset."""
+        controller, with omega's phase ``time_offset`` (s) and amplitude factor
+        ``disturbance_gain``. With ``mask`` (bool, batch shape) only those vessels are reset."""
         full = lambda a: torch.as_tensor(a, device=self.device, dtype=self.dtype).expand(
             self.batch_shape
         )
         new = VesselState(*(full(a).clone() for a in (x, y, psi, u, v, r)))
         fresh = self.controller.init_state(self.batch_shape, self.device, self.dtype)
-        t0 = full(time_offset)
+        t0, k_w = full(time_offset), full(disturbance_gain)
         if mask is None:
             self.state, self.ctrl = new, fresh
             self.steps = torch.zeros_like(self.steps)
             self.time_offset = t0.clone()
+            self.disturbance_gain = k_w.clone()
         else:
             mask = mask.to(self.device).expand(self.batch_shape)
             self.state = self.state.where(mask, new)
             self.ctrl = self.controller.reset_state(self.ctrl, mask, fresh)
             self.steps = torch.where(mask, torch.zeros_like(self.steps), self.steps)
             self.time_offset = torch.where(mask, t0, self.time_offset)
+            self.disturbance_gain = torch.where(mask, k_w, self.disturbance_gain)
 
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}

@@ -31,10 +31,12 @@ def omega_earth(t: Tensor) -> tuple[Tensor, Tensor]:
 
 @dataclass
 class ExternalForces:
-    """d = J(psi)^T omega(t + t0) * scale_w + Delta(eta, nu) * scale_d (an ``ExternalForce``).
+    """d = J(psi)^T omega(t + t0) * scale_w * k_w + Delta(eta, nu) * scale_d (an ``ExternalForce``).
 
     ``time_offset`` t0 is a tensor broadcastable to the batch: a per-vehicle random phase
-    during training, a scalar time offset in evaluation.
+    during training, a scalar time offset in evaluation. ``gain`` k_w is a per-vehicle factor
+    on omega's amplitude, broadcastable the same way: a random amplitude per training episode
+    (``random_disturbance_scale``, not in the letter), 1 otherwise.
     """
 
     disturbance: bool = True
@@ -42,26 +44,30 @@ class ExternalForces:
     uncertainty: bool = True
     uncertainty_scale: float = 1.0
     time_offset: Tensor | float = 0.0
+    gain: Tensor | float = 1.0
 
     @property
     def active(self) -> bool:
         return self.disturbance or self.uncertainty
 
-    def with_offset(self, time_offset: Tensor | float) -> ExternalForces:
+    def drawn(self, time_offset: Tensor | float, gain: Tensor | float = 1.0) -> ExternalForces:
+        """These forces with each vehicle's own phase t0 and amplitude factor k_w."""
         return ExternalForces(
             self.disturbance,
             self.disturbance_scale,
             self.uncertainty,
             self.uncertainty_scale,
             time_offset,
+            gain,
         )
 
     def earth(self, t: Tensor):
-        """omega(t + t0) (north, east), scaled; None when the disturbance is off."""
+        """omega(t + t0) (north, east), scaled by scale_w k_w; None when the disturbance is off."""
         if not self.disturbance:
             return None
         w_n, w_e = omega_earth(t + self.time_offset)
-        return self.disturbance_scale * w_n, self.disturbance_scale * w_e
+        k = self.disturbance_scale * self.gain
+        return k * w_n, k * w_e
 
     def body(self, s: VesselState, c: Tensor, sn: Tensor, w) -> BodyForce:
         """Body-frame force: J(psi)^T omega plus Delta(eta, nu)."""

@@ -75,6 +75,9 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
         disturbance=bool(e.disturbance),
         uncertainty=bool(e.uncertainty),
         random_time_offset=tuple(e.random_time_offset),
+        random_disturbance_scale=None
+        if e.get("random_disturbance_scale") is None
+        else tuple(e.random_disturbance_scale),
         **routed,
     )
     if task == "path_following":

@@ -85,6 +85,7 @@ _ONLY_WHEN_ON = {
     ("env", "pf_integral"): {"env": ("pf_integral",), "algorithm": ("pf_int_scale",)},
     ("env", "random_route"): {"env": ("random_route", "acceptance_radius")},
     ("env", "random_start_delay"): {"env": ("random_start_delay",)},
+    ("env", "random_disturbance_scale"): {"env": ("random_disturbance_scale",)},
     ("env", "heading_hold_speed"): {"env": ("heading_hold_speed",)},
     ("eval_formation", "heading_hold_speed"): {"eval_formation": ("heading_hold_speed",)},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},

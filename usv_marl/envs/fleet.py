@@ -177,6 +177,9 @@ class FleetConfig:
     random_psi_deg: tuple | None = None  # (lo, hi) deg, added to initial_psi_deg
     random_path_angle_deg: tuple | None = None  # (lo, hi) deg, rotates the whole scenario
     random_time_offset: tuple | None = None  # (lo, hi) s, phase of omega(t)
+    # (lo, hi), a factor k_w on omega(t)'s amplitude per episode, shared by its vessels (not in
+    # the letter; docs/envs.md); None: k_w = 1
+    random_disturbance_scale: tuple | None = None
     # (lo, hi) m, added to each follower's start_along (formation)
     random_start_along: tuple | None = None
     # (lo, hi) m, length of the path: x_e starts at -L (path following)
@@ -306,6 +309,14 @@ class FleetConfig:
                     f"path-following task, got {self.random_start_delay!r} ({self.task})"
                 )
             self.random_start_delay = d
+        if self.random_disturbance_scale is not None:
+            k = tuple(float(v) for v in self.random_disturbance_scale)
+            if len(k) != 2 or not (0.0 <= k[0] <= k[1] and math.isfinite(k[1])):
+                raise ValueError(
+                    "random_disturbance_scale: (low, high) with 0 <= low <= high, a factor on "
+                    f"omega(t)'s amplitude, got {self.random_disturbance_scale!r}"
+                )
+            self.random_disturbance_scale = k
         if self.heading_hold_speed is not None:
             h = float(self.heading_hold_speed)
             if not (math.isfinite(h) and h > 0) or self.task != "formation":
@@ -664,6 +675,8 @@ class FleetTask:
             d_al[:, 0] = 0.0  # the leader starts at its path's start
             along = along + cast(d_al)
         delay = cast(self._uniform(cfg.random_start_delay, 0.0, E))
+        # drawn last, so that the other draws do not move when it is switched on
+        k_w = cast(self._uniform(cfg.random_disturbance_scale, 1.0, E))
         y_e0 = y0 + dy[:, None]
         x = start[..., 0] + along * cg - y_e0 * sg
         y = start[..., 1] + along * sg + y_e0 * cg
@@ -693,12 +706,24 @@ class FleetTask:
             ).reshape(E, 1)
         carry0 = self._fresh_carry()
         if mask is None or self.scen is None:
-            self.core.reset(x, y, psi, u, 0.0, 0.0, time_offset=toff[:, None])
+            self.core.reset(
+                x, y, psi, u, 0.0, 0.0, time_offset=toff[:, None], disturbance_gain=k_w[:, None]
+            )
             self.scen, self.carry = scen, carry0
         else:
             m = mask.to(self.device).reshape(E)
             ma = m[:, None].expand(E, A)
-            self.core.reset(x, y, psi, u, 0.0, 0.0, mask=ma, time_offset=toff[:, None])
+            self.core.reset(
+                x,
+                y,
+                psi,
+                u,
+                0.0,
+                0.0,
+                mask=ma,
+                time_offset=toff[:, None],
+                disturbance_gain=k_w[:, None],
+            )
             self.scen = _where(m, scen, self.scen)
             self.carry = Carry(
                 reset_guidance_state(self.carry.gs, ma),
@@ -895,6 +920,7 @@ class FleetTask:
             core.ctrl,
             core.steps,
             core.time_offset,
+            core.disturbance_gain,
             self.carry,
             self.scen,
             action,
@@ -915,6 +941,7 @@ class FleetTask:
         ctrl,
         steps: Tensor,
         t0: Tensor,
+        k_w: Tensor,
         carry: Carry,
         scen: Scenario,
         action: Tensor,
@@ -935,7 +962,7 @@ class FleetTask:
         core = self.core
         t = steps.to(self.dtype) * self.dt  # = core.t
         u_d, r_d, gs, leaving, still = self._pre(st, t, carry, scen, action)
-        s, c, info = core.closed_loop(st, ctrl, t, t0, u_d, r_d)
+        s, c, info = core.closed_loop(st, ctrl, t, t0, u_d, r_d, k_w)
         if self.station_keeping is not None:  # what eq. (1)'s nominal model left unexplained
             d = force_residual(core.vessel, st, s, info.tau_u, info.tau_r, self.dt)
             carry = carry._replace(
@@ -1135,6 +1162,7 @@ class FleetTask:
                 "ctrl": _pack(core.ctrl),
                 "steps": core.steps,
                 "time_offset": core.time_offset,
+                "disturbance_gain": core.disturbance_gain,
             },
             "generator": self.generator.get_state(),
         }
@@ -1153,6 +1181,10 @@ class FleetTask:
         core.ctrl = _unpack(d["core"]["ctrl"], core.ctrl)
         core.steps = _unpack(d["core"]["steps"], core.steps)
         core.time_offset = _unpack(d["core"]["time_offset"], core.time_offset)
+        if "disturbance_gain" in d["core"]:  # saved before the gain existed: k_w = 1
+            core.disturbance_gain = _unpack(d["core"]["disturbance_gain"], core.disturbance_gain)
+        else:
+            core.disturbance_gain = torch.ones_like(core.time_offset)
         self.generator.set_state(d["generator"])
         for k in ("scen", "carry", "out", "communication_events", "last_command"):
             if k in d:
@@ -1174,8 +1206,9 @@ class FleetTask:
     def initial_conditions(self, agent: int = 0) -> dict:
         """What the last reset drew for ``agent`` of every episode (call it right after the
         reset: the pose is the current one): its path's ``start`` and ``end`` (E, 2; of the
-        first leg on a route), its ``pose`` (x, y, psi), each (E,), its ``speed`` u_d (E,) and
-        ``time_offset``, the phase of omega(t) (E,)."""
+        first leg on a route), its ``pose`` (x, y, psi), each (E,), its ``speed`` u_d (E,),
+        ``time_offset``, the phase of omega(t) (E,), and ``disturbance_gain``, the factor k_w on
+        its amplitude (E,)."""
         sc, st = self.scen, self.core.state
         return {
             "start": sc.start[:, agent],
@@ -1183,6 +1216,7 @@ class FleetTask:
             "pose": (st.x[:, agent], st.y[:, agent], st.psi[:, agent]),
             "speed": sc.speed,
             "time_offset": self.core.time_offset[:, agent],
+            "disturbance_gain": self.core.disturbance_gain[:, agent],
         }
 
     def reward_part_names(self, group: str) -> tuple[str, ...]:
