@@ -19,6 +19,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
+from usv_marl.disturbance import gain_range_error
 from usv_marl.rewards import sigma_y_error
 from usv_marl.vessel import CyberShip2
 
@@ -1274,12 +1275,8 @@ def validate_train_env(e, key: str = "env", task: str = "path_following") -> Non
     check(e.random_speed[0] >= 0, f"{key}.random_speed", "speeds must be >= 0")
     _check_heading_hold(e.get("heading_hold_speed"), f"{key}.heading_hold_speed")
     if e.get("random_disturbance_scale") is not None:
-        v = list(e.random_disturbance_scale)
-        check(
-            len(v) == 2 and 0 <= v[0] <= v[1] and math.isfinite(v[1]),
-            f"{key}.random_disturbance_scale",
-            f"must be null or [low, high] with 0 <= low <= high (a factor on omega's amplitude), got {v}",
-        )
+        bad_gain = gain_range_error(e.random_disturbance_scale)
+        check(bad_gain is None, f"{key}.random_disturbance_scale", str(bad_gain))
     if e.random_start_delay is not None:
         v = list(e.random_start_delay)
         check(

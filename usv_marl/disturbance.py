@@ -14,6 +14,7 @@ The controller never sees either: it only uses the nominal model and measured nu
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -27,6 +28,16 @@ def omega_earth(t: Tensor) -> tuple[Tensor, Tensor]:
     w_n = 0.6 * torch.sin(0.7 * t) + 1.8 * torch.cos(0.05 * t) - 2.0
     w_e = 1.5 * torch.sin(0.06 * t) + 0.4 * torch.cos(0.6 * t) - 3.0
     return w_n, w_e
+
+
+def gain_range_error(v) -> str | None:
+    """Why ``v`` cannot be the [low, high] range of the amplitude factor k_w
+    (``random_disturbance_scale``; one line), or None: the check the training config and the
+    envs share."""
+    v = [float(x) for x in v]
+    if len(v) == 2 and 0.0 <= v[0] <= v[1] and math.isfinite(v[1]):
+        return None
+    return f"must be [low, high] with 0 <= low <= high (a factor on omega's amplitude), got {v}"
 
 
 @dataclass

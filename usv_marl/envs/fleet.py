@@ -52,6 +52,7 @@ from usv_marl.config import (
     check_followers,
 )
 from usv_marl.core import all_finite, make_core
+from usv_marl.disturbance import gain_range_error
 from usv_marl.geometry import (
     PF_OBSERVATION,
     PF_OBSERVATION_INTEGRAL,
@@ -310,13 +311,9 @@ class FleetConfig:
                 )
             self.random_start_delay = d
         if self.random_disturbance_scale is not None:
-            k = tuple(float(v) for v in self.random_disturbance_scale)
-            if len(k) != 2 or not (0.0 <= k[0] <= k[1] and math.isfinite(k[1])):
-                raise ValueError(
-                    "random_disturbance_scale: (low, high) with 0 <= low <= high, a factor on "
-                    f"omega(t)'s amplitude, got {self.random_disturbance_scale!r}"
-                )
-            self.random_disturbance_scale = k
+            if (bad_gain := gain_range_error(self.random_disturbance_scale)) is not None:
+                raise ValueError(f"random_disturbance_scale: {bad_gain}")
+            self.random_disturbance_scale = tuple(float(v) for v in self.random_disturbance_scale)
         if self.heading_hold_speed is not None:
             h = float(self.heading_hold_speed)
             if not (math.isfinite(h) and h > 0) or self.task != "formation":
