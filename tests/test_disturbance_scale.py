@@ -93,7 +93,9 @@ def test_a_partial_reset_redraws_only_the_ended_episodes_and_the_state_round_tri
     assert torch.all(fresh.core.disturbance_gain == 1.0)
 
 
-@pytest.mark.parametrize("bad", [(1.5, 0.5), (-0.1, 1.0), (0.5,), (0.0, float("inf"))])
+@pytest.mark.parametrize(
+    "bad", [(1.5, 0.5), (-0.1, 1.0), (0.5,), (0.0, float("inf")), 1.0, ("a", 1.0)]
+)
 def test_bad_ranges_fail_naming_the_option(bad):
     with pytest.raises(ValueError, match="^random_disturbance_scale"):
         _task(random_disturbance_scale=bad)

@@ -34,10 +34,13 @@ def gain_range_error(v) -> str | None:
     """Why ``v`` cannot be the [low, high] range of the amplitude factor k_w
     (``random_disturbance_scale``; one line), or None: the check the training config and the
     envs share."""
-    v = [float(x) for x in v]
-    if len(v) == 2 and 0.0 <= v[0] <= v[1] and math.isfinite(v[1]):
+    try:
+        k = [float(x) for x in v]
+    except (TypeError, ValueError):  # a scalar or a non-number: named, not raised
+        k = None
+    if k is not None and len(k) == 2 and 0.0 <= k[0] <= k[1] and math.isfinite(k[1]):
         return None
-    return f"must be [low, high] with 0 <= low <= high (a factor on omega's amplitude), got {v}"
+    return f"must be [low, high] with 0 <= low <= high (a factor on omega's amplitude), got {v!r}"
 
 
 @dataclass
