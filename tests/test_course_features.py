@@ -9,7 +9,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from usv_marl.agents.actor_critic import ActorCriticAgent, CourseFeatures, make_actor
+from usv_marl.agents.actor_critic import (
+    ActorCriticAgent,
+    CourseFeatures,
+    HeadingFreeCourseFeatures,
+    make_actor,
+)
 from usv_marl.agents.checkpoint import CheckpointError, actor_payload, atomic_save, load_actor
 from usv_marl.config import AlgorithmConfig, GuidanceConfig
 from usv_marl.geometry import PF_OBSERVATION, PathErrors
@@ -64,7 +69,9 @@ def test_both_networks_read_the_features_and_the_checkpoint_keeps_them(tmp_path)
     assert "features" not in actor_payload(off, "path_following", 6, cfg.pf_obs_scale)
     bad = {**ck, "features": "polar"}
     q = atomic_save(bad, tmp_path / "b.pt")
-    with pytest.raises(CheckpointError, match="has features 'polar', not one of course$"):
+    with pytest.raises(
+        CheckpointError, match="has features 'polar', not one of course, course_heading_free$"
+    ):
         load_actor(q, "path_following", 6)
 
 
@@ -105,7 +112,9 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
     assert stage_key(f_off, f_off.curriculum.stages[2], "p") == stage_key(
         f_on, f_on.curriculum.stages[2], "p"
     )
-    with pytest.raises(ConfigError, match="^algorithm.pf_features: must be null or 'course'"):
+    with pytest.raises(
+        ConfigError, match="^algorithm.pf_features: must be null, 'course' or 'course_heading_free'"
+    ):
         validate_train(cfg("algorithm.pf_features=polar"))
 
     previous = torch.get_num_threads()
@@ -120,3 +129,41 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
         torch.set_num_threads(previous)
     for st in with_features["stages"]:
         assert torch.load(st["actor"], weights_only=True)["features"] == "course"
+
+
+@pytest.mark.parametrize("integral", [False, True])
+def test_the_heading_free_actor_reads_everything_but_psi_e_and_its_critic_reads_psi_e(
+    integral, tmp_path
+):
+    """``course_heading_free``: the actor's features are CourseFeatures' less psi_e, so its
+    action does not move with psi_e (the crab angle) and does with every other input; the
+    critic keeps psi_e; the checkpoint rebuilds the same actor."""
+    obs = _observations(64, 2, integral)
+    d = obs.shape[1]
+    out = HeadingFreeCourseFeatures()(obs)
+    keep = [i for i in range(d + 2) if i != PF_OBSERVATION.index("psi_e")]
+    assert torch.equal(out, CourseFeatures()(obs)[:, keep])
+    cfg = AlgorithmConfig(hidden=[16, 16])
+    scale = [*cfg.pf_obs_scale, *([cfg.pf_int_scale] if integral else [])]
+    torch.manual_seed(0)
+    agent = ActorCriticAgent(cfg, d, [-0.5], [0.5], scale, features="course_heading_free")
+    first = lambda m: next(p for n, p in m.named_parameters() if n.endswith("weight"))
+    assert first(agent.actor).shape[1] == d + 1 and first(agent.critic).shape[1] == d + 3
+    # every kept column keeps its own scale (psi_e's, the first, is the one left out)
+    actor_scale = agent.actor[0].module[0][1].scale
+    assert actor_scale.tolist() == pytest.approx([*scale[1:], 1.0, 1.0])
+    turned = obs.clone()
+    turned[:, PF_OBSERVATION.index("psi_e")] += 0.7
+    act = lambda a, x: a(TensorDict({"observation": x}, batch_size=[len(x)]))["action"]
+    assert torch.equal(act(agent.actor, obs), act(agent.actor, turned))
+    q = lambda x: agent.critic(
+        TensorDict({"observation": x, "action": torch.zeros(len(x), 1)}, batch_size=[len(x)])
+    )["state_action_value"]
+    assert not torch.equal(q(obs), q(turned))
+    moved = obs.clone()
+    moved[:, PF_OBSERVATION.index("y_e")] += 1.0
+    assert not torch.equal(act(agent.actor, obs), act(agent.actor, moved))
+    p = atomic_save(actor_payload(agent, "path_following", d, scale), tmp_path / "a.pt")
+    actor, ck = load_actor(p, "path_following", d)
+    assert ck["features"] == "course_heading_free"
+    assert torch.equal(act(actor, obs), act(agent.actor, obs))

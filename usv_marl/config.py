@@ -401,7 +401,8 @@ class AlgorithmConfig:
     # a fixed feature map before the first layer of both networks of a path-following stage
     # (not in the letter; docs/training.md): course, X_PF plus the course angles
     # chi_e = atan2(y_e_dot, |x_e_dot|) and chi_d = -atan(y_e / Delta) (agents.CourseFeatures);
-    # null: X_PF as it is
+    # course_heading_free, the same for the critic and, for the actor, without psi_e
+    # (agents.HeadingFreeCourseFeatures); null: X_PF as it is
     pf_features: str | None = None
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])  # X_F (rad, rad/s)
     # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
@@ -1052,9 +1053,9 @@ def validate_train(c) -> None:
     )
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
     check(
-        a.pf_features in (None, "course"),
+        a.pf_features in (None, "course", "course_heading_free"),
         "algorithm.pf_features",
-        f"must be null or 'course', got {a.pf_features!r}",
+        f"must be null, 'course' or 'course_heading_free', got {a.pf_features!r}",
     )
     check(
         a.prior_pull <= 0 or a.prior is not None,

@@ -115,6 +115,8 @@ class CourseFeatures(nn.Module):
     course-based LOS, k_chi (chi_d - chi_e), is linear in its two outputs at every speed."""
 
     size = 2  # columns appended
+    dropped: tuple[str, ...] = ()  # X_PF's columns it leaves out
+    critic: str | None = None  # the critic's map, when it is another (PF_FEATURES)
     delta = GuidanceConfig.delta  # m
 
     def forward(self, x: Tensor) -> Tensor:
@@ -124,18 +126,40 @@ class CourseFeatures(nn.Module):
         return torch.cat([x, chi_e.unsqueeze(-1), chi_d.unsqueeze(-1)], -1)
 
 
+class HeadingFreeCourseFeatures(CourseFeatures):
+    """[X_PF without psi_e, chi_e, chi_d]: ``CourseFeatures`` less the heading error
+    (``algorithm.pf_features=course_heading_free``, not in the letter, docs/training.md). The
+    actor then reads the course, never the heading, so it cannot lean on psi_e, which carries
+    the crab angle of the current: like course-based LOS, every current meets one and the same
+    law. Its critic reads ``critic``'s map (X_PF with psi_e): the value of a state does depend on
+    the heading."""
+
+    dropped = ("psi_e",)
+    critic = "course"
+
+    def forward(self, x: Tensor) -> Tensor:
+        out, i = super().forward(x), PF_OBSERVATION.index("psi_e")
+        return torch.cat([out[..., :i], out[..., i + 1 :]], -1)
+
+
 # algorithm.pf_features: the fixed feature maps a path-following network may start with
-PF_FEATURES = {"course": CourseFeatures}
+PF_FEATURES = {"course": CourseFeatures, "course_heading_free": HeadingFreeCourseFeatures}
 
 
-def _inputs(obs_dim: int, scale, features: str | None) -> tuple[nn.Module, int]:
-    """The fixed front of a network: the feature map (if any), then the division by ``scale``
-    (the features' columns, in rad, by 1); returns it and the width it hands on."""
+def _inputs(
+    obs_dim: int, scale, features: str | None, critic: bool = False
+) -> tuple[nn.Module, int]:
+    """The fixed front of a network: the feature map (if any; a critic's is the map's
+    ``critic`` map where it names one), then the division by ``scale`` (of the columns it keeps;
+    the features' columns, in rad, by 1); returns it and the width it hands on."""
     scale = [1.0] * obs_dim if scale is None else list(scale)
     if features is None:
         return ObsScale(scale), obs_dim
-    f = PF_FEATURES[features]()
-    return nn.Sequential(f, ObsScale(scale + [1.0] * f.size)), obs_dim + f.size
+    f = PF_FEATURES[features]
+    f = PF_FEATURES[f.critic or features]() if critic else f()
+    kept = [s for name, s in zip(PF_OBSERVATION, scale) if name not in f.dropped]
+    scale = kept + scale[len(PF_OBSERVATION) :]  # y_int's, where there is one, after the six
+    return nn.Sequential(f, ObsScale(scale + [1.0] * f.size)), len(scale) + f.size
 
 
 def _mlp(in_dim: int, out_dim: int, hidden, scale=None, features: str | None = None) -> nn.Module:
@@ -211,7 +235,7 @@ class _Critic(nn.Module):
         features: str | None = None,
     ):
         super().__init__()
-        self.obs, width = _inputs(obs_dim, obs_scale, features)
+        self.obs, width = _inputs(obs_dim, obs_scale, features, critic=True)
         self.act = ObsScale(act_scale)
         self.previous_action = previous_action
         norm = (
