@@ -1018,7 +1018,7 @@ def validate_train(c) -> None:
         c.eval_formation.get("heading_hold_speed"), "eval_formation.heading_hold_speed"
     )
     a, b = c.algorithm, c.budget
-    from usv_marl.agents.actor_critic import ALGORITHMS
+    from usv_marl.agents.actor_critic import ALGORITHMS, PF_FEATURES
 
     check(
         a.name in ALGORITHMS,
@@ -1052,10 +1052,11 @@ def validate_train(c) -> None:
         f"must be in [0, 1), got {a.actor_average_rate}",
     )
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
+    *first, last = ["null", *map(repr, PF_FEATURES)]
     check(
-        a.pf_features in (None, "course", "course_heading_free"),
+        a.pf_features is None or a.pf_features in PF_FEATURES,
         "algorithm.pf_features",
-        f"must be null, 'course' or 'course_heading_free', got {a.pf_features!r}",
+        f"must be {', '.join(first)} or {last}, got {a.pf_features!r}",
     )
     check(
         a.prior_pull <= 0 or a.prior is not None,

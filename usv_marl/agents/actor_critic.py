@@ -136,10 +136,11 @@ class HeadingFreeCourseFeatures(CourseFeatures):
 
     dropped = ("psi_e",)
     critic = "course"
+    drop_index = tuple(PF_OBSERVATION.index(name) for name in dropped)
 
     def forward(self, x: Tensor) -> Tensor:
-        out, i = super().forward(x), PF_OBSERVATION.index("psi_e")
-        return torch.cat([out[..., :i], out[..., i + 1 :]], -1)
+        out = super().forward(x)
+        return out[..., [i for i in range(out.shape[-1]) if i not in self.drop_index]]
 
 
 # algorithm.pf_features: the fixed feature maps a path-following network may start with
@@ -155,8 +156,8 @@ def _inputs(
     scale = [1.0] * obs_dim if scale is None else list(scale)
     if features is None:
         return ObsScale(scale), obs_dim
-    f = PF_FEATURES[features]
-    f = PF_FEATURES[f.critic or features]() if critic else f()
+    cls = PF_FEATURES[features]
+    f = PF_FEATURES[cls.critic or features]() if critic else cls()
     kept = [s for name, s in zip(PF_OBSERVATION, scale) if name not in f.dropped]
     scale = kept + scale[len(PF_OBSERVATION) :]  # y_int's, where there is one, after the six
     return nn.Sequential(f, ObsScale(scale + [1.0] * f.size)), len(scale) + f.size
