@@ -382,6 +382,9 @@ class AlgorithmConfig:
 
     name: str = "ddpg"  # ddpg | td3 (ALGORITHMS)
     hidden: list = field(default_factory=lambda: [400, 300])  # ReLU layers of both (letter)
+    # the actor's own ReLU layers, the critic keeping hidden (not in the letter; docs/training.md);
+    # null: hidden for both
+    actor_hidden: list | None = None
     actor_lr: float = 1e-4  # letter
     critic_lr: float = 1e-3  # letter
     gamma: float = 0.99  # letter
@@ -993,6 +996,11 @@ def check_complete(c) -> None:
     check(not missing, missing[0] if missing else "", "is not set: its config file must give it")
 
 
+def _layer_widths(v) -> bool:
+    """``v`` is one or more layer widths: integers >= 1."""
+    return len(v) >= 1 and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in v)
+
+
 def validate_train(c) -> None:
     check_complete(c)
     check_device(c.device, "device")
@@ -1036,9 +1044,14 @@ def validate_train(c) -> None:
         f"target_noise and target_noise_clip must be >= 0, got {a.target_noise}, {a.target_noise_clip}",
     )
     check(
-        len(a.hidden) >= 1 and all(int(h) >= 1 for h in a.hidden),
+        _layer_widths(a.hidden),
         "algorithm.hidden",
         f"must be one or more layer widths >= 1, got {list(a.hidden)}",
+    )
+    check(
+        a.actor_hidden is None or _layer_widths(a.actor_hidden),
+        "algorithm.actor_hidden",
+        f"must be null or one or more layer widths >= 1, got {a.actor_hidden}",
     )
     check(
         a.noise in ("gaussian", "ou"),
@@ -1213,7 +1226,14 @@ def validate_train(c) -> None:
 
 
 # the algorithm keys that shape the networks a transferred stage (init_from) takes over
-NETWORK_KEYS = ("name", "hidden", "critic_layer_norm", "critic_previous_action", "pf_features")
+NETWORK_KEYS = (
+    "name",
+    "hidden",
+    "actor_hidden",
+    "critic_layer_norm",
+    "critic_previous_action",
+    "pf_features",
+)
 
 
 def _validate_stage_algorithms(c) -> None:

@@ -100,6 +100,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "prior_pull"): {"algorithm": ("prior_pull", "prior_pull_width")},
     ("algorithm", "pf_features"): {"algorithm": ("pf_features",)},
     ("algorithm", "prior_k_chi"): {"algorithm": ("prior_k_chi",)},
+    ("algorithm", "actor_hidden"): {"algorithm": ("actor_hidden",)},
 }
 
 # budget keys that only matter to a stage with select: best

@@ -348,13 +348,15 @@ class ActorCriticAgent:
                 f"control_period, sim.dt), got {control_period!r}"
             )
         self.control_period = control_period
+        # the actor's widths: algorithm.actor_hidden, else the critic's (algorithm.hidden)
+        self.actor_hidden = list(cfg.actor_hidden or cfg.hidden)
         self.algorithm = ALGORITHMS[cfg.name]
         self.device = torch.device(device)
         self.low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
         spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
         self.actor = make_actor(
-            obs_dim, self.low, self.high, cfg.hidden, obs_scale, device, features=features
+            obs_dim, self.low, self.high, self.actor_hidden, obs_scale, device, features=features
         )
         self.critic = make_critic(
             obs_dim,

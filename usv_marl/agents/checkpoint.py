@@ -76,7 +76,7 @@ def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None 
         "obs_dim": int(obs_dim),
         "low": agent.low.tolist(),
         "high": agent.high.tolist(),
-        "hidden": list(agent.cfg.hidden),
+        "hidden": list(agent.actor_hidden),  # the actor's widths
         "algorithm": agent.cfg.name,
         "obs_scale": [float(x) for x in obs_scale],
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
