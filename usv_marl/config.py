@@ -455,6 +455,10 @@ class AlgorithmConfig:
     # step, is what a stage evaluates and hands on (ActorCriticAgent.average; not in the letter,
     # docs/training.md); the online actor still explores and learns; 0: off, the online actor
     actor_average_rate: float = 0.0
+    # the actor's learning rate falls linearly over each stage's frames, actor_lr (1 - d t / T)
+    # at frame t of T, so that the stage ends on small steps (set_actor_lr_scale; not in the
+    # letter, docs/training.md); 0: off, actor_lr throughout; 0.9: it ends at a tenth
+    actor_lr_decay: float = 0.0
     # each actor step also pays c_a ((pi(s') - pi(s)) / dt)^2, the squared rate of the actor's own
     # command over one control period (s' the observation dt later; in the units of the target
     # reward's c r_d_dot^2), in every stage (ActorCriticAgent; not in the letter, docs/training.md);
@@ -1063,6 +1067,11 @@ def validate_train(c) -> None:
         0 <= a.actor_average_rate < 1,
         "algorithm.actor_average_rate",
         f"must be in [0, 1), got {a.actor_average_rate}",
+    )
+    check(
+        0 <= a.actor_lr_decay <= 1,
+        "algorithm.actor_lr_decay",
+        f"must be in [0, 1], got {a.actor_lr_decay}",
     )
     check(a.prior in (None, "clos"), "algorithm.prior", f"must be null or 'clos', got {a.prior!r}")
     *first, last = ["null", *map(repr, PF_FEATURES)]

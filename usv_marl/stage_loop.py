@@ -571,6 +571,9 @@ class StageRun:
             return
         tic = time.perf_counter()
         critic_only = su.critic_only_updates  # the actor waits while the critic learns
+        if su.algo.actor_lr_decay > 0:  # the actor's rate, decayed linearly over the stage
+            decayed = min(loop.frames / su.frames_total, 1.0) * float(su.algo.actor_lr_decay)
+            su.agent.set_actor_lr_scale(1.0 - decayed)
         if su.prior is not None and loop.updates == 0:  # the jump-start's behaviour cloning
             from usv_marl.agents.prior import imitate
 

@@ -91,6 +91,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
     ("algorithm", "actor_average_rate"): {"algorithm": ("actor_average_rate",)},
+    ("algorithm", "actor_lr_decay"): {"algorithm": ("actor_lr_decay",)},
     ("algorithm", "actor_rate_penalty"): {"algorithm": ("actor_rate_penalty",)},
     ("algorithm", "actor_rate_l1"): {"algorithm": ("actor_rate_l1",)},
     ("algorithm", "actor_spatial_penalty"): {

@@ -417,6 +417,11 @@ class ActorCriticAgent:
             self.average = copy.deepcopy(self.actor).requires_grad_(False)
             # (average, actor) parameter lists, held once: load_state_dict copies into them
             self._average_pairs = (list(self.average.parameters()), list(self.actor.parameters()))
+        # the factor on the actor's Adam steps (algorithm.actor_lr_decay; set_actor_lr_scale),
+        # a tensor that a compiled update reads; None: off, every step at actor_lr
+        self._actor_lr_scale: Tensor | None = None
+        if cfg.actor_lr_decay > 0:
+            self._actor_lr_scale = torch.ones((), device=self.device)
         # the whole update (losses, backward, optimiser steps, target update) traced and
         # compiled once, or eager
         self._traced = self._make_traced() if cfg.compile else None
@@ -495,9 +500,17 @@ class ActorCriticAgent:
             if p.requires_grad
         )
 
+    def set_actor_lr_scale(self, scale: float) -> None:
+        """The actor's next steps at ``scale`` times ``algorithm.actor_lr`` (the stage loop's
+        linear decay, ``algorithm.actor_lr_decay``): each Adam step of the actor is cut to that
+        fraction after it is taken, p <- p_0 + scale (p - p_0), which for the actor's Adam (no
+        weight decay) is the step at lr = scale * actor_lr, its moments unchanged. Only with the option."""
+        self._actor_lr_scale.fill_(scale)
+
     def _update_state(self) -> list[Tensor]:
         """Every tensor an update reads or writes besides the batch: the loss's parameters and
-        buffers (the target networks among them), both optimisers' states and the anchor's."""
+        buffers (the target networks among them), both optimisers' states, the anchor's and the
+        actor's step factor."""
         state = [*self.loss.parameters(), *self.loss.buffers()]
         for opt in (self.opt_actor, self.opt_critic):
             for group in opt.param_groups:
@@ -506,6 +519,8 @@ class ActorCriticAgent:
                     state += [st[k] for k in sorted(st) if isinstance(st[k], Tensor)]
         if self.anchor is not None:
             state += [*self.anchor.parameters(), *self.anchor.buffers()]
+        if self._actor_lr_scale is not None:
+            state.append(self._actor_lr_scale)
         return [*state, self._half]
 
     def exploration_scale(self) -> float:
@@ -555,7 +570,18 @@ class ActorCriticAgent:
         (loss_critic + loss_actor if actor_step else loss_critic).backward()
         self.opt_critic.step()
         if actor_step:
-            self.opt_actor.step()
+            if self._actor_lr_scale is None:
+                self.opt_actor.step()
+            else:  # the step at the decayed rate (set_actor_lr_scale)
+                params = [
+                    p for g in self.opt_actor.param_groups for p in g["params"] if p.requires_grad
+                ]
+                with torch.no_grad():
+                    before = [p.clone() for p in params]
+                self.opt_actor.step()
+                with torch.no_grad():
+                    for p, p_0 in zip(params, before, strict=True):
+                        p.lerp_(p_0, 1 - self._actor_lr_scale)
             self.target.step()
         return losses["loss_actor"].detach(), loss_critic.detach(), losses["pred_value"].detach()
 
