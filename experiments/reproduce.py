@@ -46,7 +46,7 @@ BASELINES = ["los", "plos", "ilos", "alos", "clos"]
 ALGORITHMS = {
     "ddpg": ("pf_target", []),
     "td3": ("pf_target", ["algorithm=td3"]),
-    "ddpg_guided": ("guided_pf", []),
+    "td3_guided": ("guided_pf", []),
 }
 CONVERGED_GOAL = 60  # of the DISTRIBUTION_EPISODES
 GOALS_TEXT = (
@@ -59,7 +59,7 @@ GOALS_TEXT = (
 ALGORITHM_LABELS = {
     "ddpg": "`algorithm=ddpg` (the letter's; the default)",
     "td3": "`algorithm=td3`",
-    "ddpg_guided": "`+experiment=guided_pf` (`algorithm=ddpg_guided`)",
+    "td3_guided": "`+experiment=guided_pf` (`algorithm=td3_guided`)",
 }
 DISTRIBUTION_EPISODES = (
     64,

@@ -143,7 +143,7 @@ def test_shipped_formation_forms_and_recovers(shipped):
 
 
 def test_both_followers_form_by_20s(shipped):
-    # measured: Follower1 13.4 s, Follower2 (10 m behind) 17.45 s; the letter's curriculum: 1 of 3 seeds
+    # measured: Follower1 11.0 s, Follower2 (10 m behind) 17.6 s; the letter's curriculum: 1 of 3 seeds
     assert (
         shipped["potential"]["formation_time_s"] is not None
         and shipped["potential"]["formation_time_s"] <= 20.0
@@ -153,7 +153,7 @@ def test_both_followers_form_by_20s(shipped):
 @pytest.mark.xfail(
     strict=True,
     reason="measured miss: eq. (5) raises the shipped FACN's fleet-worst u_d total "
-    "variation (7.74 vs 6.65 m/s; over the letter's 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
+    "variation (8.56 vs 6.33 m/s; over the letter's 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
     "where a smooth FACN hovers near the band's edge (docs/formation.md)",
 )
 def test_potential_lowers_the_speed_command_variation(shipped):
@@ -172,7 +172,7 @@ def test_plug_and_play_four_followers_recover(shipped):
 
 
 def test_plug_and_play_four_followers_all_form_by_25s(shipped):
-    # measured: all four by 19.65 s, all recover by 32.3 s (the letter's 3 seeds: 1 of 3 by 25 s)
+    # measured: all four by 19.5 s, all recover by 32.0 s (the letter's 3 seeds: 1 of 3 by 25 s)
     m = shipped["four"]
     assert m["formation_time_s"] is not None and m["formation_time_s"] <= 25.0
 
@@ -181,8 +181,8 @@ def test_follower2_can_reach_its_slot_by_20s_at_full_thrust():
     """Feasibility of the 20 s goal: Follower2 (10 m behind, from rest) commanded the FACN's
     largest u_d = 2 m/s throughout, at the 30 N thrust limit, under LOS steering, is inside
     its 1 deg band before 20 s (measured 17.3 s, with the low-speed blend or without; 17.45 s under the
-    shipped PFACN's steering, 18.25 s without the blend; 17.5 s under the letter's ensemble).
-    Seeds whose PFACN steers badly above its training speeds (1.5 m/s) miss it."""
+    PFACN shipped until 2026-12-25, 18.25 s without the blend; 17.5 s under the letter's
+    ensemble). Seeds whose PFACN steers badly above its training speeds (1.5 m/s) miss it."""
     import numpy as np
     from hydra import compose, initialize_config_dir
 

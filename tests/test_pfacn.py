@@ -40,8 +40,8 @@ def test_policy_is_shipped_with_its_card():
     assert PFACN_PATH.is_file(), "run `make pretrained`"
     card = json.loads(PFACN_PATH.with_suffix(".json").read_text())
     ck = safe_load(PFACN_PATH)  # torch.load(weights_only=True)
-    # one policy, not an ensemble: seed 0 of the guided recipe, named by the card
-    assert ck["kind"] == "actor" and ck["algorithm"] == "ddpg"
+    # one policy, not an ensemble: seed 0 of the guided recipe (TD3), named by the card
+    assert ck["kind"] == "actor" and ck["algorithm"] == "td3"
     assert card["command"].startswith("python experiments/pretrained.py")
     assert card["select"] == "single" and card["seeds"] == [0] and card["selected_seed"] == 0
     assert (

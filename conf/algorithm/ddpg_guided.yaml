@@ -7,7 +7,8 @@
 # - critic_layer_norm: true;
 # - actor_rate_penalty: 0.02, the actor pays the rate of its own command (the target's c).
 # compile: true traces the update once (the same rule, faster; the screens ran with it).
-# Used by +experiment=guided and guided_pf, which also set the task's two parts of the recipe.
+# td3_guided.yaml extends it for the PF stages of +experiment=guided and guided_pf; guided's
+# formation stage trains with these values.
 defaults:
   - ddpg
   - _self_

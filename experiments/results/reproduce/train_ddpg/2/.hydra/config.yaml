@@ -73,6 +73,7 @@ algorithm:
   hidden:
   - 400
   - 300
+  actor_hidden: null
   actor_lr: 0.0001
   critic_lr: 0.001
   gamma: 0.99
@@ -105,6 +106,7 @@ algorithm:
   critic_layer_norm: false
   critic_previous_action: false
   prior: null
+  prior_k_chi: null
   prior_frames: 10000
   prior_fit_updates: 2000
   prior_critic_updates: 2000
@@ -114,7 +116,11 @@ algorithm:
   prior_pull_width: 3.0
   transfer_replay: false
   actor_average_rate: 0.0
+  actor_lr_decay: 0.0
   actor_rate_penalty: 0.0
+  actor_rate_l1: false
+  actor_spatial_penalty: 0.0
+  actor_spatial_sigma: 0.05
 budget:
   name: fast
   num_envs: 16
@@ -130,6 +136,8 @@ budget:
   validation_every_frames: 7500
   validation_episodes: 32
   validation_seed: 1000003
+  validation_min_converged: 0.9375
+  validation_max_median_rmse: 0.2
 scenario:
   name: paper_pf
   task: path_following
@@ -182,6 +190,7 @@ env:
   random_time_offset:
   - 0.0
   - 600.0
+  random_disturbance_scale: null
   random_start_delay: null
   disturbance: true
   uncertainty: true
@@ -193,6 +202,7 @@ env:
   - offset: -10.0
     alpha_d_deg: -90.0
     start_along: 0.0
+  heading_hold_speed: null
   random_start_along:
   - -10.0
   - 10.0
@@ -223,6 +233,7 @@ eval_formation:
     end: 30.0
     speed: 1.3
   leaves: []
+  heading_hold_speed: null
   disturbance:
     enabled: true
     scale: 1.0
@@ -243,6 +254,7 @@ curriculum:
     frames: 0
     select: last
     env: {}
+    algorithm: {}
   - name: pf_target
     task: path_following
     reward:
@@ -254,6 +266,7 @@ curriculum:
     frames: ${budget.pf_transfer_frames}
     select: last
     env: {}
+    algorithm: {}
   pf_checkpoint: null
 live_eval:
   points: 6

@@ -1,186 +1,3 @@
-hydra:
-  run:
-    dir: outputs/train/${experiment}/${now:%Y-%m-%d_%H-%M-%S}
-  sweep:
-    dir: experiments/results/reproduce/train_ddpg_guided
-    subdir: ${hydra.job.num}
-  launcher:
-    _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
-    n_jobs: 2
-    backend: null
-    prefer: processes
-    require: null
-    verbose: 0
-    timeout: null
-    pre_dispatch: 2*n_jobs
-    batch_size: auto
-    temp_folder: null
-    max_nbytes: null
-    mmap_mode: r
-  sweeper:
-    _target_: hydra._internal.core_plugins.basic_sweeper.BasicSweeper
-    max_batch_size: null
-    params: null
-  help:
-    app_name: ${hydra.job.name}
-    header: '${hydra.help.app_name} is powered by Hydra.
-
-      '
-    footer: 'Powered by Hydra (https://hydra.cc)
-
-      Use --hydra-help to view Hydra specific help
-
-      '
-    template: '${hydra.help.header}
-
-      == Configuration groups ==
-
-      Compose your configuration from those groups (group=option)
-
-
-      $APP_CONFIG_GROUPS
-
-
-      == Config ==
-
-      Override anything in the config (foo.bar=value)
-
-
-      $CONFIG
-
-
-      ${hydra.help.footer}
-
-      '
-  hydra_help:
-    template: 'Hydra (${hydra.runtime.version})
-
-      See https://hydra.cc for more info.
-
-
-      == Flags ==
-
-      $FLAGS_HELP
-
-
-      == Configuration groups ==
-
-      Compose your configuration from those groups (For example, append hydra/job_logging=disabled
-      to command line)
-
-
-      $HYDRA_CONFIG_GROUPS
-
-
-      Use ''--cfg hydra'' to Show the Hydra config.
-
-      '
-    hydra_help: ???
-  hydra_logging:
-    version: 1
-    formatters:
-      simple:
-        format: '[%(asctime)s][HYDRA] %(message)s'
-    handlers:
-      console:
-        class: logging.StreamHandler
-        formatter: simple
-        stream: ext://sys.stdout
-    root:
-      level: INFO
-      handlers:
-      - console
-    loggers:
-      logging_example:
-        level: DEBUG
-    disable_existing_loggers: false
-  job_logging:
-    version: 1
-    formatters:
-      simple:
-        format: '[%(asctime)s][%(name)s][%(levelname)s] - %(message)s'
-    handlers:
-      console:
-        class: logging.StreamHandler
-        formatter: simple
-        stream: ext://sys.stdout
-      file:
-        class: logging.FileHandler
-        formatter: simple
-        filename: ${hydra.runtime.output_dir}/${hydra.job.name}.log
-    root:
-      level: INFO
-      handlers:
-      - console
-      - file
-    disable_existing_loggers: false
-  env: {}
-  mode: MULTIRUN
-  searchpath: []
-  callbacks:
-    failed_jobs:
-      _target_: usv_marl.cli.FailedJobs
-  output_subdir: .hydra
-  overrides:
-    hydra:
-    - hydra.sweep.dir=experiments/results/reproduce/train_ddpg_guided
-    - hydra/launcher=joblib
-    - hydra.launcher.n_jobs=2
-    - hydra.mode=MULTIRUN
-    task:
-    - +experiment=guided_pf
-    - seed=0,1,2
-    - runs_dir=/work/main/runs
-    - progress=false
-    - threads=1
-  job:
-    name: train
-    chdir: false
-    override_dirname: +experiment=guided_pf,progress=false,runs_dir=/work/main/runs,seed=0,1,2,threads=1
-    id: ???
-    num: ???
-    config_name: train
-    env_set: {}
-    env_copy: []
-    config:
-      override_dirname:
-        kv_sep: '='
-        item_sep: ','
-        exclude_keys: []
-  runtime:
-    version: 1.3.8
-    version_base: '1.3'
-    cwd: /work/main
-    config_sources:
-    - path: hydra.conf
-      schema: pkg
-      provider: hydra
-    - path: /work/main/conf
-      schema: file
-      provider: main
-    - path: ''
-      schema: structured
-      provider: schema
-    output_dir: ???
-    choices:
-      experiment: guided_pf
-      scenario@eval_formation: paper_formation
-      scenario: paper_pf
-      budget: fast
-      algorithm: ddpg_guided
-      controller: rbf
-      sim: default
-      vessel: cybership2
-      hydra/env: default
-      hydra/callbacks: null
-      hydra/job_logging: default
-      hydra/hydra_logging: default
-      hydra/hydra_help: default
-      hydra/help: default
-      hydra/sweeper: basic
-      hydra/launcher: joblib
-      hydra/output: default
-  verbose: false
 experiment: guided_pf
 vessel:
   name: cybership2
@@ -252,10 +69,11 @@ controller:
   filter_T_u: 0.5
   filter_T_r: 0.1
 algorithm:
-  name: ddpg
+  name: td3
   hidden:
-  - 400
-  - 300
+  - 128
+  - 128
+  actor_hidden: null
   actor_lr: 0.0001
   critic_lr: 0.001
   gamma: 0.99
@@ -282,12 +100,13 @@ algorithm:
   - 0.05
   fused_adam: false
   compile: true
-  policy_delay: 1
+  policy_delay: 2
   target_noise: 0.2
   target_noise_clip: 0.5
   critic_layer_norm: true
   critic_previous_action: false
   prior: clos
+  prior_k_chi: null
   prior_frames: 10000
   prior_fit_updates: 2000
   prior_critic_updates: 2000
@@ -297,7 +116,11 @@ algorithm:
   prior_pull_width: 3.0
   transfer_replay: false
   actor_average_rate: 0.0
-  actor_rate_penalty: 0.02
+  actor_lr_decay: 0.0
+  actor_rate_penalty: 0.5
+  actor_rate_l1: false
+  actor_spatial_penalty: 0.0
+  actor_spatial_sigma: 0.05
 budget:
   name: fast
   num_envs: 16
@@ -313,6 +136,8 @@ budget:
   validation_every_frames: 7500
   validation_episodes: 32
   validation_seed: 1000003
+  validation_min_converged: 0.9375
+  validation_max_median_rmse: 0.2
 scenario:
   name: paper_pf
   task: path_following
@@ -365,6 +190,7 @@ env:
   random_time_offset:
   - 0.0
   - 600.0
+  random_disturbance_scale: null
   random_start_delay: null
   disturbance: true
   uncertainty: true
@@ -376,6 +202,7 @@ env:
   - offset: -10.0
     alpha_d_deg: -90.0
     start_along: 0.0
+  heading_hold_speed: null
   random_start_along:
   - -10.0
   - 10.0
@@ -406,6 +233,7 @@ eval_formation:
     end: 30.0
     speed: 1.3
   leaves: []
+  heading_hold_speed: null
   disturbance:
     enabled: true
     scale: 1.0
@@ -425,7 +253,11 @@ curriculum:
     init_from: null
     frames: 0
     select: last
-    env: {}
+    env:
+      random_disturbance_scale:
+      - 0.25
+      - 1.75
+    algorithm: {}
   - name: pf_target
     task: path_following
     reward:
@@ -436,14 +268,19 @@ curriculum:
     init_from: pf_source
     frames: ${budget.pf_transfer_frames}
     select: last
-    env: {}
+    env:
+      random_disturbance_scale:
+      - 0.25
+      - 1.75
+    algorithm:
+      transfer_actor_anchor: 1.0
   pf_checkpoint: null
 live_eval:
   points: 6
   episodes: 16
   seed: 2026
   gif: true
-seed: 0
+seed: 1
 device: cpu
 threads: 1
 runs_dir: /work/main/runs

@@ -69,10 +69,11 @@ controller:
   filter_T_u: 0.5
   filter_T_r: 0.1
 algorithm:
-  name: ddpg
+  name: td3
   hidden:
-  - 400
-  - 300
+  - 128
+  - 128
+  actor_hidden: null
   actor_lr: 0.0001
   critic_lr: 0.001
   gamma: 0.99
@@ -99,12 +100,13 @@ algorithm:
   - 0.05
   fused_adam: false
   compile: true
-  policy_delay: 1
+  policy_delay: 2
   target_noise: 0.2
   target_noise_clip: 0.5
   critic_layer_norm: true
   critic_previous_action: false
   prior: clos
+  prior_k_chi: null
   prior_frames: 10000
   prior_fit_updates: 2000
   prior_critic_updates: 2000
@@ -114,7 +116,11 @@ algorithm:
   prior_pull_width: 3.0
   transfer_replay: false
   actor_average_rate: 0.0
-  actor_rate_penalty: 0.02
+  actor_lr_decay: 0.0
+  actor_rate_penalty: 0.5
+  actor_rate_l1: false
+  actor_spatial_penalty: 0.0
+  actor_spatial_sigma: 0.05
 budget:
   name: fast
   num_envs: 16
@@ -130,6 +136,8 @@ budget:
   validation_every_frames: 7500
   validation_episodes: 32
   validation_seed: 1000003
+  validation_min_converged: 0.9375
+  validation_max_median_rmse: 0.2
 scenario:
   name: paper_pf
   task: path_following
@@ -182,6 +190,7 @@ env:
   random_time_offset:
   - 0.0
   - 600.0
+  random_disturbance_scale: null
   random_start_delay: null
   disturbance: true
   uncertainty: true
@@ -193,6 +202,7 @@ env:
   - offset: -10.0
     alpha_d_deg: -90.0
     start_along: 0.0
+  heading_hold_speed: null
   random_start_along:
   - -10.0
   - 10.0
@@ -223,6 +233,7 @@ eval_formation:
     end: 30.0
     speed: 1.3
   leaves: []
+  heading_hold_speed: null
   disturbance:
     enabled: true
     scale: 1.0
@@ -242,7 +253,11 @@ curriculum:
     init_from: null
     frames: 0
     select: last
-    env: {}
+    env:
+      random_disturbance_scale:
+      - 0.25
+      - 1.75
+    algorithm: {}
   - name: pf_target
     task: path_following
     reward:
@@ -253,7 +268,12 @@ curriculum:
     init_from: pf_source
     frames: ${budget.pf_transfer_frames}
     select: last
-    env: {}
+    env:
+      random_disturbance_scale:
+      - 0.25
+      - 1.75
+    algorithm:
+      transfer_actor_anchor: 1.0
   pf_checkpoint: null
 live_eval:
   points: 6

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/train/${experiment}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: experiments/results/reproduce/train_ddpg_guided
+    dir: experiments/results/reproduce/train_td3_guided
     subdir: ${hydra.job.num}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -123,7 +123,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=experiments/results/reproduce/train_ddpg_guided
+    - hydra.sweep.dir=experiments/results/reproduce/train_td3_guided
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
     - hydra.mode=MULTIRUN
@@ -161,13 +161,13 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/experiments/results/reproduce/train_ddpg_guided/2
+    output_dir: /work/main/experiments/results/reproduce/train_td3_guided/2
     choices:
       experiment: guided_pf
       scenario@eval_formation: paper_formation
       scenario: paper_pf
       budget: fast
-      algorithm: ddpg_guided
+      algorithm: td3_guided
       controller: rbf
       sim: default
       vessel: cybership2

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/train/${experiment}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: experiments/results/reproduce/train_ddpg_guided
+    dir: experiments/results/reproduce/train_td3_guided
     subdir: ${hydra.job.num}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -123,22 +123,22 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.sweep.dir=experiments/results/reproduce/train_ddpg_guided
+    - hydra.sweep.dir=experiments/results/reproduce/train_td3_guided
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
     - hydra.mode=MULTIRUN
     task:
     - +experiment=guided_pf
-    - seed=1
+    - seed=0
     - runs_dir=/work/main/runs
     - progress=False
     - threads=1
   job:
     name: train
     chdir: false
-    override_dirname: +experiment=guided_pf,progress=False,runs_dir=/work/main/runs,seed=1,threads=1
-    id: train_1
-    num: 1
+    override_dirname: +experiment=guided_pf,progress=False,runs_dir=/work/main/runs,seed=0,threads=1
+    id: train_0
+    num: 0
     config_name: train
     env_set: {}
     env_copy: []
@@ -161,13 +161,13 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/experiments/results/reproduce/train_ddpg_guided/1
+    output_dir: /work/main/experiments/results/reproduce/train_td3_guided/0
     choices:
       experiment: guided_pf
       scenario@eval_formation: paper_formation
       scenario: paper_pf
       budget: fast
-      algorithm: ddpg_guided
+      algorithm: td3_guided
       controller: rbf
       sim: default
       vessel: cybership2
