@@ -66,6 +66,14 @@ def tiny_pf_target(tmp_path, transfer_frames: int) -> list[str]:
     ]
 
 
+def compose_tiny_pf_target(tmp_path, *overrides: str, transfer_frames: int = 100):
+    """The train config of ``tiny_pf_target`` with ``overrides`` on top."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("train", overrides=[*tiny_pf_target(tmp_path, transfer_frames), *overrides])
+
+
 # `make test` runs the suite on two processes (pytest-xdist, `-n 2 --dist loadgroup
 # --no-loadscope-reorder`). A test that takes a module-scoped fixture joins that fixture's
 # group, so the fixture is built once, on one worker (a test that asks for one by

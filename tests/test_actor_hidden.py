@@ -3,10 +3,9 @@
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from tests.conftest import CONF_DIR, tiny_pf_target
+from tests.conftest import compose_tiny_pf_target
 from usv_marl.agents.actor_critic import ActorCriticAgent
 from usv_marl.agents.checkpoint import actor_payload, atomic_save, load_actor
 from usv_marl.config import AlgorithmConfig, ConfigError, validate_train
@@ -47,9 +46,7 @@ def test_null_builds_the_actor_of_hidden_with_the_same_weights():
     assert _widths(off.actor) == [16, 16, 1]
 
 
-def _cfg(tmp_path, *ov):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose("train", overrides=[*tiny_pf_target(tmp_path, 100), *ov])
+_cfg = compose_tiny_pf_target
 
 
 def test_off_keeps_every_stage_key_and_bad_values_fail_at_start(tmp_path):

@@ -6,9 +6,8 @@ from dataclasses import replace
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from tests.conftest import CONF_DIR, tiny_pf_target
+from tests.conftest import compose_tiny_pf_target
 from tests.test_train import _agents, _assert_same_networks, _batch
 from usv_marl.agents.actor_critic import ActorCriticAgent
 from usv_marl.config import AlgorithmConfig, ConfigError, validate_train
@@ -72,9 +71,7 @@ def test_the_compiled_update_reads_the_current_rate():
     _assert_same_networks(agents)
 
 
-def _cfg(tmp_path, *ov, transfer_frames=100):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose("train", overrides=[*tiny_pf_target(tmp_path, transfer_frames), *ov])
+_cfg = compose_tiny_pf_target
 
 
 def test_off_keeps_every_stage_key_and_a_bad_value_fails_at_start(tmp_path):

@@ -10,7 +10,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from tests.conftest import CONF_DIR, tiny_pf_target
+from tests.conftest import CONF_DIR, compose_tiny_pf_target
 from usv_marl.agents.checkpoint import CheckpointError
 from usv_marl.rewards import SOURCE_REWARD, TARGET_REWARD, PFRewardParams, pf_reward_from_basis
 from usv_marl.stage_loop import REPLAY_FILE, REWARD_BASIS, NStep, setup_stage
@@ -50,11 +50,7 @@ def test_n_step_sums_the_basis_as_it_sums_the_reward():
 
 
 def _cfg(tmp_path, *ov):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose(
-            "train",
-            overrides=[*tiny_pf_target(tmp_path, 200), *ov],
-        )
+    return compose_tiny_pf_target(tmp_path, *ov, transfer_frames=200)
 
 
 def test_the_target_stage_starts_with_the_source_buffer_relabelled(tmp_path):
