@@ -287,6 +287,28 @@ SHORT_JUMP_START = (
 )
 
 
+def _record_laws(monkeypatch) -> tuple[list, list]:
+    """Record the laws that the jump-start clones and that the pulls pull toward, as stages
+    build them: (cloned, pulled), filled as a curriculum runs."""
+    import usv_marl.agents.prior as prior_module
+
+    cloned, pulled = [], []
+    real_pull, real_imitate = ActorCriticAgent.pull_to, prior_module.imitate
+    monkeypatch.setattr(
+        ActorCriticAgent,
+        "pull_to",
+        lambda self, law, w, width: pulled.append(law) or real_pull(self, law, w, width),
+    )
+    monkeypatch.setattr(
+        prior_module,
+        "imitate",
+        lambda agent, sample, law, steps: (
+            cloned.append(law) or real_imitate(agent, sample, law, steps)
+        ),
+    )
+    return cloned, pulled
+
+
 def _run_short_jump_start(cfg, out) -> None:
     """run_curriculum(cfg, out), leaving torch's thread count as it found it."""
     from usv_marl.train import run_curriculum
@@ -334,10 +356,25 @@ def test_the_pull_runs_in_both_path_following_stages(tmp_path, monkeypatch):
     assert pulls == [(PF_OBSERVATION, 0.5, 2.0)] * 2
 
 
-def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(tmp_path, monkeypatch):
-    """algorithm.prior_k_chi is the course gain of the law that both the jump-start and the
-    pull use (the law with guidance.k_chi set to it); null keeps the law's own gain and the
-    stage keys; a gain without a prior fails naming the key."""
+@pytest.mark.parametrize(
+    "key, value, gain, bad",
+    [
+        ("prior_k_chi", 0.6, "k_chi", ("-1", "must be null or > 0", "is the gain of")),
+        (
+            "prior_course_lead",
+            0.75,
+            "course_lead",
+            ("-1", "must be null or >= 0", "is the lead of"),
+        ),
+    ],
+)
+def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(
+    tmp_path, monkeypatch, key, value, gain, bad
+):
+    """algorithm.prior_k_chi (the course gain) and algorithm.prior_course_lead (the course lead)
+    set the law that both the jump-start and the pull use (the law with guidance.k_chi or
+    guidance.course_lead set to it); null keeps the law's own and the stage keys; a bad value, or
+    either without a prior, fails naming the key."""
     from hydra import compose, initialize_config_dir
 
     from tests.conftest import CONF_DIR, tiny_pf_target
@@ -345,10 +382,10 @@ def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(tmp_path, m
     from usv_marl.train import stage_key
 
     obs = _observations(64, 3)
-    want = make_guidance(GuidanceConfig(name="clos", k_chi=0.6))
+    want = make_guidance(GuidanceConfig(name="clos", **{gain: value}))
     e = PathErrors(**{k: obs[:, PF_OBSERVATION.index(k)] for k in PathErrors._fields})
     r_d, _ = want.step(None, e, None, None, None, 0.05)
-    got = ObservationLaw.named("clos", PF_OBSERVATION, k_chi=0.6)(obs)[:, 0]
+    got = ObservationLaw.named("clos", PF_OBSERVATION, **{gain: value})(obs)[:, 0]
     torch.testing.assert_close(got, r_d)
     assert not torch.allclose(got, ObservationLaw.named("clos", PF_OBSERVATION)(obs)[:, 0])
 
@@ -358,34 +395,54 @@ def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(tmp_path, m
             return compose("train", overrides=[*base, "algorithm.prior_pull=0.5", *ov])
 
     k = lambda c: [stage_key(c, st, "parent") for st in c.curriculum.stages]
-    assert k(cfg("algorithm.prior_k_chi=null")) == k(cfg())
-    assert all(a != b for a, b in zip(k(cfg("algorithm.prior_k_chi=0.6")), k(cfg()), strict=True))
-    laws = []
-    real = ActorCriticAgent.pull_to
-    monkeypatch.setattr(
-        ActorCriticAgent,
-        "pull_to",
-        lambda self, law, w, width: laws.append(law) or real(self, law, w, width),
-    )
-    import usv_marl.agents.prior as prior_module
-
-    real_imitate = prior_module.imitate
-    monkeypatch.setattr(
-        prior_module,
-        "imitate",
-        lambda agent, sample, law, steps: (
-            laws.append(law) or real_imitate(agent, sample, law, steps)
-        ),
-    )
-    _run_short_jump_start(cfg("algorithm.prior_k_chi=0.6", *SHORT_JUMP_START), tmp_path / "a")
-    assert len(laws) == 3  # the pulls of both stages and pf_source's jump-start
-    for law in laws:
+    assert k(cfg(f"algorithm.{key}=null")) == k(cfg())
+    assert all(a != b for a, b in zip(k(cfg(f"algorithm.{key}={value}")), k(cfg()), strict=True))
+    cloned, pulled = _record_laws(monkeypatch)
+    _run_short_jump_start(cfg(f"algorithm.{key}={value}", *SHORT_JUMP_START), tmp_path / "a")
+    assert len(cloned) == 1 and len(pulled) == 2  # pf_source's jump-start, both stages' pulls
+    for law in cloned + pulled:
         torch.testing.assert_close(law(obs)[:, 0], r_d)
-    for bad, msg in (("-1", "must be null or > 0"), ("0.6", "is the gain of algorithm.prior")):
+    out_of_range, range_msg, no_prior_msg = bad
+    for v, prior, msg in ((out_of_range, "clos", range_msg), (str(value), None, no_prior_msg)):
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
             c = compose("train", overrides=[*tiny_pf_target(tmp_path, 200)])
-        c.algorithm.prior_k_chi = float(bad)
-        if bad == "-1":
-            c.algorithm.prior = "clos"
-        with pytest.raises(ConfigError, match=f"^algorithm.prior_k_chi: {msg}"):
+        c.algorithm[key] = float(v)
+        c.algorithm.prior = prior
+        with pytest.raises(ConfigError, match=f"^algorithm.{key}: {msg}"):
             validate_train(c)
+
+
+def test_the_pull_can_lead_its_course_while_the_jump_start_clones_the_law(tmp_path, monkeypatch):
+    """algorithm.prior_pull_course_lead: the jump-start clones the prior's law as it is, and the
+    pulls of both stages pull toward that law with the lead (guidance.course_lead); it enters the
+    stage keys when set, and without a pull it fails naming the key."""
+    from hydra import compose, initialize_config_dir
+
+    from tests.conftest import CONF_DIR, tiny_pf_target
+    from usv_marl.config import ConfigError, validate_train
+    from usv_marl.train import stage_key
+
+    def cfg(*ov):
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            base = [*tiny_pf_target(tmp_path, 200), "algorithm.prior=clos"]
+            return compose("train", overrides=[*base, *ov])
+
+    pull = ("algorithm.prior_pull=0.5",)
+    k = lambda c: [stage_key(c, st, "parent") for st in c.curriculum.stages]
+    assert k(cfg(*pull, "algorithm.prior_pull_course_lead=null")) == k(cfg(*pull))
+    led = cfg(*pull, "algorithm.prior_pull_course_lead=0.75", *SHORT_JUMP_START)
+    assert all(a != b for a, b in zip(k(led), k(cfg(*pull, *SHORT_JUMP_START)), strict=True))
+    cloned, pulled = _record_laws(monkeypatch)
+    _run_short_jump_start(led, tmp_path / "a")
+    obs = _observations(64, 4)
+    obs[:, PF_OBSERVATION.index("psi_e_dot")] = 0.3  # turning: the lead changes the command
+    plain = ObservationLaw.named("clos", PF_OBSERVATION)(obs)
+    lead = ObservationLaw.named("clos", PF_OBSERVATION, course_lead=0.75)(obs)
+    assert not torch.allclose(plain, lead)
+    assert len(cloned) == 1 and len(pulled) == 2
+    torch.testing.assert_close(cloned[0](obs), plain)
+    for law in pulled:
+        torch.testing.assert_close(law(obs), lead)
+    c = cfg("algorithm.prior_pull_course_lead=0.75")  # the pull is off
+    with pytest.raises(ConfigError, match="^algorithm.prior_pull_course_lead: is the lead of"):
+        validate_train(c)

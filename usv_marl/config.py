@@ -165,6 +165,9 @@ class GuidanceConfig:
     r_max: float = 0.5  # |r_d| bound, rad/s
     delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos, clos; the letter's value)
     k_chi: float = 1.0  # CLOS course gain, 1/s (untuned)
+    # CLOS's lead tau, s: it feeds back the course predicted tau ahead by the yaw rate, chi_e +
+    # tau r (guidance.CLOS; docs/model.md); 0: Fossen's law (the default)
+    course_lead: float = 0.0
     kappa: float = 0.2  # ILOS integral gain (tuned on paper_pf for CyberShip II, docs/model.md)
     # ALOS adaptation gain (Fossen suggests 0.001 for ships; tuned on paper_pf, docs/model.md)
     gamma: float = 0.005
@@ -429,6 +432,11 @@ class AlgorithmConfig:
     # the prior's course gain k_chi (prior: clos), in the jump-start and the pull; null: the
     # law's own (guidance.k_chi's default, 1/s)
     prior_k_chi: float | None = None
+    # the prior's course lead (prior: clos; guidance.course_lead), s, in the jump-start and the
+    # pull; null: the law's own (guidance.course_lead's default, no lead)
+    prior_course_lead: float | None = None
+    # the course lead of the pull's law alone (prior_pull > 0), s; null: the jump-start's law
+    prior_pull_course_lead: float | None = None
     prior_frames: int = 10000
     prior_fit_updates: int = 2000
     prior_critic_updates: int = 2000
@@ -756,6 +764,7 @@ def validate_guidance(c) -> None:
     check(c.k_psi > 0, "guidance.k_psi", f"must be > 0 1/s, got {c.k_psi}")
     check(c.delta > 0, "guidance.delta", f"must be > 0 m, got {c.delta}")
     check(c.k_chi > 0, "guidance.k_chi", f"must be > 0 1/s, got {c.k_chi}")
+    check(c.course_lead >= 0, "guidance.course_lead", f"must be >= 0 s, got {c.course_lead}")
     check(c.k1 > 0, "guidance.k1", f"must be > 0, got {c.k1}")
     # a checkpoint under another law would be ignored without a word (evaluate, formation.heading)
     check(
@@ -1122,6 +1131,26 @@ def validate_train(c) -> None:
         a.prior_k_chi is None or a.prior is not None,
         "algorithm.prior_k_chi",
         "is the gain of algorithm.prior's law, which is null: set algorithm.prior=clos",
+    )
+    tau = a.prior_course_lead
+    check(
+        tau is None or tau >= 0, "algorithm.prior_course_lead", f"must be null or >= 0 s, got {tau}"
+    )
+    check(
+        tau is None or a.prior is not None,
+        "algorithm.prior_course_lead",
+        "is the lead of algorithm.prior's law, which is null: set algorithm.prior=clos",
+    )
+    tau = a.prior_pull_course_lead
+    check(
+        tau is None or tau >= 0,
+        "algorithm.prior_pull_course_lead",
+        f"must be null or >= 0 s, got {tau}",
+    )
+    check(
+        tau is None or (a.prior is not None and a.prior_pull > 0),
+        "algorithm.prior_pull_course_lead",
+        "is the lead of the pull's law, which is off: set algorithm.prior=clos and prior_pull > 0",
     )
     check(
         a.actor_spatial_sigma > 0,

@@ -330,11 +330,16 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         from usv_marl.agents.prior import ObservationLaw
 
         gains = {} if algo.prior_k_chi is None else {"k_chi": float(algo.prior_k_chi)}
+        if algo.prior_course_lead is not None:
+            gains["course_lead"] = float(algo.prior_course_lead)
         law = ObservationLaw.named(algo.prior, env.task.pf_obs_names, **gains)
         if init is None:  # the jump-start: the law acts, then learning starts
             prior = law
             random_frames = learn_after = int(algo.prior_frames)
         if algo.prior_pull > 0:  # the pull, in every path-following stage
+            if algo.prior_pull_course_lead is not None:  # toward the law with its own lead
+                lead = {**gains, "course_lead": float(algo.prior_pull_course_lead)}
+                law = ObservationLaw.named(algo.prior, env.task.pf_obs_names, **lead)
             agent.pull_to(law, algo.prior_pull, algo.prior_pull_width)
     if prior is not None:
         critic_only = int(algo.prior_critic_updates)

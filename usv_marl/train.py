@@ -101,6 +101,8 @@ _ONLY_WHEN_ON = {
     ("algorithm", "prior_pull"): {"algorithm": ("prior_pull", "prior_pull_width")},
     ("algorithm", "pf_features"): {"algorithm": ("pf_features",)},
     ("algorithm", "prior_k_chi"): {"algorithm": ("prior_k_chi",)},
+    ("algorithm", "prior_course_lead"): {"algorithm": ("prior_course_lead",)},
+    ("algorithm", "prior_pull_course_lead"): {"algorithm": ("prior_pull_course_lead",)},
     ("algorithm", "actor_hidden"): {"algorithm": ("actor_hidden",)},
 }
 
