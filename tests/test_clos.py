@@ -23,7 +23,7 @@ def _vessel(psi):
 
 def test_clos_is_the_static_course_law():
     """r_d = sat(k_chi (-atan(y_e / Delta) - atan2(y_e_dot, |x_e_dot|)), +-r_max), whatever psi is."""
-    law = CLOS(HeadingToYawRate(r_max=0.5), delta=5.0, k_chi=1.0)
+    law = CLOS(HeadingToYawRate(r_max=0.5), delta=5.0, k_chi=1.0, course_lead=0.0)
     st = init_guidance_state((1,))
     end, gp = torch.zeros(1, 2), torch.zeros(1)
     for y_e, ye_dot, xe_dot, psi in [
@@ -44,10 +44,10 @@ def test_clos_is_the_static_course_law():
 
 
 def test_the_course_lead_feeds_back_the_course_predicted_by_the_yaw_rate():
-    """guidance.course_lead tau: r_d = sat(k_chi (chi_d - (chi_e + tau r))), r = -psi_e_dot; at
+    """guidance.course_lead T_c: r_d = sat(k_chi (chi_d - (chi_e + T_c r))), r = -psi_e_dot; at
     zero yaw rate (a steady state) it is CLOS's command, so it adds no offset."""
     h = HeadingToYawRate(r_max=0.5)
-    clos = CLOS(h, delta=5.0, k_chi=1.0)
+    clos = CLOS(h, delta=5.0, k_chi=1.0, course_lead=0.0)
     lead = CLOS(h, delta=5.0, k_chi=1.0, course_lead=0.75)
     st, end, gp = init_guidance_state((1,)), torch.zeros(1, 2), torch.zeros(1)
 
@@ -118,7 +118,7 @@ def test_the_course_lead_damps_the_capture_and_the_oscillation_on_the_path(tmp_p
 
     clos, clos_min = capture()
     lead, lead_min = capture("guidance.course_lead=0.75")
-    assert clos_min < -0.3 < -0.25 < lead_min
+    assert clos_min < -0.3 and lead_min > -0.25
     assert lead["command_total_variation"] < 0.7 * clos["command_total_variation"]
     assert lead["settling_time_s"] is not None
     assert lead["cross_track_rmse_after_25s"] < 0.15

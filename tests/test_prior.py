@@ -412,10 +412,27 @@ def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(
             validate_train(c)
 
 
-def test_the_pull_can_lead_its_course_while_the_jump_start_clones_the_law(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "prior, pull_lead, clone_gains, pull_gains",
+    [
+        ((), 0.75, {}, {"course_lead": 0.75}),
+        # the pull's lead replaces the jump-start law's and keeps its other gains; 0 is a lead
+        (
+            ("algorithm.prior_k_chi=0.6", "algorithm.prior_course_lead=0.75"),
+            0.0,
+            {"k_chi": 0.6, "course_lead": 0.75},
+            {"k_chi": 0.6, "course_lead": 0.0},
+        ),
+    ],
+    ids=["lead", "no-lead"],
+)
+def test_the_pull_can_lead_its_course_while_the_jump_start_clones_the_law(
+    tmp_path, monkeypatch, prior, pull_lead, clone_gains, pull_gains
+):
     """algorithm.prior_pull_course_lead: the jump-start clones the prior's law as it is, and the
-    pulls of both stages pull toward that law with the lead (guidance.course_lead); it enters the
-    stage keys when set, and without a pull it fails naming the key."""
+    pulls of both stages pull toward that law with the pull's own lead (guidance.course_lead);
+    it enters the stage keys whenever it is set, and a bad value, or one without a pull, fails
+    naming the key."""
     from hydra import compose, initialize_config_dir
 
     from tests.conftest import CONF_DIR, tiny_pf_target
@@ -424,25 +441,28 @@ def test_the_pull_can_lead_its_course_while_the_jump_start_clones_the_law(tmp_pa
 
     def cfg(*ov):
         with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            base = [*tiny_pf_target(tmp_path, 200), "algorithm.prior=clos"]
+            base = [*tiny_pf_target(tmp_path, 200), "algorithm.prior=clos", *prior]
             return compose("train", overrides=[*base, *ov])
 
-    pull = ("algorithm.prior_pull=0.5",)
+    pull = ("algorithm.prior_pull=0.5", *SHORT_JUMP_START)
     k = lambda c: [stage_key(c, st, "parent") for st in c.curriculum.stages]
     assert k(cfg(*pull, "algorithm.prior_pull_course_lead=null")) == k(cfg(*pull))
-    led = cfg(*pull, "algorithm.prior_pull_course_lead=0.75", *SHORT_JUMP_START)
-    assert all(a != b for a, b in zip(k(led), k(cfg(*pull, *SHORT_JUMP_START)), strict=True))
+    led = cfg(*pull, f"algorithm.prior_pull_course_lead={pull_lead}")
+    assert all(a != b for a, b in zip(k(led), k(cfg(*pull)), strict=True))
     cloned, pulled = _record_laws(monkeypatch)
     _run_short_jump_start(led, tmp_path / "a")
     obs = _observations(64, 4)
     obs[:, PF_OBSERVATION.index("psi_e_dot")] = 0.3  # turning: the lead changes the command
-    plain = ObservationLaw.named("clos", PF_OBSERVATION)(obs)
-    lead = ObservationLaw.named("clos", PF_OBSERVATION, course_lead=0.75)(obs)
-    assert not torch.allclose(plain, lead)
+    want_clone = ObservationLaw.named("clos", PF_OBSERVATION, **clone_gains)(obs)
+    want_pull = ObservationLaw.named("clos", PF_OBSERVATION, **pull_gains)(obs)
+    assert not torch.allclose(want_clone, want_pull)
     assert len(cloned) == 1 and len(pulled) == 2
-    torch.testing.assert_close(cloned[0](obs), plain)
+    torch.testing.assert_close(cloned[0](obs), want_clone)
     for law in pulled:
-        torch.testing.assert_close(law(obs), lead)
-    c = cfg("algorithm.prior_pull_course_lead=0.75")  # the pull is off
-    with pytest.raises(ConfigError, match="^algorithm.prior_pull_course_lead: is the lead of"):
-        validate_train(c)
+        torch.testing.assert_close(law(obs), want_pull)
+    for ov, msg in (
+        (("algorithm.prior_pull_course_lead=0.75",), "is the lead of the pull's law"),
+        ((*pull, "algorithm.prior_pull_course_lead=-1"), "must be null or >= 0 s"),
+    ):
+        with pytest.raises(ConfigError, match=f"^algorithm.prior_pull_course_lead: {msg}"):
+            validate_train(cfg(*ov))

@@ -165,8 +165,8 @@ class GuidanceConfig:
     r_max: float = 0.5  # |r_d| bound, rad/s
     delta: float = 5.0  # look-ahead distance Delta, m (los, ilos, alos, clos; the letter's value)
     k_chi: float = 1.0  # CLOS course gain, 1/s (untuned)
-    # CLOS's lead tau, s: it feeds back the course predicted tau ahead by the yaw rate, chi_e +
-    # tau r (guidance.CLOS; docs/model.md); 0: Fossen's law (the default)
+    # CLOS's lead T_c, s: it feeds back the course predicted T_c ahead by the yaw rate, chi_e +
+    # T_c r (guidance.CLOS; docs/model.md); 0: Fossen's law (the default)
     course_lead: float = 0.0
     kappa: float = 0.2  # ILOS integral gain (tuned on paper_pf for CyberShip II, docs/model.md)
     # ALOS adaptation gain (Fossen suggests 0.001 for ships; tuned on paper_pf, docs/model.md)
@@ -1132,25 +1132,28 @@ def validate_train(c) -> None:
         "algorithm.prior_k_chi",
         "is the gain of algorithm.prior's law, which is null: set algorithm.prior=clos",
     )
-    tau = a.prior_course_lead
+    lead = a.prior_course_lead
     check(
-        tau is None or tau >= 0, "algorithm.prior_course_lead", f"must be null or >= 0 s, got {tau}"
+        lead is None or lead >= 0,
+        "algorithm.prior_course_lead",
+        f"must be null or >= 0 s, got {lead}",
     )
     check(
-        tau is None or a.prior is not None,
+        lead is None or a.prior is not None,
         "algorithm.prior_course_lead",
         "is the lead of algorithm.prior's law, which is null: set algorithm.prior=clos",
     )
-    tau = a.prior_pull_course_lead
+    lead = a.prior_pull_course_lead
     check(
-        tau is None or tau >= 0,
+        lead is None or lead >= 0,
         "algorithm.prior_pull_course_lead",
-        f"must be null or >= 0 s, got {tau}",
+        f"must be null or >= 0 s, got {lead}",
     )
     check(
-        tau is None or (a.prior is not None and a.prior_pull > 0),
+        lead is None or (a.prior is not None and a.prior_pull > 0),
         "algorithm.prior_pull_course_lead",
-        "is the lead of the pull's law, which is off: set algorithm.prior=clos and prior_pull > 0",
+        "is the lead of the pull's law, which is off: set algorithm.prior=clos and "
+        "algorithm.prior_pull > 0",
     )
     check(
         a.actor_spatial_sigma > 0,

@@ -26,7 +26,7 @@ Laws (NED, y_e > 0 to starboard, docs/model.md, "Guidance baselines"):
                                     compensated without an integral. A static function of X_PF:
                                     chi_e = atan2(y_e_dot, |x_e_dot|),
                                     r_d = sat(k_chi (-atan(y_e / Delta) - chi_e), +-r_max);
-                                    with course_lead tau, chi_e + tau r in place of chi_e.
+                                    with course_lead T_c, chi_e + T_c r in place of chi_e.
 """
 
 from __future__ import annotations
@@ -159,17 +159,19 @@ class CLOS(GuidanceLaw):
     """Course-based LOS: r_d = sat(k_chi (chi_d - chi_e), +-r_max) with the desired course
     relative to the path chi_d = -atan(y_e / Delta) and the measured one
     chi_e = atan2(y_e_dot, |x_e_dot|) (docs/model.md). It reads only y_e, y_e_dot and x_e_dot
-    of X_PF: the drift a current causes is already in y_e_dot, so no crab-angle estimate is
-    needed. It has no state and does not use the heading conversion's psi_d_dot term.
+    of X_PF (and psi_e_dot with a lead, below): the drift a current causes is already in
+    y_e_dot, so no crab-angle estimate is needed. It has no state and does not use the heading
+    conversion's psi_d_dot term.
 
-    With ``course_lead`` tau (s; not in Fossen's law, docs/model.md) it feeds back the course
-    predicted tau ahead by the yaw rate, chi_e + tau r with r = -psi_e_dot: in a hard turn the
-    sway velocity lags the yaw, so the course goes on turning after the heading has stopped; the
-    lead damps that overshoot. r is zero in a steady state, so the lead leaves no offset."""
+    With ``course_lead`` T_c > 0 (s; not in Fossen's law, docs/model.md) it feeds back the
+    course predicted T_c ahead by the yaw rate, chi_e + T_c r with r = -psi_e_dot: in a hard
+    turn the sway velocity lags the yaw, so the course goes on turning after the heading has
+    stopped; the lead damps that overshoot. r is zero in a steady state, so the lead leaves no
+    offset."""
 
     delta: float
     k_chi: float
-    course_lead: float = 0.0
+    course_lead: float
     name = "clos"
 
     def step(self, st, e, s, gamma_p, end, dt):

@@ -106,6 +106,10 @@ _ONLY_WHEN_ON = {
     ("algorithm", "actor_hidden"): {"algorithm": ("actor_hidden",)},
 }
 
+# switches of _ONLY_WHEN_ON that are on whenever they are set, even to 0 (a pull lead of 0 is
+# not the jump-start law's lead)
+_SET_MEANS_ON = ("prior_pull_course_lead",)
+
 # budget keys that only matter to a stage with select: best
 _VALIDATION = (
     "validation_every_frames",
@@ -132,7 +136,8 @@ def stage_key(cfg, stage, parent_key: str | None) -> str:
         st.pop("select", None)
         drop["budget"] = drop.get("budget", ()) + _VALIDATION
     for (group, switch), keys in _ONLY_WHEN_ON.items():
-        if not cfg[group].get(switch, False):
+        value = cfg[group].get(switch, False)
+        if (value is None) if switch in _SET_MEANS_ON else not value:
             for k, v in keys.items():
                 drop[k] = drop.get(k, ()) + v
     if stage.init_from is None:  # only a transferred stage waits for its critic
