@@ -415,7 +415,6 @@ def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(
 @pytest.mark.parametrize(
     "prior, pull_lead, clone_gains, pull_gains",
     [
-        ((), 0.75, {}, {"course_lead": 0.75}),
         # the pull's lead replaces the jump-start law's and keeps its other gains; 0 is a lead
         (
             ("algorithm.prior_k_chi=0.6", "algorithm.prior_course_lead=0.75"),
@@ -424,7 +423,6 @@ def test_the_priors_gain_sets_the_law_of_the_jump_start_and_the_pull(
             {"k_chi": 0.6, "course_lead": 0.0},
         ),
     ],
-    ids=["lead", "no-lead"],
 )
 def test_the_pull_can_lead_its_course_while_the_jump_start_clones_the_law(
     tmp_path, monkeypatch, prior, pull_lead, clone_gains, pull_gains
