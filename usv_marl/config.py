@@ -1132,23 +1132,14 @@ def validate_train(c) -> None:
         "algorithm.prior_k_chi",
         "is the gain of algorithm.prior's law, which is null: set algorithm.prior=clos",
     )
-    lead = a.prior_course_lead
+    for k in ("prior_course_lead", "prior_pull_course_lead"):
+        check(a[k] is None or a[k] >= 0, f"algorithm.{k}", f"must be null or >= 0 s, got {a[k]}")
     check(
-        lead is None or lead >= 0,
-        "algorithm.prior_course_lead",
-        f"must be null or >= 0 s, got {lead}",
-    )
-    check(
-        lead is None or a.prior is not None,
+        a.prior_course_lead is None or a.prior is not None,
         "algorithm.prior_course_lead",
         "is the lead of algorithm.prior's law, which is null: set algorithm.prior=clos",
     )
     lead = a.prior_pull_course_lead
-    check(
-        lead is None or lead >= 0,
-        "algorithm.prior_pull_course_lead",
-        f"must be null or >= 0 s, got {lead}",
-    )
     check(
         lead is None or (a.prior is not None and a.prior_pull > 0),
         "algorithm.prior_pull_course_lead",
