@@ -410,6 +410,10 @@ class AlgorithmConfig:
     # course_heading_free, the same for the critic and, for the actor, without psi_e
     # (agents.HeadingFreeCourseFeatures); null: X_PF as it is
     pf_features: str | None = None
+    # the PFACN odd under the mirror about the path, r_d(M X) = -r_d(X) as for LOS and CLOS
+    # (not in the letter; docs/training.md, agents.MirrorOdd): a law that cannot hold a steady
+    # offset of one sign on every path; false: the letter's free network
+    pf_mirror_odd: bool = False
     formation_obs_scale: list = field(default_factory=lambda: [0.1, 0.05])  # X_F (rad, rad/s)
     # Adam's fused kernel on cpu/cuda: the same rule, other rounding (faster: see the bench)
     fused_adam: bool = False
@@ -1265,6 +1269,7 @@ NETWORK_KEYS = (
     "critic_layer_norm",
     "critic_previous_action",
     "pf_features",
+    "pf_mirror_odd",
 )
 
 

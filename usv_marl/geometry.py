@@ -89,6 +89,21 @@ def bearing_errors(
 
 PF_OBSERVATION = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")
 PF_OBSERVATION_INTEGRAL = PF_OBSERVATION + ("y_int",)
+# The inputs that change sign when the scene is mirrored about the path (y -> -y in the path
+# frame): the cross-track and heading errors, their rates and y_int. Every law of the letter
+# and course-based LOS is odd under that mirror, r_d(M X) = -r_d(X) (docs/model.md, "A
+# mirror-odd PFACN"); x_e and x_e_dot keep their sign.
+PF_MIRROR_FLIPS = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "y_int")
+
+
+def pf_mirror(obs_dim: int) -> list[float]:
+    """The diagonal of the mirror M about the path for an X_PF of ``obs_dim`` inputs (the
+    letter's six, or seven with y_int): -1 for the inputs of ``PF_MIRROR_FLIPS``, else +1."""
+    names = PF_OBSERVATION_INTEGRAL[: int(obs_dim)]
+    if int(obs_dim) not in (len(PF_OBSERVATION), len(PF_OBSERVATION_INTEGRAL)):
+        raise ValueError(f"pf_mirror: X_PF has 6 or 7 inputs, got {obs_dim}")
+    return [-1.0 if n in PF_MIRROR_FLIPS else 1.0 for n in names]
+
 
 # The PFACN's optional seventh input (env.pf_integral; not in the letter, docs/training.md):
 # a banded, leaky integral of y_e. Only the last metre or so is integrated, so the state

@@ -272,6 +272,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     prev = bool(algo.critic_previous_action) and task == "path_following"
     critic_inputs = (PREVIOUS_ACTION,) if prev else ()
     features = algo.pf_features if task == "path_following" else None  # X_F has no course
+    mirror_odd = bool(algo.pf_mirror_odd) and task == "path_following"  # X_F has no mirror
     agent = ActorCriticAgent(
         algo,
         obs_dim,
@@ -282,6 +283,7 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
         prev,
         control_period=float(cfg.sim.dt),
         features=features,
+        mirror_odd=mirror_odd,
     )
     nstep = NStep(int(b.n_step), algo.gamma, critic_inputs, algo.actor_rate_penalty > 0)
     agent.loss.make_value_estimator(gamma=algo.gamma ** int(b.n_step))
@@ -307,6 +309,12 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
             raise CheckpointError(
                 f"{init}'s networks read the features {had!r}, this stage's {features!r}: they do "
                 f"not transfer; train both stages with the same algorithm.pf_features"
+            )
+        had = bool(ck["actor_checkpoint"].get("mirror_odd", False))
+        if had != mirror_odd:
+            raise CheckpointError(
+                f"{init}'s actor has pf_mirror_odd={had}, this stage's {mirror_odd}: it does not "
+                f"transfer; train both stages with the same algorithm.pf_mirror_odd"
             )
         agent.loss.load_state_dict(ck["agent"]["loss"])
         agent.restart_average()  # the average (if any) starts at the transferred actor

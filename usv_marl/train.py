@@ -66,7 +66,13 @@ _NOT_FOR = {
             "random_start_delay",
             "pf_integral",
         ),  # the frozen PFACN's inputs follow its checkpoint (and its key, the parent's)
-        "algorithm": ("pf_int_scale", "critic_previous_action", "transfer_replay", "pf_features"),
+        "algorithm": (
+            "pf_int_scale",
+            "critic_previous_action",
+            "transfer_replay",
+            "pf_features",
+            "pf_mirror_odd",
+        ),
         # followers leaving only changes whom the periodic evaluation judges
         "eval_formation": ("leaves",),
         "live_eval": ("episodes", "seed"),
@@ -100,6 +106,7 @@ _ONLY_WHEN_ON = {
     ("algorithm", "transfer_replay"): {"algorithm": ("transfer_replay",)},
     ("algorithm", "prior_pull"): {"algorithm": ("prior_pull", "prior_pull_width")},
     ("algorithm", "pf_features"): {"algorithm": ("pf_features",)},
+    ("algorithm", "pf_mirror_odd"): {"algorithm": ("pf_mirror_odd",)},
     ("algorithm", "prior_k_chi"): {"algorithm": ("prior_k_chi",)},
     ("algorithm", "prior_course_lead"): {"algorithm": ("prior_course_lead",)},
     ("algorithm", "prior_pull_course_lead"): {"algorithm": ("prior_pull_course_lead",)},

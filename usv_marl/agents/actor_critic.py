@@ -44,7 +44,13 @@ from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate, TD3Loss
 
 from usv_marl.compilation import TracedInPlace
 from usv_marl.config import AlgorithmConfig, GuidanceConfig, check_ensemble_rule
-from usv_marl.geometry import PF_OBSERVATION, course_error, los_course, observed_errors
+from usv_marl.geometry import (
+    PF_OBSERVATION,
+    course_error,
+    los_course,
+    observed_errors,
+    pf_mirror,
+)
 
 # a transition's observation one control period later, kept beside n-step "next" observations
 # when the actor pays for the rate of its command (algorithm.actor_rate_penalty; NStep)
@@ -163,14 +169,38 @@ def _inputs(
     return nn.Sequential(f, ObsScale(scale + [1.0] * f.size)), len(scale) + f.size
 
 
-def _mlp(in_dim: int, out_dim: int, hidden, scale=None, features: str | None = None) -> nn.Module:
-    if scale is None and features is None:
+class MirrorOdd(nn.Sequential):
+    """g(X) = (f(X) - f(M X)) / 2 for the network f = (front, net): odd under the mirror M about
+    the path, g(M X) = -g(X) exactly, so the tanh-squashed command is too (the bounds are
+    +-r_max), as for LOS and CLOS (``algorithm.pf_mirror_odd``, not in the letter; docs/model.md,
+    "A mirror-odd PFACN"). f's parameters and their names are the plain actor's, so a plain
+    checkpoint's weights load into it; M is not a parameter and is not saved."""
+
+    def __init__(self, front: nn.Module, net: nn.Module, mirror):
+        super().__init__(front, net)
+        self.register_buffer("mirror", torch.as_tensor(mirror, dtype=torch.float32), False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return 0.5 * (super().forward(x) - super().forward(x * self.mirror))
+
+
+def _mlp(
+    in_dim: int,
+    out_dim: int,
+    hidden,
+    scale=None,
+    features: str | None = None,
+    mirror_odd: bool = False,
+) -> nn.Module:
+    if scale is None and features is None and not mirror_odd:
         front, width = None, in_dim
     else:
         front, width = _inputs(in_dim, scale, features)
     net = MLP(
         in_features=width, out_features=out_dim, num_cells=list(hidden), activation_class=nn.ReLU
     )
+    if mirror_odd:
+        return MirrorOdd(front, net, pf_mirror(in_dim))
     return net if front is None else nn.Sequential(front, net)
 
 
@@ -183,14 +213,20 @@ def make_actor(
     device="cpu",
     key="observation",
     features: str | None = None,
+    mirror_odd: bool = False,
 ) -> TensorDictSequential:
     """Deterministic actor: observation -> tanh-scaled action in [low, high]; ``features``
-    (``PF_FEATURES``) puts a fixed feature map before the first layer."""
+    (``PF_FEATURES``) puts a fixed feature map before the first layer; ``mirror_odd`` makes a
+    PFACN odd under the mirror about the path (``MirrorOdd``; needs bounds symmetric about 0)."""
     low = torch.as_tensor(low, dtype=torch.float32).reshape(-1)
     high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
+    if mirror_odd and not torch.equal(low, -high):
+        raise ValueError(f"a mirror-odd actor needs bounds -high = low, got {low} and {high}")
     act_dim = low.numel()
     body = TensorDictModule(
-        _mlp(obs_dim, act_dim, hidden, obs_scale, features), in_keys=[key], out_keys=["param"]
+        _mlp(obs_dim, act_dim, hidden, obs_scale, features, mirror_odd),
+        in_keys=[key],
+        out_keys=["param"],
     )
     squash = TanhModule(in_keys=["param"], out_keys=["action"], low=low, high=high)
     return TensorDictSequential(body, squash).to(device)
@@ -339,9 +375,11 @@ class ActorCriticAgent:
         critic_previous_action: bool = False,
         control_period: float | None = None,
         features: str | None = None,
+        mirror_odd: bool = False,
     ):
         self.cfg = cfg
         self.features = features  # PF_FEATURES: both networks' fixed feature map, None: none
+        self.mirror_odd = bool(mirror_odd)  # the actor is MirrorOdd (a PFACN)
         if cfg.actor_rate_penalty > 0 and not (control_period and control_period > 0):
             raise ValueError(
                 "algorithm.actor_rate_penalty needs the control period (ActorCriticAgent's "
@@ -356,7 +394,14 @@ class ActorCriticAgent:
         self.high = torch.as_tensor(high, dtype=torch.float32).reshape(-1)
         spec = Bounded(low=self.low, high=self.high, shape=self.low.shape, device=self.device)
         self.actor = make_actor(
-            obs_dim, self.low, self.high, self.actor_hidden, obs_scale, device, features=features
+            obs_dim,
+            self.low,
+            self.high,
+            self.actor_hidden,
+            obs_scale,
+            device,
+            features=features,
+            mirror_odd=mirror_odd,
         )
         self.critic = make_critic(
             obs_dim,

@@ -82,6 +82,8 @@ def actor_payload(agent, task: str, obs_dim: int, obs_scale, extra: dict | None 
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
         # the fixed feature map before the first layer (algorithm.pf_features); absent: none
         **({"features": agent.features} if agent.features is not None else {}),
+        # the actor is odd under the mirror about the path (algorithm.pf_mirror_odd); absent: not
+        **({"mirror_odd": True} if agent.mirror_odd else {}),
         **(extra or {}),
     }
 
@@ -140,6 +142,7 @@ def rebuild_actor(ck: dict, path, device="cpu"):
         ck["obs_scale"],
         device,
         features=features,
+        mirror_odd=bool(ck.get("mirror_odd", False)),
     )
     try:
         actor.load_state_dict(ck["actor"])
