@@ -19,16 +19,17 @@ OPTIONS = [  # ddpg_guided's
     "algorithm.actor_rate_penalty=0.02",
     "algorithm.compile=true",
     "env.pf_integral=true",
-    "curriculum.stages.0.reward.sigma_y=0.5",
-    "curriculum.stages.1.reward.sigma_y=0.5",
+    "curriculum.stages.0.reward.sigma_y=0.25",
+    "curriculum.stages.1.reward.sigma_y=0.25",
     "env.heading_hold_speed=0.5",  # the formation stage's (its key; the PF stages ignore it)
     "eval_formation.heading_hold_speed=0.5",
 ]
-# td3_guided's PF stages, as rules MIDR and R5F trained them (results log, 2026-12-25)
+# td3_guided's PF stages, as rule ODD trained them (results log, 2026-12-25)
 PF_OPTIONS = [
     "algorithm=td3",
     "algorithm.hidden=[128,128]",
-    "algorithm.actor_rate_penalty=0.5",
+    "algorithm.prior_pull_course_lead=0.75",
+    "algorithm.pf_mirror_odd=true",
     "+curriculum.stages.0.env={random_disturbance_scale: [0.25, 1.75]}",
     "+curriculum.stages.1.env={random_disturbance_scale: [0.25, 1.75]}",
     "+curriculum.stages.1.algorithm={transfer_actor_anchor: 1.0}",
@@ -36,7 +37,7 @@ PF_OPTIONS = [
 # ... and the formation stage on ddpg_guided's algorithm, as rules R5F and R5FS trained it
 FACN_OPTIONS = [
     "+curriculum.stages.2.algorithm={name: ddpg, policy_delay: 1, hidden: [400, 300],"
-    " actor_rate_penalty: 0.02}"
+    " prior_pull_course_lead: null, pf_mirror_odd: false}"
 ]
 
 

@@ -20,12 +20,12 @@ curriculum:
   stages:
     - name: pf_source
       task: path_following
-      reward: {lambda_x: 1.0, lambda_y: 1.0, c: 0.0, sigma_y: 0.5}
+      reward: {lambda_x: 1.0, lambda_y: 1.0, c: 0.0, sigma_y: 0.25}
       init_from: null
       env: {random_disturbance_scale: [0.25, 1.75]}
     - name: pf_target
       task: path_following
-      reward: {lambda_x: 0.5, lambda_y: 1.5, c: 0.02, sigma_y: 0.5}
+      reward: {lambda_x: 0.5, lambda_y: 1.5, c: 0.02, sigma_y: 0.25}
       init_from: pf_source
       frames: ${budget.pf_transfer_frames}
       env: {random_disturbance_scale: [0.25, 1.75]}
@@ -33,5 +33,6 @@ curriculum:
     - name: formation
       task: formation
       init_from: null
-      # algorithm=ddpg_guided's values (results log, 2026-12-25, rules R5F and R5FS)
-      algorithm: {name: ddpg, policy_delay: 1, hidden: [400, 300], actor_rate_penalty: 0.02}
+      # algorithm=ddpg_guided's values (results log, 2026-12-25, rules R5F, R5FS and ODD)
+      algorithm:
+        {name: ddpg, policy_delay: 1, hidden: [400, 300], prior_pull_course_lead: null, pf_mirror_odd: false}
