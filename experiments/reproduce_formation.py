@@ -20,7 +20,7 @@ from usv_marl.provenance import git_commit
 from usv_marl.studies import FLEETS
 
 
-def fmt(x, f="{:.1f}"):
+def fmt(x, f="{:.2f}"):  # times are multiples of the 0.05 s control period
     return "never" if x is None else f.format(x)
 
 

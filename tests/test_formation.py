@@ -143,7 +143,7 @@ def test_shipped_formation_forms_and_recovers(shipped):
 
 
 def test_both_followers_form_by_20s(shipped):
-    # measured: Follower1 11.0 s, Follower2 (10 m behind) 17.6 s; the letter's curriculum: 1 of 3 seeds
+    # measured: Follower1 11.25 s, Follower2 (10 m behind) 17.25 s; the letter's curriculum: 1 of 3 seeds
     assert (
         shipped["potential"]["formation_time_s"] is not None
         and shipped["potential"]["formation_time_s"] <= 20.0
@@ -153,7 +153,7 @@ def test_both_followers_form_by_20s(shipped):
 @pytest.mark.xfail(
     strict=True,
     reason="measured miss: eq. (5) raises the shipped FACN's fleet-worst u_d total "
-    "variation (8.56 vs 6.33 m/s; over the letter's 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
+    "variation (8.97 vs 5.76 m/s; over the letter's 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
     "where a smooth FACN hovers near the band's edge (docs/formation.md)",
 )
 def test_potential_lowers_the_speed_command_variation(shipped):
@@ -172,7 +172,7 @@ def test_plug_and_play_four_followers_recover(shipped):
 
 
 def test_plug_and_play_four_followers_all_form_by_25s(shipped):
-    # measured: all four by 19.5 s, all recover by 32.0 s (the letter's 3 seeds: 1 of 3 by 25 s)
+    # measured: all four by 19.7 s, all recover by 31.1 s (the letter's 3 seeds: 1 of 3 by 25 s)
     m = shipped["four"]
     assert m["formation_time_s"] is not None and m["formation_time_s"] <= 25.0
 

@@ -16,6 +16,7 @@ from usv_marl.geometry import (
     PF_OBSERVATION_INTEGRAL,
     PathErrors,
     path_errors,
+    pf_integral_rate,
     pf_mirror,
     pf_observation,
 )
@@ -58,7 +59,9 @@ def test_the_mirror_is_the_reflection_of_the_vessel_about_its_path():
     along = (d * t).sum(-1, keepdim=True)
     p = start + 2 * along * t - d
     mirrored = VesselState(p[:, 0], p[:, 1], 2 * gamma - s.psi, s.u, -s.v, -s.r)
-    y_int = rnd(-1, 1)
+    # y_int flips too: started at 0, it integrates a rate that is odd in (y_e, y_int)
+    y_e, y_int = rnd(-2, 2), rnd(-1, 1)
+    torch.testing.assert_close(pf_integral_rate(-y_e, -y_int), -pf_integral_rate(y_e, y_int))
     x = pf_observation(path_errors(s, end, gamma), y_int)
     xm = pf_observation(path_errors(mirrored, end, gamma), -y_int)
     torch.testing.assert_close(xm, x * torch.tensor(pf_mirror(7), dtype=torch.float64))
@@ -133,11 +136,29 @@ def test_the_checkpoint_records_it_and_rebuilds_the_odd_actor(tmp_path):
     assert float(gap.abs().max()) > 1e-3  # the free network is not odd
 
 
+RECIPE_LIKE = (
+    "algorithm=td3",
+    "algorithm.hidden=[32,32]",
+    "algorithm.prior=clos",
+    "algorithm.prior_frames=100",
+    "algorithm.prior_fit_updates=10",
+    "algorithm.prior_critic_updates=10",
+    "algorithm.prior_pull=1.0",
+    "algorithm.prior_pull_course_lead=0.75",
+    "algorithm.pf_features=course",
+    "algorithm.actor_rate_penalty=0.02",
+    "env.pf_integral=true",
+    "+curriculum.stages.1.algorithm={transfer_actor_anchor: 1.0}",
+)
+
+
 def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_its_kind(tmp_path):
     from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
 
     from tests.conftest import CONF_DIR, tiny_pf_target
     from usv_marl.agents.actor_guidance import load_pf_guidance
+    from usv_marl.config import ConfigError, validate_train
     from usv_marl.stage_loop import train_stage
     from usv_marl.train import run_curriculum, stage_key
 
@@ -146,9 +167,15 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
             return compose("train", overrides=[*tiny_pf_target(tmp_path, 100), *ov, *experiment])
 
     off, on = cfg(), cfg("algorithm.pf_mirror_odd=true")
+    # as configs were before the option: no such key (a plain copy: the schema has it)
+    before = OmegaConf.create(OmegaConf.to_container(off))
+    del before.algorithm["pf_mirror_odd"]
     for i, parent in ((0, None), (1, "parent")):
         k = lambda c, i=i, parent=parent: stage_key(c, c.curriculum.stages[i], parent)
-        assert k(cfg("algorithm.pf_mirror_odd=false")) == k(off) != k(on)
+        assert k(before) == k(off) != k(on)
+    # the transferred stage takes its source's actor: its own algorithm cannot change the kind
+    with pytest.raises(ConfigError, match=r"^curriculum.stages\[1\].algorithm.pf_mirror_odd: "):
+        validate_train(cfg("+curriculum.stages.1.algorithm={pf_mirror_odd: true}"))
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         f_off, f_on = (
             compose("train", overrides=["+experiment=formation", *ov])
@@ -167,14 +194,46 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
             match="has pf_mirror_odd=False, this stage's True: it does not transfer",
         ):
             train_stage(on, on.curriculum.stages[1], tmp_path / "t", Path(source))
-        odd = run_curriculum(on, tmp_path / "b")
+        # the recipe's other PF options around it: TD3, the jump-start and the pull toward CLOS
+        # with the lead, the course features, y_int and the anchored transfer
+        odd = run_curriculum(cfg("algorithm.pf_mirror_odd=true", *RECIPE_LIKE), tmp_path / "b")
     finally:
         torch.set_num_threads(previous)
-    obs = _observations(128, 4, 6)
-    m = torch.tensor(pf_mirror(6))
+    obs = _observations(128, 4, 7)
+    m = torch.tensor(pf_mirror(7))
     for st in odd["stages"]:
         assert torch.load(st["actor"], weights_only=True)["mirror_odd"] is True
         law = load_pf_guidance(st["actor"])
         torch.testing.assert_close(
             _act(law.actor, obs * m), -_act(law.actor, obs), rtol=0, atol=1e-6
         )
+
+
+@pytest.mark.slow
+def test_the_compiled_update_of_an_odd_actor_takes_the_eager_steps():
+    """algorithm.compile=true with the odd actor (as the recipe trains it): the traced update's
+    networks equal the eager one's, and the compiled actor stays odd."""
+    from dataclasses import replace
+
+    from tests.test_train import _assert_same_networks, _batch
+
+    cfg = AlgorithmConfig(hidden=[32, 32])
+    agents = []
+    for compile_ in (False, True):
+        torch.manual_seed(5)
+        agents.append(
+            ActorCriticAgent(
+                replace(cfg, compile=compile_), 6, [-0.5], [0.5], cfg.pf_obs_scale, mirror_odd=True
+            )
+        )
+    torch.manual_seed(6)
+    batches = [_batch() for _ in range(4)]
+    for ag in agents:
+        for b in batches:
+            ag.update(b)
+    assert agents[0]._traced is None and not agents[1]._traced.fell_back
+    _assert_same_networks(agents)
+    obs = _observations(64, 5, 6)
+    m = torch.tensor(pf_mirror(6))
+    a = _act(agents[1].actor, obs)
+    torch.testing.assert_close(_act(agents[1].actor, obs * m), -a, rtol=0, atol=1e-6)

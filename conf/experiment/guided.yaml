@@ -35,4 +35,8 @@ curriculum:
       init_from: null
       # algorithm=ddpg_guided's values (results log, 2026-12-25, rules R5F, R5FS and ODD)
       algorithm:
-        {name: ddpg, policy_delay: 1, hidden: [400, 300], prior_pull_course_lead: null, pf_mirror_odd: false}
+        name: ddpg
+        policy_delay: 1
+        hidden: [400, 300]
+        prior_pull_course_lead: null   # the lead and the mirror are the PFACN's
+        pf_mirror_odd: false

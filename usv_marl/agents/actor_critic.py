@@ -173,8 +173,10 @@ class MirrorOdd(nn.Sequential):
     """g(X) = (f(X) - f(M X)) / 2 for the network f = (front, net): odd under the mirror M about
     the path, g(M X) = -g(X) exactly, so the tanh-squashed command is too (the bounds are
     +-r_max), as for LOS and CLOS (``algorithm.pf_mirror_odd``, not in the letter; docs/model.md,
-    "A mirror-odd PFACN"). f's parameters and their names are the plain actor's, so a plain
-    checkpoint's weights load into it; M is not a parameter and is not saved."""
+    "A mirror-odd PFACN"). With an input scale or a feature map in front (a PFACN always has one)
+    f's parameters and their names are the plain actor's, so a plain checkpoint's weights load
+    into it. M is a buffer, not a parameter: it is not in the actor checkpoint (its
+    ``mirror_odd`` flag rebuilds it), though a stage checkpoint's loss state carries it."""
 
     def __init__(self, front: nn.Module, net: nn.Module, mirror):
         super().__init__(front, net)
