@@ -82,6 +82,23 @@ def compose_tiny_pf_target(tmp_path, *overrides: str, transfer_frames: int = 100
 FIRST = ("test_train.short_run", "test_train.short_run_one_thread")
 
 
+def formation_key_ignores(override: str) -> bool:
+    """Whether a path-following network option leaves the formation stage's key of
+    ``+experiment=formation`` alone (the FACN reads X_F; its stage follows its frozen PFACN's
+    checkpoint, which enters as the parent key)."""
+    from hydra import compose, initialize_config_dir
+
+    from usv_marl.train import stage_key
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        off, on = (
+            compose("train", overrides=["+experiment=formation", *ov]) for ov in ([], [override])
+        )
+    return stage_key(off, off.curriculum.stages[2], "p") == stage_key(
+        on, on.curriculum.stages[2], "p"
+    )
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         defs = getattr(item, "_fixtureinfo", None)

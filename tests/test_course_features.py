@@ -90,7 +90,7 @@ def test_without_features_the_actor_is_the_one_before_the_option():
 def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_its_kind(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from tests.conftest import CONF_DIR, tiny_pf_target
+    from tests.conftest import CONF_DIR, formation_key_ignores, tiny_pf_target
     from usv_marl.config import ConfigError, validate_train
     from usv_marl.stage_loop import train_stage
     from usv_marl.train import run_curriculum, stage_key
@@ -103,15 +103,8 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
     for i, parent in ((0, None), (1, "parent")):
         k = lambda c, i=i, parent=parent: stage_key(c, c.curriculum.stages[i], parent)
         assert k(cfg("algorithm.pf_features=null")) == k(off) != k(on)
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        f_off, f_on = (
-            compose("train", overrides=["+experiment=formation", *ov])
-            for ov in ([], ["algorithm.pf_features=course"])
-        )
     # the FACN reads X_F: its stage follows its frozen PFACN's checkpoint, not this key
-    assert stage_key(f_off, f_off.curriculum.stages[2], "p") == stage_key(
-        f_on, f_on.curriculum.stages[2], "p"
-    )
+    assert formation_key_ignores("algorithm.pf_features=course")
     with pytest.raises(
         ConfigError, match="^algorithm.pf_features: must be null, 'course' or 'course_heading_free'"
     ):

@@ -156,7 +156,7 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from tests.conftest import CONF_DIR, tiny_pf_target
+    from tests.conftest import CONF_DIR, formation_key_ignores, tiny_pf_target
     from usv_marl.agents.actor_guidance import load_pf_guidance
     from usv_marl.config import ConfigError, validate_train
     from usv_marl.stage_loop import train_stage
@@ -176,15 +176,8 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
     # the transferred stage takes its source's actor: its own algorithm cannot change the kind
     with pytest.raises(ConfigError, match=r"^curriculum.stages\[1\].algorithm.pf_mirror_odd: "):
         validate_train(cfg("+curriculum.stages.1.algorithm={pf_mirror_odd: true}"))
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        f_off, f_on = (
-            compose("train", overrides=["+experiment=formation", *ov])
-            for ov in ([], ["algorithm.pf_mirror_odd=true"])
-        )
     # the FACN reads X_F: its stage follows its frozen PFACN's checkpoint, not this key
-    assert stage_key(f_off, f_off.curriculum.stages[2], "p") == stage_key(
-        f_on, f_on.curriculum.stages[2], "p"
-    )
+    assert formation_key_ignores("algorithm.pf_mirror_odd=true")
     previous = torch.get_num_threads()
     try:
         summary = run_curriculum(off, tmp_path / "a")
