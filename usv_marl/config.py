@@ -551,6 +551,9 @@ class TrainEnvConfig:
     # formation stage: below this surge speed (m/s) each vessel's heading command blends into
     # plain LOS (docs/model.md, "Formation headings at low speed"); null: off
     heading_hold_speed: float | None = MISSING
+    # formation stage: train with eq. (5) applied, as the evaluation applies it (u_d = u_c +
+    # zeta_u(alpha_e) where |alpha_e| < 1 deg; not in the letter, which trains the FACN alone)
+    formation_potential: bool = MISSING
     random_start_along: list = MISSING  # m, per follower
     formation_speed: float = MISSING
     # a random waypoint route per episode instead of one segment (usv_marl/envs/fleet.py:

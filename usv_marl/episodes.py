@@ -107,7 +107,7 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
             speed=float(e.formation_speed),
             heading_hold_speed=e.get("heading_hold_speed"),
             heading_policy=pf_heading,
-            potential_field=False,
+            potential_field=bool(e.formation_potential),
             corridor=1e9,
             **common,
         )

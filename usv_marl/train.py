@@ -53,6 +53,7 @@ _NOT_FOR = {
             "random_start_along",
             "formation_speed",
             "heading_hold_speed",
+            "formation_potential",
         ),
     },
     "formation": {
@@ -93,6 +94,7 @@ _ONLY_WHEN_ON = {
     ("env", "random_start_delay"): {"env": ("random_start_delay",)},
     ("env", "random_disturbance_scale"): {"env": ("random_disturbance_scale",)},
     ("env", "heading_hold_speed"): {"env": ("heading_hold_speed",)},
+    ("env", "formation_potential"): {"env": ("formation_potential",)},
     ("eval_formation", "heading_hold_speed"): {"eval_formation": ("heading_hold_speed",)},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},
