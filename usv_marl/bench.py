@@ -277,18 +277,23 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     plain = _plain_ddpg(agent)
     n = 50 if quick else 300
 
-    def rate(fn):
-        for _ in range(10):
-            fn(batch)
-        best = 0.0
-        for _ in range(3):  # best of three, interleaved below
-            t0 = time.perf_counter()
-            for _ in range(n):
+    def rates(*fns):
+        """Calls per second of each of ``fns``, best of three rounds, the rounds interleaved
+        (A B A B A B) so that a drift of the host's speed during the run (seen here: the same
+        baseline 30 % faster a minute later) reaches every figure of a ratio alike."""
+        for fn in fns:
+            for _ in range(10):
                 fn(batch)
-            best = max(best, n / (time.perf_counter() - t0))
+        best = [0.0] * len(fns)
+        for _ in range(3):
+            for i, fn in enumerate(fns):
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    fn(batch)
+                best[i] = max(best[i], n / (time.perf_counter() - t0))
         return best
 
-    ours, base = rate(agent.update), rate(plain)
+    ours, base = rates(agent.update, plain)
     out = [
         _emit(
             {
@@ -313,12 +318,12 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     ]
     # where the difference goes: the loss forward (TorchRL's DDPGLoss swaps functional parameters
     # into the modules and moves TensorDicts; both compute the same 15 matmuls) and the soft update
-    fwd_ours, fwd_plain = rate(agent.loss), rate(plain.forward)
-    soft = rate(lambda b: agent.target.step())  # ForeachSoftUpdate
+    fwd_ours, fwd_plain = rates(agent.loss, plain.forward)
     stock = SoftUpdate(
         ActorCriticAgent(cfg, 6, [-0.5], [0.5], cfg.pf_obs_scale, device).loss, tau=cfg.tau
     )
-    soft_stock = rate(lambda b: stock.step())  # TorchRL's own step, on another agent's networks
+    # ForeachSoftUpdate, and TorchRL's own step on another agent's networks
+    soft, soft_stock = rates(lambda b: agent.target.step(), lambda b: stock.step())
     out.append(
         _emit(
             {
@@ -337,7 +342,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     # algorithm.fused_adam=true: the fused Adam kernel, in the agent and in its plain baseline
     fa = ActorCriticAgent(replace(cfg, fused_adam=True), 6, [-0.5], [0.5], cfg.pf_obs_scale, device)
     plain_f = _plain_ddpg(fa)
-    ours_f, base_f = rate(fa.update), rate(plain_f)
+    ours_f, base_f, ours_fd = rates(fa.update, plain_f, agent.update)
     out.append(
         _emit(
             {
@@ -348,7 +353,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                 "batch": B,
                 "ratio_vs_plain_pytorch": ours_f / base_f,
                 "plain_pytorch_fused_adam": base_f,
-                "ratio_vs_default": ours_f / ours,
+                "ratio_vs_default": ours_f / ours_fd,
             }
         )
     )
@@ -358,7 +363,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
     for o in (la.opt_actor, la.opt_critic):
         for group in o.param_groups:
             group["foreach"] = False
-    ours_l = rate(la.update)
+    ours_d, ours_l = rates(agent.update, la.update)
     out.append(
         _emit(
             {
@@ -367,7 +372,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
                 "value": ours_l,
                 "unit": "updates/s",
                 "batch": B,
-                "ratio_default_vs_this": ours / ours_l,
+                "ratio_default_vs_this": ours_d / ours_l,
             }
         )
     )
@@ -380,7 +385,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
         comp.update(batch)  # eager: Adam creates its state
         comp.update(batch)  # traced and compiled (with this run's kernel cache)
         warm = time.perf_counter() - t0  # the first two updates: the compile's cost
-        ours_c, base2 = rate(comp.update), rate(plain)  # the baseline again, right after
+        ours_c, base2 = rates(comp.update, plain)  # the baseline again, beside it
         out.append(
             _emit(
                 {
@@ -407,7 +412,7 @@ def bench_ddpg(quick: bool = False, device: str = "cpu") -> list[dict]:
         for _ in range(4):  # eager until both Adams hold state, then each graph traced once
             comp3.update(batch)
         warm3 = time.perf_counter() - t0
-        e3, c3 = rate(eager3.update), rate(comp3.update)
+        e3, c3 = rates(eager3.update, comp3.update)
         out.append(
             _emit(
                 {
