@@ -34,7 +34,7 @@ def test_with_eq5_the_followers_keep_their_slots_whatever_the_facn_says():
     """Followers told 2 m/s run away from their slots without eq. (5); with it
     they hold u_c + zeta_u while inside the 1 deg band and stay in it."""
     on, off = _alpha_e_deg(True), _alpha_e_deg(False)
-    assert float(on.max()) < 1.0
+    assert float(on.max()) < 0.05  # measured 0.006 deg (u_c alone, without zeta_u: 0.37)
     assert float(off.min()) > 10.0
 
 
@@ -55,5 +55,8 @@ def test_the_option_enters_only_the_formation_stage_key_and_only_when_on():
 
 @pytest.mark.parametrize("bad", ["maybe", "[1]"])
 def test_a_bad_value_names_the_key(bad):
-    with pytest.raises(Exception, match="formation_potential"):
+    """Hydra's typed merge refuses it at composition, naming the key (the schema's bool)."""
+    with pytest.raises(Exception) as e:
         train_cfg("+experiment=formation", f"env.formation_potential={bad}")
+    cause = str(e.value.__cause__)
+    assert "is not a valid bool" in cause and "full_key: env.formation_potential" in cause
