@@ -82,6 +82,16 @@ def compose_tiny_pf_target(tmp_path, *overrides: str, transfer_frames: int = 100
 FIRST = ("test_train.short_run", "test_train.short_run_one_thread")
 
 
+def before_option(cfg, group: str, key: str):
+    """``cfg`` as configs were before the option ``group.key`` existed: a plain copy (the schema
+    has the key) without it, for checking that an option left off keeps every stage key."""
+    from omegaconf import OmegaConf
+
+    before = OmegaConf.create(OmegaConf.to_container(cfg))
+    del before[group][key]
+    return before
+
+
 def formation_key_ignores(override: str) -> bool:
     """Whether a path-following network option leaves the formation stage's key of
     ``+experiment=formation`` alone (the FACN reads X_F; its stage follows its frozen PFACN's

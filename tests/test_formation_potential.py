@@ -4,8 +4,8 @@ formation stage that trains with eq. (5) applied in its env, u_d = u_c + zeta_u(
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
+from tests.conftest import before_option
 from tests.test_train import train_cfg
 from usv_marl.envs.fleet import INFO_KEYS
 
@@ -48,8 +48,7 @@ def test_the_option_enters_only_the_formation_stage_key_and_only_when_on():
     off, on = keys(), keys("env.formation_potential=true")
     assert on[:2] == off[:2] and on[2] != off[2]
     # off, the key is the one stages trained before the option was added have
-    before = OmegaConf.create(OmegaConf.to_container(train_cfg("+experiment=formation")))
-    del before.env["formation_potential"]  # a plain copy: the schema has the key
+    before = before_option(train_cfg("+experiment=formation"), "env", "formation_potential")
     assert stage_key(before, before.curriculum.stages[2], "p") == off[2]
 
 

@@ -154,9 +154,8 @@ RECIPE_LIKE = (
 
 def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_its_kind(tmp_path):
     from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
 
-    from tests.conftest import CONF_DIR, formation_key_ignores, tiny_pf_target
+    from tests.conftest import CONF_DIR, before_option, formation_key_ignores, tiny_pf_target
     from usv_marl.agents.actor_guidance import load_pf_guidance
     from usv_marl.config import ConfigError, validate_train
     from usv_marl.stage_loop import train_stage
@@ -167,9 +166,7 @@ def test_the_option_enters_the_path_following_keys_only_and_transfers_only_to_it
             return compose("train", overrides=[*tiny_pf_target(tmp_path, 100), *ov, *experiment])
 
     off, on = cfg(), cfg("algorithm.pf_mirror_odd=true")
-    # as configs were before the option: no such key (a plain copy: the schema has it)
-    before = OmegaConf.create(OmegaConf.to_container(off))
-    del before.algorithm["pf_mirror_odd"]
+    before = before_option(off, "algorithm", "pf_mirror_odd")
     for i, parent in ((0, None), (1, "parent")):
         k = lambda c, i=i, parent=parent: stage_key(c, c.curriculum.stages[i], parent)
         assert k(before) == k(off) != k(on)

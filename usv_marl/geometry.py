@@ -99,10 +99,9 @@ PF_MIRROR_FLIPS = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "y_int")
 def pf_mirror(obs_dim: int) -> list[float]:
     """The diagonal of the mirror M about the path for an X_PF of ``obs_dim`` inputs (the
     letter's six, or seven with y_int): -1 for the inputs of ``PF_MIRROR_FLIPS``, else +1."""
-    names = PF_OBSERVATION_INTEGRAL[: int(obs_dim)]
     if int(obs_dim) not in (len(PF_OBSERVATION), len(PF_OBSERVATION_INTEGRAL)):
         raise ValueError(f"pf_mirror: X_PF has 6 or 7 inputs, got {obs_dim}")
-    return [-1.0 if n in PF_MIRROR_FLIPS else 1.0 for n in names]
+    return [-1.0 if n in PF_MIRROR_FLIPS else 1.0 for n in PF_OBSERVATION_INTEGRAL[: int(obs_dim)]]
 
 
 # The PFACN's optional seventh input (env.pf_integral; not in the letter, docs/training.md):
