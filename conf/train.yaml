@@ -76,6 +76,7 @@ env:
   formation_speed: 1.0
   heading_hold_speed: null            # formation: m/s below which each heading command blends into plain LOS (not in the letter; docs/model.md)
   formation_potential: false          # formation: train with eq. (5) applied near the slot, as deployed (not in the letter; docs/formation.md)
+  formation_potential_damping: true   # with formation_potential: eq. (5) damped, as evaluated by default (docs/model.md, "A damped eq. (5)")
   # a random waypoint route per episode (null: one segment); a stage sets it in its own env:
   # (curriculum.stages.N.env, conf/experiment/route.yaml), e.g. {legs: [2, 6], max_turn_deg: 150,
   # leg_length: [30, 150]}; the switch is the acceptance circle of radius acceptance_radius

@@ -250,7 +250,8 @@ def evaluate_all(
                 )
         # formation (Figs. 4-5) and plug-and-play with 4 followers, as the letter's system: its
         # curriculum trains without the low-speed LOS blend, and is judged without it (a run
-        # whose --train overrides turn env.heading_hold_speed on is still judged without it)
+        # whose --train overrides turn env.heading_hold_speed on is still judged without it),
+        # and with the letter's eq. (5), not the damped one
         fleets = dict(list(FLEETS.items())[:2])
         for seed, a in policies.items():
             pol = [
@@ -268,6 +269,7 @@ def evaluate_all(
                             "scenario=paper_formation",
                             "scenario.heading_hold_speed=null",
                             f"formation.potential={str(potential).lower()}",
+                            "formation.potential_damping=false",
                             *pol,
                             *ov,
                         ],

@@ -34,32 +34,30 @@ def main(argv=None) -> Path:
         "|---|---|---|---|---|---|---|",
     ]
     results = {}
+    # (label, overrides): the FACN alone (Fig. 4), with the damped eq. (5) (the default; Fig. 5)
+    # and with the letter's eq. (5), undamped
+    variants = {
+        "FACN only": ["formation.potential=false"],
+        "FACN + damped eq. (5)": [],
+        "FACN + letter's eq. (5)": ["formation.potential_damping=false"],
+    }
+    runs = {}  # (fleet, variant) -> run folder
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         for fleet, ov in FLEETS.items():
-            for potential in (False, True):
-                if fleet != "paper (2 followers)" and not potential:
+            for variant, vov in variants.items():
+                if fleet != "paper (2 followers)" and variant == "FACN only":
                     continue
-                tag = f"{len(results)}"
-                d = a.out / f"run{tag}"
-                m = run(
-                    compose(
-                        "evaluate",
-                        overrides=[
-                            "scenario=paper_formation",
-                            f"formation.potential={str(potential).lower()}",
-                            *ov,
-                        ],
-                    ),
-                    d,
-                )
-                results[f"{fleet} / {'potential' if potential else 'FACN only'}"] = {
-                    k: v for k, v in m.items() if k != "config"
-                }
+                d = a.out / f"run{len(results)}"
+                runs[fleet, variant] = d.name
+                m = run(compose("evaluate", overrides=["scenario=paper_formation", *vov, *ov]), d)
+                results[f"{fleet} / {variant}"] = {k: v for k, v in m.items() if k != "config"}
                 rows.append(
-                    f"| {fleet} | {'FACN + potential' if potential else 'FACN only'} | {fmt(m['formation_time_s'])} | "
+                    f"| {fleet} | {variant} | {fmt(m['formation_time_s'])} | "
                     f"{fmt(m['recovery_time_s'])} | {fmt(m['max_alpha_error_after_formed_deg'], '{:.2f}')} | "
                     f"{m['speed_command_total_variation']:.2f} | {m['communication_events']} |"
                 )
+    paper, four, six = list(FLEETS)
+    damped = "FACN + damped eq. (5)"
     commit = git_commit(short=True)
     md = a.out / "report.md"
     md.write_text(
@@ -68,11 +66,15 @@ def main(argv=None) -> Path:
         "policies: the shipped `usv_marl/pretrained/pfacn.pt` and `facn.pt`.\n\n"
         + "\n".join(rows)
         + "\n\n"
-        "Fig. 4 (FACN alone): ![fig4](run0/fig4_facn_only.png)\n\n"
-        "Fig. 5 (FACN + potential function): ![fig5](run1/fig5_formation.png)\n\n"
-        "The fleet: ![gif](run1/fleet.gif)\n\n"
-        "4 followers: ![4](run2/fig5_formation.png)\n\n6 followers: ![6](run3/fig5_formation.png)\n\n"
-        "The 6-follower fleet (the camera follows the fleet; rings are the slots): ![gif6](run3/fleet.gif)\n"
+        "Damped eq. (5) (the default; docs/model.md): inside the 1 deg band u_d = u_c + zeta_u(alpha_e) "
+        "- (rho_d / |sin alpha_d|) alpha_e_dot; the letter's: u_c + zeta_u(alpha_e).\n\n"
+        f"Fig. 4 (FACN alone): ![fig4]({runs[paper, 'FACN only']}/fig4_facn_only.png)\n\n"
+        f"Fig. 5 (FACN + damped eq. (5)): ![fig5]({runs[paper, damped]}/fig5_formation.png)\n\n"
+        f"The fleet: ![gif]({runs[paper, damped]}/fleet.gif)\n\n"
+        f"4 followers: ![4]({runs[four, damped]}/fig5_formation.png)\n\n"
+        f"6 followers: ![6]({runs[six, damped]}/fig5_formation.png)\n\n"
+        "The 6-follower fleet (the camera follows the fleet; rings are the slots): "
+        f"![gif6]({runs[six, damped]}/fleet.gif)\n"
     )
     (a.out / "results.json").write_text(json.dumps(results, indent=2, default=str))
     print(md)

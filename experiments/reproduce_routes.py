@@ -187,16 +187,19 @@ def law_table(per: dict, which: slice) -> list[dict]:
 # the leader's speed near turns, fixed before the runs: half speed from 10 m before a waypoint to 20 m after it
 SLOW_TURNS = "scenario.turn_speed.enabled=true"  # conf/scenario/survey.yaml: 0.5 m/s, 10 m before, 20 m after
 # the survey's follower options before 2026-12-24 (results log): 15 m chords, no projection, no
-# corner wait, no station keeping
+# corner wait, no station keeping, the letter's eq. (5)
 BEFORE = [
     "scenario.follower_corner_cut=15",
     "scenario.follower_speed_projection=false",
     "scenario.follower_corner_wait=false",
     "scenario.follower_station_keeping.enabled=false",
+    "formation.potential_damping=false",
 ]
+LETTER_EQ5 = "formation.potential_damping=false"  # eq. (5) as the letter has it, undamped
 LABELS = {  # the report's row labels beside the law and the fleet size
     "slowturns": "leader slows near turns",
     "before": "follower options before 2026-12-24 (15 m chords, none of the others)",
+    "letter": "the letter's eq. (5), undamped",
 }
 
 
@@ -207,6 +210,8 @@ def survey_runs(out: Path, extra: list[str]) -> dict:
         "ddpg_4": ["formation.heading=ddpg", f"scenario.followers={FOUR}"],
         "ilos_2": ["formation.heading=ilos"],
         "clos_2": ["formation.heading=clos"],
+        "ddpg_2_letter": ["formation.heading=ddpg", LETTER_EQ5],
+        "ddpg_4_letter": ["formation.heading=ddpg", f"scenario.followers={FOUR}", LETTER_EQ5],
         "ddpg_2_slowturns": ["formation.heading=ddpg", SLOW_TURNS],
         "ddpg_4_slowturns": ["formation.heading=ddpg", f"scenario.followers={FOUR}", SLOW_TURNS],
         "ddpg_2_before": ["formation.heading=ddpg", *BEFORE],

@@ -153,7 +153,8 @@ def test_both_followers_form_by_20s(shipped):
 @pytest.mark.xfail(
     strict=True,
     reason="measured miss: eq. (5) raises the shipped FACN's fleet-worst u_d total "
-    "variation (8.97 vs 5.76 m/s; over the letter's 3 seeds 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
+    "variation (the damped eq. (5), the default, 9.63, the letter's 8.97, vs 5.76 m/s alone; over the letter's "
+    "3 seeds, its eq. (5) 17.9 vs 10.7): the switch at 1 deg adds steps of u_d "
     "where a smooth FACN hovers near the band's edge (docs/formation.md)",
 )
 def test_potential_lowers_the_speed_command_variation(shipped):
@@ -172,7 +173,8 @@ def test_plug_and_play_four_followers_recover(shipped):
 
 
 def test_plug_and_play_four_followers_all_form_by_25s(shipped):
-    # measured: all four by 19.7 s, all recover by 31.1 s (the letter's 3 seeds: 1 of 3 by 25 s)
+    # measured: all four by 19.7 s, all recover by 30.0 s (31.1 s with the letter's eq. (5); the letter's 3
+    # seeds: 1 of 3 by 25 s)
     m = shipped["four"]
     assert m["formation_time_s"] is not None and m["formation_time_s"] <= 25.0
 

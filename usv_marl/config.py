@@ -359,6 +359,10 @@ class FormationConfig:
     """How followers choose u_d: the FACN, and the potential function of eq. (5)."""
 
     potential: bool = True  # |alpha_e| < 1 deg: u_d = u_c + zeta_u(alpha_e); else u_d = u_DRL
+    # with potential: inside the band eq. (5) also subtracts the follower's along-track speed
+    # relative to the leader, (rho_d / |sin alpha_d|) alpha_e_dot (not in the letter;
+    # docs/model.md, "A damped eq. (5)"); false: the letter's eq. (5)
+    potential_damping: bool = True
     facn_checkpoint: str | None = None  # None: the shipped usv_marl/pretrained/facn.pt
     heading: str = "ddpg"  # every vehicle's path-following law (ddpg = the PFACN, or a baseline)
 
@@ -554,6 +558,9 @@ class TrainEnvConfig:
     # formation stage: train with eq. (5) applied, as the evaluation applies it (u_d = u_c +
     # zeta_u(alpha_e) where |alpha_e| < 1 deg; not in the letter, which trains the FACN alone)
     formation_potential: bool = MISSING
+    # with formation_potential: eq. (5) damped by the relative along-track speed, as
+    # formation.potential_damping evaluates it (docs/model.md, "A damped eq. (5)")
+    formation_potential_damping: bool = MISSING
     random_start_along: list = MISSING  # m, per follower
     formation_speed: float = MISSING
     # a random waypoint route per episode instead of one segment (usv_marl/envs/fleet.py:

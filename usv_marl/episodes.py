@@ -108,6 +108,7 @@ def make_train_env(cfg, task: str, reward, seed: int, pf_heading=None, num_envs:
             heading_hold_speed=e.get("heading_hold_speed"),
             heading_policy=pf_heading,
             potential_field=bool(e.formation_potential),
+            potential_damping=bool(e.formation_potential) and bool(e.formation_potential_damping),
             corridor=1e9,
             **common,
         )

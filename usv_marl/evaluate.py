@@ -121,8 +121,16 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     # steps per GIF frame
     every = 0 if not cfg.figures else (120 if cfg.scenario.get("route") is not None else 20)
     plant = (cfg.sim, cfg.vessel, cfg.controller)
+    damping = bool(f.potential) and bool(f.potential_damping)
     s = simulate_formation(
-        cfg.scenario, plant, FACNSpeed(facn), heading, bool(f.potential), every, frames=frames
+        cfg.scenario,
+        plant,
+        FACNSpeed(facn),
+        heading,
+        bool(f.potential),
+        every,
+        frames=frames,
+        damping=damping,
     )
     metrics = formation_metrics(s, cfg.scenario)
     if cfg.scenario.get("route") is not None:
@@ -137,6 +145,7 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
     metrics.update(
         scenario=cfg.scenario.name,
         potential=bool(f.potential),
+        potential_damping=damping,
         heading=f.heading,
         config=OmegaConf.to_container(cfg, resolve=True),
     )
@@ -149,7 +158,8 @@ def run_formation(cfg: DictConfig, out_dir: Path) -> dict:
 
         b = cfg.scenario.leader_burst
         name = "fig5_formation.png" if f.potential else "fig4_facn_only.png"
-        title = f"{cfg.scenario.name}: FACN {'+ potential (eq. 5)' if f.potential else 'alone'}"
+        law = "damped eq. (5)" if damping else "potential (eq. 5)"
+        title = f"{cfg.scenario.name}: FACN {'+ ' + law if f.potential else 'alone'}"
         plot_formation(s, out_dir / name, title, None if b is None else (b.start, b.end))
         if frames:
             save_gif(frames, out_dir / "fleet.gif", fps=10)

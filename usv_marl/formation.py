@@ -15,9 +15,10 @@ from omegaconf import OmegaConf
 from usv_marl.rewards import DEG
 
 
-def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
+def fleet_config(sc, sim, vessel, controller, heading, potential: bool, damping: bool = False):
     """The ``FleetConfig`` of the formation scenario ``sc`` (``paper_formation`` or ``survey``)
-    with the given sim, vessel and controller configs."""
+    with the given sim, vessel and controller configs; ``potential``: eq. (5) applied,
+    ``damping``: the damped eq. (5) (docs/model.md, "A damped eq. (5)")."""
     from usv_marl.envs.fleet import FleetConfig
 
     b = sc.leader_burst
@@ -74,6 +75,7 @@ def fleet_config(sc, sim, vessel, controller, heading, potential: bool):
         corridor=1e9,
         heading_policy=heading,
         potential_field=potential,
+        potential_damping=damping,
         sim=OmegaConf.to_object(sim),
         vessel=OmegaConf.to_object(vessel),
         controller=OmegaConf.to_object(controller),
@@ -91,14 +93,15 @@ def simulate_formation(
     potential: bool,
     frames_every: int = 0,
     frames: list | None = None,
+    damping: bool = False,
 ):
     """Run the formation scenario ``sc`` with ``plant`` = (sim, vessel, controller) configs;
     arrays (T, A) for vehicles, (T, N) for followers.
     With ``frames_every`` > 0, an RGB frame of the fleet is appended to ``frames`` every
-    that many steps (for a GIF)."""
+    that many steps (for a GIF). ``potential``, ``damping``: as in ``fleet_config``."""
     from usv_marl.envs.fleet import INFO_KEYS, FleetTask
 
-    task = FleetTask(fleet_config(sc, *plant, heading, potential), num_envs=1)
+    task = FleetTask(fleet_config(sc, *plant, heading, potential, damping), num_envs=1)
     out = task.reset()
     renderer = None
     if frames_every > 0 and frames is not None:

@@ -15,6 +15,7 @@ alpha_e > 0 always means "the follower is ahead of its slot".
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -85,6 +86,18 @@ def bearing_errors(
     sign = torch.where(alpha_d > 0, 1.0, -1.0).to(dx.dtype)
     alpha_e = sign * wrap_angle(alpha_d + gamma_p - alpha_p)
     return BearingErrors(alpha_p, alpha_e, -sign * alpha_p_dot)
+
+
+def slot_damping_gain(offset: float, alpha_d_deg: float) -> float:
+    """rho_d / |sin alpha_d| (m per rad): the along-track speed of a follower relative to
+    its leader per unit of bearing rate, at its slot (docs/model.md, "A damped eq. (5)").
+
+    On parallel paths a follower at distance rho and bearing alpha moving v_rel faster along
+    track sees d alpha/dt = sin(alpha) v_rel / rho, so v_rel = (rho / |sin alpha|) alpha_e_dot;
+    at the slot rho_d = |offset| / |sin alpha_d|. A slot on the leader's own line (offset 0)
+    has no bearing rate to read: 0."""
+    s = abs(math.sin(math.radians(alpha_d_deg)))
+    return 0.0 if offset == 0.0 or s < 1e-6 else abs(offset) / (s * s)
 
 
 PF_OBSERVATION = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")

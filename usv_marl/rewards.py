@@ -138,6 +138,14 @@ def potential_speed(alpha_e: Tensor) -> Tensor:
     return torch.where(m < 1.0, -torch.sign(a) * rho * phi, torch.zeros_like(a))
 
 
-def formation_speed_command(alpha_e: Tensor, u_drl: Tensor, u_c: Tensor) -> Tensor:
-    """The switch after eq. (5): u_d = u_DRL if |alpha_e| >= 1 deg, else u_c + zeta_u(alpha_e)."""
-    return torch.where(alpha_e.abs() * DEG < 1.0, u_c + potential_speed(alpha_e), u_drl)
+def formation_speed_command(
+    alpha_e: Tensor, u_drl: Tensor, u_c: Tensor, damping: Tensor | None = None
+) -> Tensor:
+    """The switch after eq. (5): u_d = u_DRL if |alpha_e| >= 1 deg, else u_c + zeta_u(alpha_e).
+
+    ``damping`` (m/s, not in the letter): a term added inside the band, the damped eq. (5)'s
+    -(rho_d / |sin alpha_d|) alpha_e_dot (docs/model.md, "A damped eq. (5)")."""
+    inside = u_c + potential_speed(alpha_e)
+    if damping is not None:
+        inside = inside + damping
+    return torch.where(alpha_e.abs() * DEG < 1.0, inside, u_drl)

@@ -54,6 +54,7 @@ _NOT_FOR = {
             "formation_speed",
             "heading_hold_speed",
             "formation_potential",
+            "formation_potential_damping",
         ),
     },
     "formation": {
@@ -94,7 +95,7 @@ _ONLY_WHEN_ON = {
     ("env", "random_start_delay"): {"env": ("random_start_delay",)},
     ("env", "random_disturbance_scale"): {"env": ("random_disturbance_scale",)},
     ("env", "heading_hold_speed"): {"env": ("heading_hold_speed",)},
-    ("env", "formation_potential"): {"env": ("formation_potential",)},
+    ("env", "formation_potential"): {"env": ("formation_potential", "formation_potential_damping")},
     ("eval_formation", "heading_hold_speed"): {"eval_formation": ("heading_hold_speed",)},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},

@@ -64,6 +64,7 @@ from usv_marl.geometry import (
     path_errors,
     pf_integral_step,
     pf_observation,
+    slot_damping_gain,
 )
 from usv_marl.guidance import (
     GUIDANCE_LAWS,
@@ -170,6 +171,10 @@ class FleetConfig:
     guidance: Any = None  # GuidanceConfig (or dict) of the named heading law
     leader_controlled: bool = False  # formation: the leader's action sets its u_d
     potential_field: bool = False  # formation: u_d = u_c + zeta_u(alpha_e) where |alpha_e| < 1 deg
+    # formation, with potential_field: inside the band eq. (5) also subtracts the follower's
+    # along-track speed relative to the leader, read from its bearing rate,
+    # (rho_d / |sin alpha_d|) alpha_e_dot (not in the letter; docs/model.md, "A damped eq. (5)")
+    potential_damping: bool = False
     faults: list = field(default_factory=list)  # [{"agent": "follower_1", "t": 10.0}]
     action_out_of_bounds: str = "raise"  # raise | clip
     # per-episode randomisation (None = off); draws are seeded by reset(seed=...)
@@ -322,6 +327,14 @@ class FleetConfig:
                     f"task, got {self.heading_hold_speed!r} ({self.task})"
                 )
             self.heading_hold_speed = h
+        if not isinstance(self.potential_damping, bool) or (
+            self.potential_damping and not (self.task == "formation" and self.potential_field)
+        ):
+            raise ValueError(
+                "potential_damping: true or false, true only for the formation task with "
+                f"potential_field, got {self.potential_damping!r} ({self.task}, "
+                f"potential_field={self.potential_field!r})"
+            )
         if not isinstance(self.follower_speed_projection, bool):
             raise ValueError(
                 f"follower_speed_projection must be true or false, got {self.follower_speed_projection!r}"
@@ -568,6 +581,10 @@ class FleetTask:
         f = cfg.followers
         f = [{**FOLLOWER_DEFAULTS, **x} for x in f]
         self.offsets = self._t([0.0] + [float(x["offset"]) for x in f])
+        # rho_d / |sin alpha_d| of each slot (m per rad): its along-track speed per bearing rate
+        self.damping_gain = self._t(
+            [0.0] + [slot_damping_gain(float(x["offset"]), float(x["alpha_d_deg"])) for x in f]
+        )
         self.alpha_d0 = self._t([0.0] + [math.radians(float(x["alpha_d_deg"])) for x in f])
         along = [0.0] + [float(x["start_along"]) for x in f]
         self.start_along = self._t(along if self.formation else [0.0] * self.A)
@@ -1010,7 +1027,10 @@ class FleetTask:
             # followers use the u_c they received at t = 0, not the leader's speed now
             if cfg.potential_field:
                 be = _bearings_to_leader(st, scen.alpha_d, legs.gamma_p)
-                u_d = formation_speed_command(be.alpha_e.t(), u_d, scen.u_c_known)
+                damping = -self.damping_gain * be.alpha_e_dot.t() if cfg.potential_damping else None
+                u_d = formation_speed_command(be.alpha_e.t(), u_d, scen.u_c_known, damping)
+                if cfg.potential_damping:
+                    u_d = u_d.clamp(0.0, cfg.u_max)
             # on a leg that is not parallel to the leader's, only the part of the speed
             # correction along the leader's leg moves the follower's bearing
             if cfg.follower_speed_projection:
