@@ -39,7 +39,7 @@ def main(argv=None) -> Path:
     variants = {
         "FACN only": ["formation.potential=false"],
         "FACN + damped eq. (5)": [],
-        "FACN + letter's eq. (5)": ["formation.potential_damping=false"],
+        "FACN + letter's eq. (5)": ["formation.potential_damping=false", "figures=false"],
     }
     runs = {}  # (fleet, variant) -> run folder
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
