@@ -15,9 +15,15 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 
 from usv_marl.evaluate import run
+from usv_marl.metrics import formation_episodes_summary
 from usv_marl.provenance import REPO_ROOT as ROOT
-from usv_marl.provenance import git_commit
-from usv_marl.studies import FLEETS
+from usv_marl.provenance import cpu_model, git_commit
+from usv_marl.studies import FLEETS, formation_episodes
+
+# the held-out episodes of the shipped FACN's training distribution (rule DAMP's judge, results
+# log 2026-12-25): 128 episodes drawn with seed 777, neither a training nor the validation seed
+HELD_OUT_EPISODES, HELD_OUT_SEED = 128, 777
+PRETRAINED = ROOT / "usv_marl/pretrained"
 
 
 def fmt(x, f="{:.2f}"):  # times are multiples of the 0.05 s control period
@@ -56,6 +62,24 @@ def main(argv=None) -> Path:
                     f"{fmt(m['recovery_time_s'])} | {fmt(m['max_alpha_error_after_formed_deg'], '{:.2f}')} | "
                     f"{m['speed_command_total_variation']:.2f} | {m['communication_events']} |"
                 )
+        # (potential, damping) per variant, on held-out episodes of the training distribution
+        laws = dict(zip(variants, ((False, False), (True, True), (True, False))))
+        held = []
+        for variant, (potential, damping) in laws.items():
+            alpha = formation_episodes(
+                str(PRETRAINED / "pfacn.pt"),
+                str(PRETRAINED / "facn.pt"),
+                HELD_OUT_EPISODES,
+                HELD_OUT_SEED,
+                potential,
+                damping,
+            )
+            h = formation_episodes_summary(alpha, 0.05)
+            results[f"held-out episodes / {variant}"] = h
+            held.append(
+                f"| {variant} | {h['settled']} of {h['follower_episodes']} | "
+                f"{fmt(h['settle_time_median_s'])} | {fmt(h['settle_time_p90_s'])} | {h['band_exits']} |"
+            )
     paper, four, six = list(FLEETS)
     damped = "FACN + damped eq. (5)"
     commit = git_commit(short=True)
@@ -66,6 +90,14 @@ def main(argv=None) -> Path:
         "policies: the shipped `usv_marl/pretrained/pfacn.pt` and `facn.pt`.\n\n"
         + "\n".join(rows)
         + "\n\n"
+        f"## {HELD_OUT_EPISODES} held-out episodes of the FACN's training distribution\n\n"
+        "The guided recipe's formation stage (`+experiment=guided`: 30 s, followers at +-90 deg 10 m "
+        "out, starting [-10, 10] m along track from their slots, a random phase of the current), "
+        f"drawn with seed {HELD_OUT_SEED}, on {cpu_model()}. Settled: |alpha_e| < 1 deg held from "
+        "some t_s <= 25 s to the end; band exits: how often a follower leaves its band again "
+        "after first entering it.\n\n"
+        "| variant | settled | median t_s (s) | 90th percentile t_s (s) | band exits |\n"
+        "|---|---|---|---|---|\n" + "\n".join(held) + "\n\n"
         "Damped eq. (5) (the default; docs/model.md): inside the 1 deg band u_d = u_c + zeta_u(alpha_e) "
         "- (rho_d / |sin alpha_d|) alpha_e_dot; the letter's: u_c + zeta_u(alpha_e).\n\n"
         f"Fig. 4 (FACN alone): ![fig4]({runs[paper, 'FACN only']}/fig4_facn_only.png)\n\n"

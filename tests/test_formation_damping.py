@@ -89,3 +89,49 @@ def test_damping_needs_the_potential_field():
         FleetConfig(task="formation", num_followers=2, potential_damping=True)
     with pytest.raises(ValueError, match="potential_damping"):
         FleetConfig(task="path_following", potential_field=True, potential_damping=True)
+
+
+def test_formation_episodes_summary_counts_settling_and_exits():
+    """Three follower-episodes at dt = 1 s: one enters at 2 s and stays; one enters, leaves
+    and re-enters for good at 5 s (one exit); one never settles."""
+    import numpy as np
+
+    from usv_marl.metrics import formation_episodes_summary
+
+    deg = [
+        [5, 0.5, 0.5, 0.5, 0.5, 0.5],
+        [5, 0.5, 2.0, 2.0, 0.5, 0.5],
+        [5, 3.0, 0.5, 3.0, 3.0, 3.0],
+    ]
+    alpha = np.radians(np.array(deg, dtype=float)).T[:, :, None]  # (T, E, N) = (6, 3, 1)
+    s = formation_episodes_summary(alpha, 1.0, settle_by=5.0)
+    assert s["follower_episodes"] == 3 and s["settled"] == 2
+    assert s["settle_time_median_s"] == pytest.approx(3.5)  # settled at 2 s and 5 s
+    assert s["band_exits"] == 2  # the second leaves once, the third leaves once
+    assert formation_episodes_summary(alpha, 1.0, settle_by=4.0)["settled"] == 1
+
+
+def test_the_damped_law_holds_training_episodes_with_fewer_band_exits():
+    """The shipped pair on 32 held-out episodes of its training distribution (rule DAMP's judge,
+    smaller): every follower-episode settles under both laws, the damped one leaves its band
+    far less often (measured on an AMD EPYC host: 10 exits against 0; 128 episodes, 52 against 4)."""
+    from hydra import initialize_config_dir
+
+    from tests.conftest import CONF_DIR
+    from usv_marl.metrics import formation_episodes_summary
+    from usv_marl.provenance import REPO_ROOT
+    from usv_marl.studies import formation_episodes
+
+    pf, facn = (str(REPO_ROOT / "usv_marl/pretrained" / f) for f in ("pfacn.pt", "facn.pt"))
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        letter, damped = (
+            formation_episodes_summary(
+                formation_episodes(
+                    pf, facn, 32, 777, True, d, ("+experiment=guided", "sim.compile=false")
+                ),
+                0.05,
+            )
+            for d in (False, True)
+        )
+    assert letter["settled"] == damped["settled"] == 64
+    assert letter["band_exits"] > 0 and damped["band_exits"] * 3 <= letter["band_exits"]

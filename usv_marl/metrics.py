@@ -1,4 +1,5 @@
-"""The metrics of a run: what ``metrics.json`` reports for path following and routes.
+"""The metrics of a run: what ``metrics.json`` reports for path following and routes, and the
+summaries of batches of episodes.
 
 Every function takes the time series of ``usv_marl.rollout.simulate_route`` (or of the
 formation task) as NumPy arrays, so the same numbers come from every law and every env.
@@ -123,6 +124,37 @@ def pf_episodes_summary(
             }
             for m in per
         ],
+    }
+
+
+# a follower is formed while |alpha_e| < 1 deg (the band of eq. (5))
+FORMATION_BAND_DEG = 1.0
+
+
+def formation_episodes_summary(alpha_e: np.ndarray, dt: float, settle_by: float = 25.0) -> dict:
+    """Over a batch of formation episodes, ``alpha_e`` (T, E, N) in rad at t = dt, 2 dt, ...:
+    how many follower-episodes settle (|alpha_e| < 1 deg held from some t_s <= ``settle_by`` to
+    the end), the median and 90th percentile of t_s, and the band exits after each one's first
+    entry (a follower that leaves its band again has overshot it or drifted out)."""
+    T, E, N = alpha_e.shape
+    t = (np.arange(T) + 1) * dt
+    inside = np.abs(alpha_e) * DEG < FORMATION_BAND_DEG
+    times, exits = [], 0
+    for e in range(E):
+        for i in range(N):
+            x = inside[:, e, i]
+            if x.any():
+                first = int(np.argmax(x))
+                exits += int(np.sum(x[first:-1] & ~x[first + 1 :]))
+            ts = settling_time(t, alpha_e[:, e, i] * DEG, FORMATION_BAND_DEG)
+            if ts is not None and ts <= settle_by:
+                times.append(ts)
+    return {
+        "follower_episodes": E * N,
+        "settled": len(times),
+        "settle_time_median_s": float(np.median(times)) if times else None,
+        "settle_time_p90_s": float(np.percentile(times, 90)) if times else None,
+        "band_exits": exits,
     }
 
 

@@ -1,5 +1,6 @@
 """What the study scripts of ``experiments/`` share: training seeds as one multirun, episodes
-of the training distribution, one law on a batch of them, and the plug-and-play fleets.
+of the training distribution, one law on a batch of them, the plug-and-play fleets, and a FACN
+on episodes of its training distribution.
 
 ``make reproduce``, ``make reproduce-pf``, ``make reproduce-formation`` and ``make pretrained``
 import these instead of each other, so a study is one script and these are its builders.
@@ -15,6 +16,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 from hydra import compose
 from omegaconf import OmegaConf
 
@@ -22,6 +24,7 @@ from usv_marl.episodes import draw_pf_episodes
 from usv_marl.evaluate import make_pf_guidance
 from usv_marl.metrics import pf_episodes_summary
 from usv_marl.provenance import REPO_ROOT
+from usv_marl.rewards import DEG
 from usv_marl.rollout import Plant, simulate_pf
 
 CONF_DIR = REPO_ROOT / "conf"
@@ -103,6 +106,60 @@ def training_episodes(
     return draw_pf_episodes(
         compose("train", overrides=["+experiment=pf_target", *env]), n, seed, path_length
     )
+
+
+def formation_episodes(
+    pf_checkpoint: str,
+    facn_checkpoint: str,
+    n: int,
+    seed: int,
+    potential: bool,
+    damping: bool,
+    train_overrides: Sequence[str] = ("+experiment=guided",),
+) -> np.ndarray:
+    """alpha_e (T, n, N), rad, of every follower over ``n`` episodes of a formation stage's
+    training distribution (inside a Hydra config context; the last stage of the curriculum that
+    ``train_overrides`` make, by default the guided recipe's), drawn with their own ``seed``:
+    the FACN ``facn_checkpoint`` with the PFACN ``pf_checkpoint`` steering every vehicle, eq. (5)
+    applied with ``potential`` (damped with ``damping``, docs/model.md "A damped eq. (5)")."""
+    import torch
+
+    from usv_marl.agents.actor_guidance import ActorHeading, load_pf_actor, reads_integral
+    from usv_marl.agents.checkpoint import load_actor
+    from usv_marl.episodes import make_train_env, with_stage, zero_other_groups
+
+    switches = [
+        f"env.formation_potential={str(bool(potential)).lower()}",
+        f"env.formation_potential_damping={str(bool(damping)).lower()}",
+    ]
+    cfg = compose("train", overrides=[*train_overrides, *switches])
+    stage = cfg.curriculum.stages[-1]
+    if stage.task != "formation":
+        raise ValueError(
+            f"formation_episodes: the last stage of {train_overrides} is not formation"
+        )
+    cfg = with_stage(cfg, stage)
+    actor, ck = load_pf_actor(pf_checkpoint, cfg.device)
+    env = make_train_env(
+        cfg,
+        "formation",
+        stage.reward,
+        int(seed),
+        ActorHeading(actor, reads_integral(ck["obs_dim"])),
+        num_envs=int(n),
+    )
+    facn, _ = load_actor(
+        facn_checkpoint, "formation", env.observation_spec["follower", "observation"].shape[-1]
+    )
+    td, rows = env.reset(), []
+    with torch.no_grad():
+        for _ in range(int(cfg.env.max_steps)):
+            td["follower"] = facn(td["follower"].exclude("action"))
+            zero_other_groups(env, td, "follower")
+            td, nxt = env.step_and_maybe_reset(td)
+            rows.append(td["next", "follower", "info", "alpha_e"].reshape(int(n), -1).clone())
+            td = nxt
+    return torch.stack(rows).double().numpy() / DEG  # the info holds alpha_e in degrees
 
 
 def distribution_run(overrides: Sequence[str], ep: dict, duration: float = 60.0) -> dict:
