@@ -66,7 +66,7 @@ def main(argv=None) -> Path:
         laws = dict(zip(variants, ((False, False), (True, True), (True, False))))
         held = []
         for variant, (potential, damping) in laws.items():
-            alpha = formation_episodes(
+            alpha, dt = formation_episodes(
                 str(PRETRAINED / "pfacn.pt"),
                 str(PRETRAINED / "facn.pt"),
                 HELD_OUT_EPISODES,
@@ -74,7 +74,7 @@ def main(argv=None) -> Path:
                 potential,
                 damping,
             )
-            h = formation_episodes_summary(alpha, 0.05)
+            h = formation_episodes_summary(alpha, dt)
             results[f"held-out episodes / {variant}"] = h
             held.append(
                 f"| {variant} | {h['settled']} of {h['follower_episodes']} | "

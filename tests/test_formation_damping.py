@@ -38,8 +38,8 @@ def test_the_gain_turns_the_bearing_rate_into_the_relative_speed(offset, alpha_d
     assert k * float(be.alpha_e_dot) == pytest.approx(v_rel, rel=1e-9)
 
 
-def test_a_slot_on_the_leaders_line_has_no_gain():
-    assert slot_damping_gain(0.0, 180.0) == 0.0
+def test_a_slot_on_the_leaders_path_has_no_gain():
+    assert slot_damping_gain(0.0, 90.0) == 0.0
 
 
 def test_damping_acts_inside_the_band_only():
@@ -57,31 +57,55 @@ def test_damping_acts_inside_the_band_only():
     )
 
 
-def _fleet(damping: bool, v_f: float):
-    """u_d of two followers 0.5 deg behind their 90 deg slots (10 m to each side of a leader
-    heading north at 1 m/s), each moving v_f, while the FACN asks for 2 m/s."""
+def _fleet(damping: bool, v_f: float, slots=((10.0, 90.0), (-10.0, -90.0)), leader_u_d=None):
+    """u_d of followers 0.5 deg behind their slots (offset m, alpha_d deg) beside a leader
+    heading north at 1 m/s, each moving v_f, while the FACN asks for 2 m/s; the leader's
+    command with ``leader_u_d`` (leader_controlled)."""
     cfg = FleetConfig(
-        task="formation", num_followers=2, potential_field=True, potential_damping=damping
+        task="formation",
+        num_followers=len(slots),
+        followers=[{"offset": o, "alpha_d_deg": a, "start_along": 0.0} for o, a in slots],
+        potential_field=True,
+        potential_damping=damping,
+        leader_controlled=leader_u_d is not None,
     )
     task = FleetTask(cfg, num_envs=1)
-    back = 10.0 * math.tan(0.5 * D)  # m along track
-    y = torch.tensor([[0.0, 10.0, -10.0]])
-    x = torch.tensor([[0.0, -back, -back]])
+    x, y = [0.0], [0.0]
+    for off, a in slots:
+        b = math.radians(a) + math.copysign(0.5 * D, a)  # 0.5 deg behind the slot
+        rho = abs(off) / abs(math.sin(math.radians(a)))
+        x.append(rho * math.cos(b))
+        y.append(rho * math.sin(b))
+    x, y = torch.tensor([x]), torch.tensor([y])
     path = torch.tensor([[[0.0, 0.0], [200.0, 0.0]]]) + torch.stack(
-        (torch.zeros_like(y), y), -1
-    ).reshape(1, 3, 1, 2)
-    u = torch.tensor([[1.0, v_f, v_f]])
+        (torch.zeros_like(y), torch.tensor([[0.0] + [o for o, _ in slots]])), -1
+    ).reshape(1, -1, 1, 2)
+    u = torch.tensor([[1.0] + [v_f] * len(slots)])
     task.reset_to((x, y, torch.zeros_like(x)), path, 0, 1.0, velocity=(u, 0.0, 0.0))
-    task.step(torch.full((1, 3), 2.0, dtype=task.dtype))
-    return task.last_command[0, 1:]
+    action = torch.full((1, 1 + len(slots)), 2.0, dtype=task.dtype)
+    if leader_u_d is not None:
+        action[0, 0] = leader_u_d
+    task.step(action)
+    return task.last_command[0]
 
 
-def test_a_follower_closing_fast_inside_the_band_is_told_to_ease_off():
-    """0.6 m/s faster than the leader, 0.5 deg behind: the letter's eq. (5) says speed up, the
-    damped one subtracts the 0.6 m/s closing speed."""
-    letter, damped = _fleet(False, 1.6), _fleet(True, 1.6)
+@pytest.mark.parametrize("slots", [((10.0, 90.0), (-10.0, -90.0)), ((10.0, 60.0), (-20.0, -135.0))])
+def test_a_follower_closing_fast_inside_the_band_is_told_to_ease_off(slots):
+    """0.4 m/s faster than the leader, 0.5 deg behind: the letter's eq. (5) says speed up, the
+    damped one subtracts the 0.4 m/s closing speed (read through each slot's own gain)."""
+    letter, damped = _fleet(False, 1.4, slots)[1:], _fleet(True, 1.4, slots)[1:]
     assert bool((letter > 1.0).all())  # u_c + zeta_u(-0.5 deg) > u_c
-    assert torch.allclose(damped, letter - 0.6, atol=0.01)  # 0.5 deg off the slot: not exact
+    assert torch.allclose(damped, letter - 0.4, atol=0.01)  # 0.5 deg off the slot: not exact
+
+
+def test_the_damped_command_stays_within_the_action_bounds():
+    assert bool((_fleet(True, 3.0)[1:] == 0.0).all())  # 2 m/s faster: at most a stop
+    assert bool((_fleet(True, 0.0)[1:] == 2.0).all())  # at rest behind a 1 m/s leader: u_max
+
+
+@pytest.mark.parametrize("damping", [False, True])
+def test_a_controlled_leader_keeps_its_own_command(damping):
+    assert float(_fleet(damping, 1.0, leader_u_d=1.8)[0]) == pytest.approx(1.8)
 
 
 def test_damping_needs_the_potential_field():
@@ -126,10 +150,9 @@ def test_the_damped_law_holds_training_episodes_with_fewer_band_exits():
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         letter, damped = (
             formation_episodes_summary(
-                formation_episodes(
+                *formation_episodes(
                     pf, facn, 32, 777, True, d, ("+experiment=guided", "sim.compile=false")
-                ),
-                0.05,
+                )
             )
             for d in (False, True)
         )

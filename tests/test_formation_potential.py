@@ -34,7 +34,9 @@ def test_with_eq5_the_followers_keep_their_slots_whatever_the_facn_says():
     """Followers told 2 m/s run away from their slots without eq. (5); with it
     they hold u_c + zeta_u while inside the 1 deg band and stay in it."""
     on, off = _alpha_e_deg(True), _alpha_e_deg(False)
-    assert float(on.max()) < 0.05  # measured 0.006 deg (u_c alone, without zeta_u: 0.37)
+    # measured: 0.0012 deg damped (the default), 0.006 with the letter's eq. (5) (u_c alone,
+    # without zeta_u: 0.37)
+    assert float(on.max()) < 0.05
     assert float(off.min()) > 10.0
 
 
@@ -50,6 +52,25 @@ def test_the_option_enters_only_the_formation_stage_key_and_only_when_on():
     # off, the key is the one stages trained before the option was added have
     before = before_option(train_cfg("+experiment=formation"), "env", "formation_potential")
     assert stage_key(before, before.curriculum.stages[2], "p") == off[2]
+
+
+def test_the_letters_eq5_in_training_keeps_the_key_it_had_before_the_damped_one():
+    """env.formation_potential_damping=false trains with the letter's eq. (5), as every stage
+    with env.formation_potential=true did before the damped law existed: the same key."""
+    from usv_marl.train import stage_key
+
+    letter = train_cfg(
+        "+experiment=formation",
+        "env.formation_potential=true",
+        "env.formation_potential_damping=false",
+    )
+    damped = train_cfg("+experiment=formation", "env.formation_potential=true")
+    before = before_option(damped, "env", "formation_potential_damping")
+    key = lambda c: stage_key(c, c.curriculum.stages[2], "p")
+    assert key(letter) == key(before) != key(damped)
+    # and with the potential off the damping key changes nothing
+    off = train_cfg("+experiment=formation", "env.formation_potential_damping=false")
+    assert key(off) == key(train_cfg("+experiment=formation"))
 
 
 @pytest.mark.parametrize("bad", ["maybe", "[1]"])

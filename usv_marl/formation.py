@@ -3,7 +3,8 @@
 Every vehicle steers along its own path with a path-following policy (the PFACN by
 default); the leader holds the common speed u_c (with an optional burst); each follower
 commands u_d = u_DRL from the shared FACN, or, with the potential function, u_c +
-zeta_u(alpha_e) once |alpha_e| < 1 deg (eq. (5)). u_c reaches each follower once, at t = 0.
+zeta_u(alpha_e) once |alpha_e| < 1 deg (eq. (5)), by default less its closing speed on the slot
+(the damped eq. (5), docs/model.md). u_c reaches each follower once, at t = 0.
 """
 
 from __future__ import annotations

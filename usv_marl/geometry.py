@@ -94,10 +94,10 @@ def slot_damping_gain(offset: float, alpha_d_deg: float) -> float:
 
     On parallel paths a follower at distance rho and bearing alpha moving v_rel faster along
     track sees d alpha/dt = sin(alpha) v_rel / rho, so v_rel = (rho / |sin alpha|) alpha_e_dot;
-    at the slot rho_d = |offset| / |sin alpha_d|. A slot on the leader's own line (offset 0)
-    has no bearing rate to read: 0."""
-    s = abs(math.sin(math.radians(alpha_d_deg)))
-    return 0.0 if offset == 0.0 or s < 1e-6 else abs(offset) / (s * s)
+    at the slot rho_d = |offset| / |sin alpha_d| (a slot's alpha_d is never 0 or 180 deg:
+    FleetConfig checks it). A slot on the leader's path (offset 0): 0."""
+    s = math.sin(math.radians(alpha_d_deg))
+    return 0.0 if offset == 0.0 else abs(offset) / (s * s)
 
 
 PF_OBSERVATION = ("psi_e", "psi_e_dot", "y_e", "y_e_dot", "x_e", "x_e_dot")

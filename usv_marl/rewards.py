@@ -139,13 +139,18 @@ def potential_speed(alpha_e: Tensor) -> Tensor:
 
 
 def formation_speed_command(
-    alpha_e: Tensor, u_drl: Tensor, u_c: Tensor, damping: Tensor | None = None
+    alpha_e: Tensor,
+    u_drl: Tensor,
+    u_c: Tensor,
+    damping: Tensor | None = None,
+    u_max: float = math.inf,
 ) -> Tensor:
     """The switch after eq. (5): u_d = u_DRL if |alpha_e| >= 1 deg, else u_c + zeta_u(alpha_e).
 
     ``damping`` (m/s, not in the letter): a term added inside the band, the damped eq. (5)'s
-    -(rho_d / |sin alpha_d|) alpha_e_dot (docs/model.md, "A damped eq. (5)")."""
+    -(rho_d / |sin alpha_d|) alpha_e_dot, the sum then held in [0, ``u_max``] (docs/model.md,
+    "A damped eq. (5)")."""
     inside = u_c + potential_speed(alpha_e)
     if damping is not None:
-        inside = inside + damping
+        inside = (inside + damping).clamp(0.0, u_max)
     return torch.where(alpha_e.abs() * DEG < 1.0, inside, u_drl)

@@ -116,8 +116,8 @@ def formation_episodes(
     potential: bool,
     damping: bool,
     train_overrides: Sequence[str] = ("+experiment=guided",),
-) -> np.ndarray:
-    """alpha_e (T, n, N), rad, of every follower over ``n`` episodes of a formation stage's
+) -> tuple[np.ndarray, float]:
+    """(alpha_e, dt): alpha_e (T, n, N), rad, of every follower over ``n`` episodes of a formation stage's
     training distribution (inside a Hydra config context; the last stage of the curriculum that
     ``train_overrides`` make, by default the guided recipe's), drawn with their own ``seed``:
     the FACN ``facn_checkpoint`` with the PFACN ``pf_checkpoint`` steering every vehicle, eq. (5)
@@ -159,7 +159,8 @@ def formation_episodes(
             td, nxt = env.step_and_maybe_reset(td)
             rows.append(td["next", "follower", "info", "alpha_e"].reshape(int(n), -1).clone())
             td = nxt
-    return torch.stack(rows).double().numpy() / DEG  # the info holds alpha_e in degrees
+    # the info holds alpha_e in degrees
+    return torch.stack(rows).double().numpy() / DEG, float(cfg.sim.dt)
 
 
 def distribution_run(overrides: Sequence[str], ep: dict, duration: float = 60.0) -> dict:

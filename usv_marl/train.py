@@ -96,6 +96,8 @@ _ONLY_WHEN_ON = {
     ("env", "random_disturbance_scale"): {"env": ("random_disturbance_scale",)},
     ("env", "heading_hold_speed"): {"env": ("heading_hold_speed",)},
     ("env", "formation_potential"): {"env": ("formation_potential", "formation_potential_damping")},
+    # a stage trained with the letter's eq. (5) before the damped one existed keeps its key
+    ("env", "formation_potential_damping"): {"env": ("formation_potential_damping",)},
     ("eval_formation", "heading_hold_speed"): {"eval_formation": ("heading_hold_speed",)},
     ("algorithm", "transfer_critic_updates"): {"algorithm": ("transfer_critic_updates",)},
     ("algorithm", "transfer_actor_anchor"): {"algorithm": ("transfer_actor_anchor",)},

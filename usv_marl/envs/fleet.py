@@ -1024,13 +1024,15 @@ class FleetTask:
                 near = _near_turn(errs.x_e, legs, carry.leg, scen.last_leg, ts)[:, 0]
                 u_c = torch.where(near, torch.full_like(u_c, ts["speed"]), u_c)
             u_d = action
-            # followers use the u_c they received at t = 0, not the leader's speed now
+            # followers use the u_c they received at t = 0, not the leader's speed now (the
+            # leader, whose bearing error to itself is 0, keeps its own command)
             if cfg.potential_field:
                 be = _bearings_to_leader(st, scen.alpha_d, legs.gamma_p)
                 damping = -self.damping_gain * be.alpha_e_dot.t() if cfg.potential_damping else None
-                u_d = formation_speed_command(be.alpha_e.t(), u_d, scen.u_c_known, damping)
-                if cfg.potential_damping:
-                    u_d = u_d.clamp(0.0, cfg.u_max)
+                cmd = formation_speed_command(
+                    be.alpha_e.t(), u_d, scen.u_c_known, damping, float(cfg.u_max)
+                )
+                u_d = torch.where(self.follower_mask > 0, cmd, u_d)
             # on a leg that is not parallel to the leader's, only the part of the speed
             # correction along the leader's leg moves the follower's bearing
             if cfg.follower_speed_projection:
