@@ -122,6 +122,19 @@ def zero_other_groups(env, td: TensorDict, g: str) -> None:
             td[other, "action"] = env.full_action_spec[other, "action"].zero()
 
 
+def rollout_steps(env, actor, g: str, steps: int):
+    """From a reset, ``steps`` steps of the batched ``env`` with ``actor`` acting for the group
+    ``g`` (the other groups' actions zero): yields each step's TensorDict, its ``"next"``
+    included. Finished episodes restart (``step_and_maybe_reset``); call it under no_grad."""
+    td = env.reset()
+    for _ in range(int(steps)):
+        td[g] = actor(td[g].exclude("action"))
+        zero_other_groups(env, td, g)
+        td, td_next = env.step_and_maybe_reset(td)
+        yield td
+        td = td_next
+
+
 def draw_pf_episodes(cfg, n: int, seed: int, path_length: float | None = None) -> dict:
     """``n`` path-following episodes of the training distribution (``cfg.env``), drawn by the
     training env's own reset with their own ``seed``: path ``start`` and ``end`` (n, 2), initial

@@ -29,8 +29,8 @@ from usv_marl.episodes import (
     draw_pf_episodes,
     make_train_env,
     pf_integral,
+    rollout_steps,
     with_stage,
-    zero_other_groups,
 )
 from usv_marl.metrics import pf_episodes_summary, pf_metrics, take
 from usv_marl.rewards import DEG
@@ -173,17 +173,13 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
     env = make_train_env(
         cfg, stage.task, stage.reward, int(b.validation_seed), pf_heading, num_envs=E
     )
-    td = env.reset()
     ret = torch.zeros(E, device=env.device)
     alive = torch.ones(E, dtype=torch.bool, device=env.device)
     sq, n = torch.zeros(E, device=env.device), torch.zeros(E, device=env.device)
     t_late = int(round(25.0 / cfg.sim.dt))
     with torch.no_grad():
-        for k in range(int(cfg.env.max_steps)):
-            td[g] = actor(td[g].exclude("action"))
-            zero_other_groups(env, td, g)
-            # finished episodes restart: masked out by alive
-            td, td_next = env.step_and_maybe_reset(td)
+        # finished episodes restart: masked out by alive
+        for k, td in enumerate(rollout_steps(env, actor, g, int(cfg.env.max_steps))):
             ret += alive * td["next", g, "reward"].reshape(E, -1).mean(-1)
             if stage.task == "path_following" and k + 1 >= t_late:
                 y_e = td["next", g, "info", "y_e"][:, 0]
@@ -192,7 +188,6 @@ def validate_actor(cfg, stage, actor, pf_heading=None) -> dict:
             alive &= ~td["next", "done"].reshape(E)
             if not alive.any():
                 break
-            td = td_next
     out = {"return": float(ret.mean())}
     if stage.task == "path_following":
         out["cross_track_rms_after_25s"] = float((sq.sum() / n.sum().clamp(min=1)).sqrt())

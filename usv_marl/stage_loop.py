@@ -254,12 +254,9 @@ def setup_stage(cfg, stage, init: Path | None, pf_checkpoint: Path | None) -> St
     torch.manual_seed(cfg.seed)
     pf_heading = None
     if task == "formation":  # every vehicle steers with the frozen PFACN
-        from usv_marl.agents.actor_guidance import ActorHeading, load_pf_actor, reads_integral
+        from usv_marl.agents.actor_guidance import load_pf_heading
 
-        pf_actor, pf_ck = load_pf_actor(pf_checkpoint, cfg.device)
-        for p in pf_actor.parameters():
-            p.requires_grad_(False)
-        pf_heading = ActorHeading(pf_actor, reads_integral(pf_ck["obs_dim"]))
+        pf_heading = load_pf_heading(pf_checkpoint, cfg.device)
     env = make_train_env(cfg, stage.task, stage.reward, cfg.seed, pf_heading)
     g = TASK_GROUP[task]
     spec = env.full_action_spec[g, "action"]

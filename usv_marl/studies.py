@@ -124,9 +124,9 @@ def formation_episodes(
     applied with ``potential`` (damped with ``damping``, docs/model.md "A damped eq. (5)")."""
     import torch
 
-    from usv_marl.agents.actor_guidance import ActorHeading, load_pf_actor, reads_integral
+    from usv_marl.agents.actor_guidance import load_pf_heading
     from usv_marl.agents.checkpoint import load_actor
-    from usv_marl.episodes import make_train_env, with_stage, zero_other_groups
+    from usv_marl.episodes import make_train_env, rollout_steps, with_stage
 
     switches = [
         f"env.formation_potential={str(bool(potential)).lower()}",
@@ -139,26 +139,16 @@ def formation_episodes(
             f"formation_episodes: the last stage of {train_overrides} is not formation"
         )
     cfg = with_stage(cfg, stage)
-    actor, ck = load_pf_actor(pf_checkpoint, cfg.device)
-    env = make_train_env(
-        cfg,
-        "formation",
-        stage.reward,
-        int(seed),
-        ActorHeading(actor, reads_integral(ck["obs_dim"])),
-        num_envs=int(n),
-    )
+    heading = load_pf_heading(pf_checkpoint, cfg.device)
+    env = make_train_env(cfg, "formation", stage.reward, int(seed), heading, num_envs=int(n))
     facn, _ = load_actor(
         facn_checkpoint, "formation", env.observation_spec["follower", "observation"].shape[-1]
     )
-    td, rows = env.reset(), []
     with torch.no_grad():
-        for _ in range(int(cfg.env.max_steps)):
-            td["follower"] = facn(td["follower"].exclude("action"))
-            zero_other_groups(env, td, "follower")
-            td, nxt = env.step_and_maybe_reset(td)
-            rows.append(td["next", "follower", "info", "alpha_e"].reshape(int(n), -1).clone())
-            td = nxt
+        rows = [
+            td["next", "follower", "info", "alpha_e"].reshape(int(n), -1).clone()
+            for td in rollout_steps(env, facn, "follower", int(cfg.env.max_steps))
+        ]
     # the info holds alpha_e in degrees
     return torch.stack(rows).double().numpy() / DEG, float(cfg.sim.dt)
 

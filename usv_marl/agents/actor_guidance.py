@@ -113,6 +113,15 @@ class ActorHeading:
         ]
 
 
+def load_pf_heading(checkpoint: str | Path | None = None, device="cpu") -> ActorHeading:
+    """The PFACN of ``checkpoint`` (the shipped one if None), frozen, as the formation task's
+    heading policy: what a formation stage trains with and its studies run."""
+    actor, ck = load_pf_actor(checkpoint, device)
+    for p in actor.parameters():
+        p.requires_grad_(False)
+    return ActorHeading(actor, reads_integral(ck["obs_dim"]))
+
+
 FACN_PATH = PRETRAINED / "facn.pt"
 MAKE_FACN = "make pretrained-formation"
 
